@@ -84,3 +84,58 @@ def tensor_gauss_legendre(lows, highs, n):
         axis=1,
     )
     return nodes, wgrid.ravel()
+
+
+class KraichnanOrszag(vp.AbstractModel):
+    """The Kraichnan-Orszag three-mode problem with y2(0) = 0.1 xi."""
+
+    xi: float | jax.Array = 0.0
+
+    def vector_field(self, t, y):
+        y1, y2, y3 = y[0], y[1], y[2]
+        return jnp.stack([y1 * y3, -y2 * y3, -(y1**2) + y2**2])
+
+    def initial_state(self):
+        return jnp.stack([1.0, 0.1 * jnp.asarray(self.xi, float), 0.0])
+
+
+def kraichnan_orszag_rhs(t, y):
+    return [y[0] * y[2], -y[1] * y[2], -(y[0] ** 2) + y[1] ** 2]
+
+
+def quarter_car_reference(road, law, n, ts, rtol=1e-11, atol=1e-13):
+    """Mean and std of the quarter car over an n x n tensor Gauss rule in (ks,
+    ku): Gauss-Legendre for Table 2's uniform laws, Gauss-Hermite for the normal
+    ones (sigma_N = sigma_U / 2), all nodes solved by scipy DOP853 as one
+    vectorised system (eqs 28-29 written independently of vehpc)."""
+    if law == "uniform":
+        x, w = np.polynomial.legendre.leggauss(n)
+        w = w / 2.0
+        ks, ku = 400.0 + 40.0 * x, 2000.0 + 200.0 * x
+    else:
+        x, w = np.polynomial.hermite_e.hermegauss(n)
+        w = w / np.sqrt(2.0 * np.pi)
+        ks, ku = 400.0 + 20.0 * x, 2000.0 + 100.0 * x
+    ks, ku = (g.ravel() for g in np.meshgrid(ks, ku, indexing="ij"))
+    weights = np.outer(w, w).ravel()
+    ms, mu, c = 20.0, 40.0, 600.0
+
+    def rhs(t, y):
+        x1, v1, x2, v2 = y.reshape(4, -1)
+        f = ks * (x1 - x2) ** 3 + c * (v1 - v2)
+        return np.concatenate([v1, -f / ms, v2, (f + ku * (road(t) - x2)) / mu])
+
+    sol = solve_ivp(
+        rhs,
+        (ts[0], ts[-1]),
+        np.zeros(4 * ks.size),
+        method="DOP853",
+        t_eval=ts,
+        rtol=rtol,
+        atol=atol,
+    )
+    assert sol.success, sol.message
+    ys = sol.y.reshape(4, ks.size, -1).transpose(1, 2, 0)
+    mean = np.einsum("k,kts->ts", weights, ys)
+    std = np.sqrt(np.einsum("k,kts->ts", weights, (ys - mean) ** 2))
+    return mean, std

@@ -6,10 +6,18 @@ and orders repeat, so the ensemble solve compiles once per batch size.
 
 import functools
 
+import equinox as eqx
 import jax.numpy as jnp
 import numpy as np
 import pytest
-from helpers import Decay
+from helpers import (
+    Decay,
+    KraichnanOrszag,
+    quarter_car_reference,
+    sine_road,
+    step_road,
+)
+from scipy.integrate import solve_ivp
 
 import vehpc as vp
 import vehpc._ensemble
@@ -274,6 +282,45 @@ BAD = [
     ),
     ("nodes", lambda: vp.megpc(UNIFORM, 2, nodes="regression"), ValueError, "nodes"),
     ("problem", lambda: vp.megpc(Decay(), 2), TypeError, "`problem`"),
+    ("theta1-zero", lambda: vp.megpc(UNIFORM, 2, 0.0), ValueError, "`theta1`"),
+    ("theta1-str", lambda: vp.megpc(UNIFORM, 2, "1e-3"), TypeError, "`theta1`"),
+    ("alpha-one", lambda: vp.megpc(UNIFORM, 2, 1e-3, 1.0), ValueError, "`alpha`"),
+    (
+        "theta2-zero",
+        lambda: vp.megpc(UNIFORM, 2, 1e-3, 0.5, 0.0),
+        ValueError,
+        "`theta2`",
+    ),
+    (
+        "check-every",
+        lambda: vp.megpc(UNIFORM, 2, 1e-3, check_every=0),
+        ValueError,
+        "`check_every`",
+    ),
+    (
+        "max-elements",
+        lambda: vp.megpc(UNIFORM, 2, 1e-3, grid=4, max_elements=2),
+        ValueError,
+        "`max_elements`",
+    ),
+    (
+        "min-width",
+        lambda: vp.megpc(UNIFORM, 2, 1e-3, min_width=0.7),
+        ValueError,
+        "`min_width`",
+    ),
+    (
+        "element-batch",
+        lambda: vp.megpc(UNIFORM, 2, 1e-3, element_batch=0),
+        ValueError,
+        "`element_batch`",
+    ),
+    (
+        "restart",
+        lambda: vp.megpc(UNIFORM, 2, 1e-3, restart="galerkin"),
+        ValueError,
+        "`restart`",
+    ),
     ("low-above", lambda: vp.Element([0.6], [0.4]), ValueError, "low < high"),
     ("outside", lambda: vp.Element([-0.1], [0.5]), ValueError, "unit cube"),
     ("shapes", lambda: vp.Element([0.0], [0.5, 1.0]), ValueError, "same shape"),
@@ -292,3 +339,200 @@ def test_bad_input(no_solve, make, error, match):
 def test_the_solve_guard_works(no_solve):
     with pytest.raises(_Solved):
         vp.megpc(UNIFORM, 2, elements=HALVES)
+
+
+# --- adaptive splitting in time -------------------------------------------------
+
+ADAPT = vp.Problem(
+    Decay(), {"k": vp.Uniform(-1.0, 1.0)}, jnp.linspace(0.0, 5.0, 51), TIGHT
+)
+
+
+@functools.cache
+def _adaptive_run(restart):
+    return vp.megpc(ADAPT, 2, 1e-3, 0.5, check_every=5, restart=restart)
+
+
+@pytest.mark.parametrize("restart", ["project", "resolve"])
+def test_adaptive_decay(restart):
+    me = _adaptive_run(restart)
+    ts = np.asarray(ADAPT.ts)
+    m1, m2 = _uniform_moments(-1.0, 1.0, ts[1:])
+    var = m2 - m1**2
+    var_err = np.abs(np.asarray(me.var[1:, 0]) - var) / var
+    pc = vp.gpc(ADAPT, order=2)
+    pc_err = np.abs(np.asarray(pc.var[1:, 0]) - var) / var
+    # Single-element gPC of degree 2 misses 46% of the variance at t = 5.
+    assert pc_err[-1] > 0.3
+    if restart == "resolve":
+        # Every node is solved exactly from t = 0, so the result is the fixed
+        # partition's (up to the stacked batches' step sizes): measured 5e-10.
+        assert var_err.max() < 1e-8
+        fixed = vp.megpc(ADAPT, 2, elements=me.elements)
+        np.testing.assert_allclose(me.var, fixed.var, rtol=1e-8, atol=1e-14)
+    else:
+        # Eqs 25-27 restart the children from the parent's expansion, whose
+        # error at the split (the coarse partition's, at t = 0.5) then grows
+        # with exp(t) along k = -1: measured 1.0e-2 at t = 5.
+        assert var_err[-1] < 2e-2
+        # Before the first split the moments are single-element gPC's: the
+        # children inherit their ancestors' expansions restricted to them, which
+        # is exact for polynomials.
+        before = ts <= me.split_times[0]
+        np.testing.assert_allclose(me.mean[before], pc.mean[before], rtol=1e-12)
+        np.testing.assert_allclose(
+            me.var[before], pc.var[before], rtol=1e-10, atol=1e-14
+        )
+    assert var_err[-1] < pc_err[-1] / 20
+    # The partition tiles the cube, refined from one element.
+    assert sum(e.probability for e in me.elements) == pytest.approx(1.0, abs=1e-14)
+    vp.megpc(ADAPT, 0, elements=me.elements)  # validates the tiling
+    assert me.n_elements[0] == 1 and me.n_elements[-1] == len(me.elements) > 8
+    assert np.all(np.diff(me.n_elements) >= 0)
+    assert set(np.unique(me.born)) <= {0.0, *me.split_times}
+
+
+def test_adaptive_splits_only_the_sensitive_dimension():
+    # y0 enters linearly (exact at any degree) and k nonlinearly: eq 23 gives
+    # r_y0 = 0, so with theta2 = 0.5 only k is ever halved.
+    me = vp.megpc(TWO_D, 2, 1e-4, 0.5, 0.5, check_every=1)
+    widths = np.stack([e.high - e.low for e in me.elements])
+    assert len(me.elements) > 4
+    np.testing.assert_array_equal(widths[:, 0], 1.0)
+    assert widths[:, 1].min() < 0.25
+
+
+def test_adaptive_bounds_warn():
+    with pytest.warns(RuntimeWarning, match="max_elements=5"):
+        me = vp.megpc(ADAPT, 2, 1e-3, 0.5, check_every=5, max_elements=5)
+    assert len(me.elements) <= 5
+    with pytest.warns(RuntimeWarning, match="smallest width"):
+        me = vp.megpc(ADAPT, 2, 1e-6, 0.5, check_every=5, min_width=0.125)
+    widths = [float(e.high[0] - e.low[0]) for e in me.elements]
+    assert min(widths) >= 0.125
+
+
+@pytest.mark.parametrize("restart, traces", [("project", 1), ("resolve", 2)])
+def test_adaptive_solve_compiles_once(monkeypatch, restart, traces):
+    """Windows of one length, element batches padded to one size: the batched
+    solve is traced once per run (plus once for re-solving children from the
+    start, padded to all of `ts`), and a second run that splits differently
+    traces nothing new."""
+    solve = vehpc._ensemble._solve_batch
+    counted = eqx.filter_jit(
+        eqx.debug.assert_max_traces(solve.__wrapped__, max_traces=traces)
+    )
+    monkeypatch.setattr(vehpc._ensemble, "_solve_batch", counted)
+    problem = vp.Problem(
+        Decay(), {"k": vp.Uniform(-1.0, 1.0)}, jnp.linspace(0.0, 5.0, 23), TIGHT
+    )
+    # 22 intervals in windows of 4: the last window is padded from 2 to 4.
+    options = dict(check_every=4, element_batch=4, restart=restart)
+    a = vp.megpc(problem, 2, 1e-3, 0.5, **options)
+    b = vp.megpc(problem, 2, 1e-2, 0.5, **options)
+    assert len(a.elements) != len(b.elements)
+    assert len(a.elements) > 4  # several padded batches per window
+
+
+# --- validation on the Kraichnan-Orszag problem and the quarter car -------------
+
+KO_TS = np.linspace(0.0, 30.0, 301)
+
+
+def _kraichnan_orszag_reference():
+    """Variance of (y1, y2, y3) for xi ~ U(-1, 1) by composite Gauss-Legendre
+    quadrature over xi, scipy DOP853 at rtol 1e-12. y1 and y3 are even in xi and
+    y2 odd (the equations are invariant under y2 -> -y2), so only xi in (0, 1)
+    is solved, on panels graded towards the bifurcation at xi = 0. 6 points on
+    105 panels differ from 8 points on 55 panels by 3e-4 at most."""
+    x, w = np.polynomial.legendre.leggauss(6)
+    edges = np.concatenate(
+        [[0.0], np.geomspace(1e-6, 1e-2, 5), np.linspace(0.02, 1, 100)]
+    )
+    lo, hi = edges[:-1, None], edges[1:, None]
+    xs = ((lo + hi) / 2 + (hi - lo) / 2 * x).ravel()
+    ws = ((hi - lo) / 2 * w).ravel()  # E[f] = int_0^1 f for even f
+
+    def rhs(t, y):
+        y1, y2, y3 = y.reshape(3, -1)
+        return np.concatenate([y1 * y3, -y2 * y3, -(y1**2) + y2**2])
+
+    y0 = np.concatenate([np.ones_like(xs), 0.1 * xs, np.zeros_like(xs)])
+    sol = solve_ivp(
+        rhs, (0.0, 30.0), y0, method="DOP853", t_eval=KO_TS, rtol=1e-12, atol=1e-14
+    )
+    assert sol.success
+    ys = sol.y.reshape(3, xs.size, -1).transpose(1, 2, 0)
+    mean = np.einsum("k,kts->ts", ws, ys)
+    mean[:, 1] = 0.0
+    return np.einsum("k,kts->ts", ws, ys**2) - mean**2
+
+
+@pytest.mark.slow
+def test_kraichnan_orszag_long_time_variance():
+    var = _kraichnan_orszag_reference()
+    problem = vp.Problem(
+        KraichnanOrszag(), {"xi": vp.Uniform(-1.0, 1.0)}, jnp.asarray(KO_TS), TIGHT
+    )
+    pc = vp.gpc(problem, order=3)
+    me = vp.megpc(problem, 3, 1e-3, 0.5)
+    pc_err = np.abs(np.asarray(pc.var) - var)
+    me_err = np.abs(np.asarray(me.var) - var)
+    # The variances are 0.1-0.5 at t = 30. Single-element gPC follows them
+    # only at first (measured error 0.02 at t = 5), then diverges (20, 0.5 and
+    # 79 by t = 30): the response steepens near the bifurcation at xi = 0.
+    assert pc_err[-1].max() > 1.0
+    # MEgPC refines towards xi = 0 (measured 74 elements) and keeps the
+    # variance: measured 1.2e-3 at most over [0, 30], with the reference good
+    # to 3e-4.
+    assert me_err.max() < 5e-3
+    low = np.array([e.low[0] for e in me.elements])
+    high = np.array([e.high[0] for e in me.elements])
+    assert (high - low)[(low <= 0.5) & (high >= 0.5)].max() < 1 / 32
+
+
+QC_TS = np.linspace(0.0, 10.0, 501)
+ROADS = {
+    "step": (step_road(0.2), vp.models.StepRoad(height=0.2)),
+    "sine": (sine_road(0.1, 1.0), vp.models.SineRoad(amplitude=0.1, period=1.0)),
+}
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize(
+    "road, law, tol",
+    [
+        # Measured (theta1 = 1e-3, alpha = 0.5, P = 3), error of std(x1) over
+        # 0-10 s relative to its peak: 4.5e-5 (step, 10 elements), 8e-6 (sine,
+        # 19), 6.6e-4 (step, normal, 46) and 8.6e-4 (sine, normal, 45), against
+        # 32%, 22%, 67% and 40% for single-element gPC P = 3. The normal laws go
+        # through the CDF map, whose outer elements converge algebraically.
+        ("step", "uniform", 2e-4),
+        ("sine", "uniform", 2e-4),
+        ("step", "normal", 3e-3),
+        ("sine", "normal", 3e-3),
+    ],
+)
+def test_quarter_car_adaptive_against_quadrature(road, law, tol):
+    scipy_road, jax_road = ROADS[road]
+    # 10 x 10 Gauss-Legendre is 3e-7 of the peak std from 12 x 12; 16 x 16
+    # Gauss-Hermite is 5e-9 from 20 x 20.
+    _, std = quarter_car_reference(
+        scipy_road, law, 10 if law == "uniform" else 16, QC_TS
+    )
+    problem = vp.Problem(
+        vp.models.QuarterCar(road=jax_road),
+        {
+            "ks": vp.from_sigma_u(400.0, 40.0, law),
+            "ku": vp.from_sigma_u(2000.0, 200.0, law),
+        },
+        jnp.asarray(QC_TS),
+    )
+    me = vp.megpc(problem, 3, 1e-3, 0.5)
+    pc = vp.gpc(problem, order=3)
+    peak = std[:, 0].max()
+    err = np.abs(np.asarray(me.std[:, 0]) - std[:, 0]).max() / peak
+    pc_err = np.abs(np.asarray(pc.std[:, 0]) - std[:, 0]).max() / peak
+    assert err < tol
+    assert err < pc_err / 100
+    assert len(me.elements) > 4

@@ -59,36 +59,41 @@ def _solve_batch(
     integrator,
     reduce=None,
     reduce_args=None,
+    y0: Float[Array, "batch states"] | None = None,
 ) -> tuple[PyTree, Bool[Array, " batch"]]:
     """Trajectories of every member (or `reduce(ys, reduce_args)` of them, in
-    the same compiled function) and whether each member was solved."""
+    the same compiled function) and whether each member was solved. The solve
+    starts at `ts[0]`, from `y0` if given, else from each member's
+    `initial_state()`."""
 
     def member(p):
         return substitute(model, names, p)
+
+    if y0 is None:
+        y0 = jax.vmap(lambda p: member(p).initial_state())(params)
 
     if integrator.layout == "stacked":
 
         def vector_field(t, y, args):
             return jax.vmap(lambda yi, pi: member(pi).vector_field(t, yi))(y, params)
 
-        y0 = jax.vmap(lambda p: member(p).initial_state())(params)
         sol = _diffeqsolve(integrator, vector_field, y0, ts, _batch_norm)
         ys = jnp.swapaxes(sol.ys, 0, 1)
         solved = jnp.broadcast_to(diffrax.is_successful(sol.result), ys.shape[:1])
     else:
 
-        def one(p):
+        def one(p, y0i):
             m = member(p)
             sol = _diffeqsolve(
                 integrator,
                 lambda t, y, args: m.vector_field(t, y),
-                m.initial_state(),
+                y0i,
                 ts,
                 optx.rms_norm,
             )
             return sol.ys, diffrax.is_successful(sol.result)
 
-        ys, solved = jax.vmap(one)(params)
+        ys, solved = jax.vmap(one)(params, y0)
     finite = jnp.all(jnp.isfinite(ys), axis=tuple(range(1, ys.ndim)))
     out = ys if reduce is None else reduce(ys, reduce_args)
     return out, solved & finite
@@ -163,6 +168,8 @@ def solve_ensemble(
     labels=None,
     reduce=None,
     reduce_args=None,
+    y0: Float[Array, "batch states"] | None = None,
+    ts: Float[Array, " times"] | None = None,
 ) -> Float[Array, "batch times states"] | PyTree:
     """Solve `problem.model` for every row of physical parameter values `params`.
 
@@ -175,9 +182,15 @@ def solve_ensemble(
     - `reduce`: optional `reduce(ys, reduce_args)` applied to the trajectories
       inside the compiled solve (a module-level function, so it caches), e.g.
       the moments of a Monte Carlo chunk; `reduce_args` are traced.
+    - `y0`: optional state of every member at the first output time, shape
+      `(batch, n_states)`; by default each member's `initial_state()`. MEgPC
+      restarts the children of a split element from their projected states.
+    - `ts`: optional output times, by default `problem.ts`; the solve starts at
+      `ts[0]`. They must be non-decreasing (a repeated final time pads a window
+      to a fixed length without recompiling).
 
-    **Returns:** trajectories of shape `(batch, len(problem.ts), n_states)`, or
-    what `reduce` returns.
+    **Returns:** trajectories of shape `(batch, len(ts), n_states)`, or what
+    `reduce` returns.
 
     With several local devices the members are sharded over them (one-axis
     mesh, `NamedSharding`); results equal the single-device run to rounding.
@@ -188,12 +201,21 @@ def solve_ensemble(
     """
     params = _shard(jnp.asarray(params))
     integrator = problem.integrator
-    args = (problem.model, problem.names, params, problem.ts)
-    ys, ok = _solve_batch(*args, integrator, reduce, reduce_args)
+    ts = problem.ts if ts is None else jnp.asarray(ts)
+    if y0 is not None:
+        y0 = jnp.asarray(y0)
+        if y0.ndim != 2 or y0.shape[0] != params.shape[0]:
+            raise ValueError(
+                f"`y0` must have shape (batch, n_states) with batch = "
+                f"{params.shape[0]}, got {y0.shape}"
+            )
+        y0 = _shard(y0)
+    args = (problem.model, problem.names, params, ts)
+    ys, ok = _solve_batch(*args, integrator, reduce, reduce_args, y0)
     if integrator.layout == "stacked" and not isinstance(ok, jax.core.Tracer):
         if not np.asarray(ok).all():
             per_member = dataclasses.replace(integrator, layout="vmap")
-            ys, ok = _solve_batch(*args, per_member, reduce, reduce_args)
+            ys, ok = _solve_batch(*args, per_member, reduce, reduce_args, y0)
             if np.asarray(ok).all():
                 warnings.warn(
                     "the stacked ensemble solve failed but every member solved "
