@@ -536,3 +536,9 @@ def test_quarter_car_adaptive_against_quadrature(road, law, tol):
     assert err < tol
     assert err < pc_err / 100
     assert len(me.elements) > 4
+
+
+def test_adaptive_progress_bar(capsys):
+    vp.megpc(ADAPT, 2, 1e-2, 0.5, check_every=5, progress=True)
+    err = capsys.readouterr().err
+    assert "megpc [" in err and "100%" in err and "t = 5" in err

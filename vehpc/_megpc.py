@@ -20,7 +20,6 @@ not spectral.
 """
 
 import itertools
-import sys
 import warnings
 from collections.abc import Sequence
 
@@ -35,6 +34,7 @@ from ._basis import PolynomialBasis
 from ._ensemble import solve_ensemble
 from ._polynomials import Legendre
 from ._problem import Problem, substitute
+from ._progress import ProgressBar
 from ._statistics import safe_sqrt
 
 _RULES = ("ecm", "gauss")
@@ -426,6 +426,7 @@ def _adaptive(problem, basis, design, elements, split: _Splitting, progress: boo
     history[:, :, 0] = _local_coefficients(design.projection, y)
     n_active = np.zeros(n_times, dtype=int)
     splits, warned = [], set()
+    bar = ProgressBar("megpc", ts[-1] - ts[0], progress)
     i = 0
     while True:
         # Split the elements whose criterion (eq 22) holds at ts[i] (not at the
@@ -478,14 +479,8 @@ def _adaptive(problem, basis, design, elements, split: _Splitting, progress: boo
         n_active[i + 1 : j] = low.shape[0]
         y = ys[:, :, j - i]
         i = j
-        if progress:
-            print(
-                f"\rmegpc: t = {ts[i]:.4g} of {ts[-1]:.4g}, {low.shape[0]} elements",
-                end="",
-                file=sys.stderr,
-            )
-    if progress:
-        print(file=sys.stderr)
+        bar.update(ts[i] - ts[0], f"t = {ts[i]:.4g}, {low.shape[0]} elements")
+    bar.close()
     return low, high, born, history, n_active, np.asarray(splits)
 
 
@@ -606,7 +601,8 @@ def megpc(
       nodes, as a Galerkin MEgPC must; the expansion's error at the split then
       stays in the children's trajectories (on the quarter car with normal
       inputs and the step road, 2.3% of the peak std against 0.07% re-solved).
-    - `progress`: adaptive only: print the time reached to stderr.
+    - `progress`: adaptive only: show a progress bar of the time reached (and the
+      element count) on stderr.
 
     **Returns:** a `MEgPCResult`.
 

@@ -1,7 +1,5 @@
 """Monte Carlo with random and structured sampling (paper section 2)."""
 
-import sys
-
 import equinox as eqx
 import jax
 import jax.numpy as jnp
@@ -10,6 +8,7 @@ from jaxtyping import Array, Float, PRNGKeyArray
 
 from ._ensemble import solve_ensemble
 from ._problem import Problem
+from ._progress import ProgressBar
 from ._sampling import check_key, check_sampler, sample_unit
 from ._statistics import Moments, safe_sqrt
 
@@ -82,7 +81,7 @@ def monte_carlo(
       devices 4096 did best (14,300 samples/s against 13,400 at 1024), and at
       n = 2000 one sharded batch took 0.11 s against 0.24 s for two of 1024.
     - `keep_trajectories`: also return every trajectory.
-    - `progress`: print the number of solved samples to stderr.
+    - `progress`: show a progress bar of the solved samples on stderr.
 
     **Returns:** a `MonteCarloResult`.
     """
@@ -98,6 +97,7 @@ def monte_carlo(
     params = problem.from_standard(problem.standard_icdf(u))
     chunk = min(chunk_size, n)
     moments, kept = None, []
+    bar = ProgressBar("monte_carlo", n, progress)
     for start in range(0, n, chunk):
         stop = min(start + chunk, n)
         block = params[start:stop]
@@ -116,10 +116,8 @@ def monte_carlo(
                 problem, block, labels=labels, reduce=Moments.of, reduce_args=weights
             )
         moments = m if moments is None else moments.merge(m)
-        if progress:
-            print(f"\rmonte_carlo: {stop}/{n} samples", end="", file=sys.stderr)
-    if progress:
-        print(file=sys.stderr)
+        bar.update(stop, f"{stop}/{n} samples")
+    bar.close()
     return MonteCarloResult(
         mean=moments.mean,
         var=moments.var,

@@ -1,10 +1,19 @@
 """The paper's quarter-car study (section 4.1), as `vehpc reproduce quarter-car`.
 
-Standard Monte Carlo (2000 random samples, as the paper's SMC) against gPC with
-P = 3 on ECM nodes, for the step (0.2 m) and sine (0.1 m, 1 s) roads with Table
-2's inputs, uniform and normal. A tensor Gauss expansion of order 7 (64 solves)
-serves as the converged reference for the error columns; the test suite checks
-that reference against scipy quadrature independently.
+Standard Monte Carlo (2000 random samples, as the paper's SMC), gPC with P = 3 on
+ECM nodes and adaptive MEgPC with P = 3 (theta1 = 1e-3, alpha = 0.5, theta2 =
+0.5), for the step (0.2 m) and sine (0.1 m, 1 s) roads with Table 2's inputs,
+uniform and normal. A tensor Gauss expansion of order 11 (144 solves) is the
+converged reference for the error columns; the test suite checks such tensor
+rules against scipy quadrature independently.
+
+The same study runs on a documented variant, `"stiff"`, in which both inputs
+matter: at Table 2's ks = 400 N/m^3 the cubic spring's force is a few newtons
+against hundreds from the damper (c = 600 N s/m ties the sprung mass to the
+unsprung one within ms/c = 0.03 s), so ks barely matters whatever its spread.
+A stiffer spring alone does not change that (measured: S_ks < 0.01 for ks up to
+4e7 N/m^3 at c = 600); a stiffer spring with a lighter damper does. The variant
+takes ks = 40,000 +- 4,000 N/m^3 (100x) and c = 120 N s/m (1/5).
 """
 
 import pathlib
@@ -17,6 +26,7 @@ import numpy as np
 
 from ._distributions import from_sigma_u
 from ._gpc import gpc
+from ._megpc import megpc
 from ._montecarlo import monte_carlo
 from ._problem import Problem
 from .models import QuarterCar, SineRoad, StepRoad
@@ -25,17 +35,31 @@ ROADS = {
     "step": StepRoad(height=0.2),
     "sine": SineRoad(amplitude=0.1, period=1.0),
 }
+LAWS = ("uniform", "normal")
+# Table 2 and the stiffer-spring variant: ks mean and spread, damping c.
+VARIANTS = {
+    "table2": {"ks": (400.0, 40.0), "c": 600.0},
+    "stiff": {"ks": (40_000.0, 4_000.0), "c": 120.0},
+}
 REPORT_TIMES = (1.0, 2.0, 5.0, 10.0)
-# Tables 3 and 4 of the paper: SMC (2000 runs) time / gPC time.
-PAPER_RATIO = {"step": 191.96, "sine": 197.76}
+# Tables 3 and 4 of the paper: SMC (2000 runs) time / gPC time, MEgPC / gPC.
+PAPER_SMC_RATIO = {"step": 191.96, "sine": 197.76}
+PAPER_MEGPC_RATIO = {"step": 1.585, "sine": 2.33}
+MEGPC = {"theta1": 1e-3, "alpha": 0.5, "theta2": 0.5}
+REFERENCE_ORDER = 11
+FAN_SAMPLES = 30
 
 
-def quarter_car_problem(road: str, distribution: str = "uniform") -> Problem:
-    """Table 2's quarter car on `road` with ks, ku uniform or normal."""
+def quarter_car_problem(
+    road: str, distribution: str = "uniform", variant: str = "table2"
+) -> Problem:
+    """Table 2's quarter car (or the `"stiff"` variant) on `road` with ks, ku
+    uniform or normal (`from_sigma_u`: sigma_N = sigma_U / 2)."""
+    v = VARIANTS[variant]
     return Problem(
-        model=QuarterCar(road=ROADS[road]),
+        model=QuarterCar(road=ROADS[road], c=v["c"]),
         uncertain={
-            "ks": from_sigma_u(400.0, 40.0, distribution),
+            "ks": from_sigma_u(*v["ks"], distribution),
             "ku": from_sigma_u(2000.0, 200.0, distribution),
         },
         ts=jnp.linspace(0.0, 10.0, 501),
@@ -55,30 +79,58 @@ def _timed(fn, repeats: int = 3):
     return result, cold, warm
 
 
-def _study(road: str, distribution: str, n_mc: int, log) -> dict:
-    problem = quarter_car_problem(road, distribution)
+def _max_error(std, ref):
+    return float(np.max(np.abs(std - ref)) / np.max(ref))
+
+
+def _study(variant: str, road: str, distribution: str, n_mc: int, log) -> dict:
+    problem = quarter_car_problem(road, distribution, variant)
     key = jax.random.key(0)
-    log(f"  {road}/{distribution}: Monte Carlo ({n_mc} samples) ...")
+    name = f"{variant}/{road}/{distribution}"
+    log(f"{name}: Monte Carlo ({n_mc} samples)")
     mc, mc_cold, mc_warm = _timed(
         lambda: monte_carlo(problem, n=n_mc, sampler="random", key=key)
     )
-    log(f"  {road}/{distribution}: gPC P=3 (ECM) ...")
+    fan = monte_carlo(
+        problem, n=FAN_SAMPLES, key=jax.random.key(1), keep_trajectories=True
+    )
+    log(f"{name}: gPC P=3 (ECM)")
     pc, pc_cold, pc_warm = _timed(lambda: gpc(problem, order=3))
-    log(f"  {road}/{distribution}: reference (tensor Gauss P=7) ...")
-    ref = gpc(problem, order=7, nodes="gauss")
-    ts = np.asarray(problem.ts)
+    log(f"{name}: MEgPC P=3 (theta1=1e-3, alpha=0.5), children re-solved")
+    me, me_cold, me_warm = _timed(
+        lambda: megpc(problem, 3, **MEGPC, progress=True), repeats=1
+    )
+    log(f"{name}: MEgPC P=3, children projected (eqs 25-27)")
+    t0 = time.perf_counter()
+    proj = megpc(problem, 3, **MEGPC, restart="project", progress=True)
+    proj_time = time.perf_counter() - t0
+    log(f"{name}: reference (tensor Gauss P={REFERENCE_ORDER})")
+    ref = gpc(problem, order=REFERENCE_ORDER, nodes="gauss")
+    ref_std = np.asarray(ref.std[:, 0])
+    std = {
+        "SMC": np.asarray(mc.std[:, 0]),
+        "gPC": np.asarray(pc.std[:, 0]),
+        "MEgPC": np.asarray(me.std[:, 0]),
+        "MEgPC eqs 25-27": np.asarray(proj.std[:, 0]),
+    }
     return {
+        "variant": variant,
         "road": road,
         "distribution": distribution,
-        "ts": ts,
-        "mc_std": np.asarray(mc.std[:, 0]),
-        "pc_std": np.asarray(pc.std[:, 0]),
-        "ref_std": np.asarray(ref.std[:, 0]),
-        "mc_cold": mc_cold,
-        "mc_warm": mc_warm,
-        "pc_cold": pc_cold,
-        "pc_warm": pc_warm,
-        "sobol_first": {k: np.asarray(v[:, 0]) for k, v in pc.sobol().first.items()},
+        "ts": np.asarray(problem.ts),
+        "std": std,
+        "ref_std": ref_std,
+        "errors": {k: _max_error(v, ref_std) for k, v in std.items()},
+        "fan": np.asarray(fan.trajectories[:, :, 0]),
+        "elements": (len(me.elements), len(proj.elements)),
+        "n_elements": np.asarray(me.n_elements),
+        "times": {
+            "SMC": (mc_cold, mc_warm),
+            "gPC": (pc_cold, pc_warm),
+            "MEgPC": (me_cold, me_warm),
+            "MEgPC eqs 25-27": (proj_time, proj_time),
+        },
+        "sobol_first": {k: np.asarray(v[:, 0]) for k, v in ref.sobol().first.items()},
         "n_mc": n_mc,
     }
 
@@ -89,48 +141,67 @@ def _at(ts, values, t):
 
 def _tables(results: list[dict]) -> str:
     lines = [
-        "## std(x1) [m] at selected times",
+        "### std(x1) [m] at selected times",
         "",
-        "| road | inputs | t [s] | SMC | gPC P=3 | reference | SMC err | gPC err |",
-        "|---|---|---|---|---|---|---|---|",
+        "| road | inputs | t [s] | SMC | gPC P=3 | MEgPC P=3 | reference |",
+        "|---|---|---|---|---|---|---|",
     ]
     for r in results:
         for t in REPORT_TIMES:
-            ref = _at(r["ts"], r["ref_std"], t)
-            mc = _at(r["ts"], r["mc_std"], t)
-            pc = _at(r["ts"], r["pc_std"], t)
+            cells = [_at(r["ts"], r["std"][k], t) for k in ("SMC", "gPC", "MEgPC")]
+            cells.append(_at(r["ts"], r["ref_std"], t))
             lines.append(
-                f"| {r['road']} | {r['distribution']} | {t:g} | {mc:.5f} | "
-                f"{pc:.5f} | {ref:.5f} | {abs(mc - ref) / ref:.2%} | "
-                f"{abs(pc - ref) / ref:.2%} |"
+                f"| {r['road']} | {r['distribution']} | {t:g} | "
+                + " | ".join(f"{c:.5f}" for c in cells)
+                + " |"
             )
     lines += [
         "",
-        "## Wall time (seconds; warm = best of 3 after a first, compiling call)",
+        "### Largest error of std(x1) over 0-10 s, relative to its peak",
         "",
-        "| road | inputs | SMC warm | gPC warm | SMC/gPC | paper SMC/gPC | "
-        "SMC first call | gPC first call |",
-        "|---|---|---|---|---|---|---|---|",
-    ]
-    for r in results:
-        lines.append(
-            f"| {r['road']} | {r['distribution']} | {r['mc_warm']:.3f} | "
-            f"{r['pc_warm']:.4f} | {r['mc_warm'] / r['pc_warm']:.1f} | "
-            f"{PAPER_RATIO[r['road']]} | {r['mc_cold']:.2f} | {r['pc_cold']:.2f} |"
-        )
-    lines += [
-        "",
-        "## First-order Sobol indices of std(x1) (gPC P=3) at t = 2 s and 10 s",
-        "",
-        "| road | inputs | S_ks(2) | S_ku(2) | S_ks(10) | S_ku(10) |",
+        "| road | inputs | SMC | gPC P=3 | MEgPC P=3 (elements) | "
+        "MEgPC eqs 25-27 (elements) |",
         "|---|---|---|---|---|---|",
     ]
     for r in results:
-        s = r["sobol_first"]
+        e, (n_me, n_proj) = r["errors"], r["elements"]
         lines.append(
-            f"| {r['road']} | {r['distribution']} | {_at(r['ts'], s['ks'], 2):.3g} "
-            f"| {_at(r['ts'], s['ku'], 2):.3g} | {_at(r['ts'], s['ks'], 10):.3g} "
-            f"| {_at(r['ts'], s['ku'], 10):.3g} |"
+            f"| {r['road']} | {r['distribution']} | {e['SMC']:.2e} | {e['gPC']:.2e} "
+            f"| {e['MEgPC']:.2e} ({n_me}) | {e['MEgPC eqs 25-27']:.2e} ({n_proj}) |"
+        )
+    lines += [
+        "",
+        "### Wall time (analogue of Tables 3 and 4)",
+        "",
+        "Seconds; SMC and gPC warm = best of 3 after a first, compiling call; "
+        "MEgPC warm = a second call.",
+        "",
+        "| road | inputs | SMC | gPC | MEgPC | SMC/gPC | paper | MEgPC/gPC | paper |"
+        " first calls (SMC, gPC, MEgPC) |",
+        "|---|---|---|---|---|---|---|---|---|---|",
+    ]
+    for r in results:
+        t = {k: v[1] for k, v in r["times"].items()}
+        cold = ", ".join(f"{r['times'][k][0]:.2f}" for k in ("SMC", "gPC", "MEgPC"))
+        lines.append(
+            f"| {r['road']} | {r['distribution']} | {t['SMC']:.3f} | "
+            f"{t['gPC']:.4f} | {t['MEgPC']:.2f} | {t['SMC'] / t['gPC']:.1f} | "
+            f"{PAPER_SMC_RATIO[r['road']]} | {t['MEgPC'] / t['gPC']:.1f} | "
+            f"{PAPER_MEGPC_RATIO[r['road']]} | {cold} |"
+        )
+    lines += [
+        "",
+        "### First-order Sobol indices of x1 (reference expansion)",
+        "",
+        "| road | inputs | S_ks(1) | S_ku(1) | S_ks(2) | S_ku(2) | S_ks(5) | "
+        "S_ku(5) | S_ks(10) | S_ku(10) |",
+        "|---|---|---|---|---|---|---|---|---|---|",
+    ]
+    for r in results:
+        s = r["sobol_first"]
+        cells = [f"{_at(r['ts'], s[k], t):.3f}" for t in REPORT_TIMES for k in s]
+        lines.append(
+            f"| {r['road']} | {r['distribution']} | " + " | ".join(cells) + " |"
         )
     return "\n".join(lines)
 
@@ -144,25 +215,84 @@ def _figures(results: list[dict], out: pathlib.Path) -> list[str]:
     except ImportError:
         return []
     names = []
-    for r in results:
-        fig, ax = plt.subplots(figsize=(7, 3.5))
-        ax.plot(r["ts"], r["mc_std"], label=f"SMC ({r['n_mc']} runs)")
-        ax.plot(r["ts"], r["pc_std"], "--", label="gPC P=3 (ECM)")
-        ax.plot(r["ts"], r["ref_std"], ":", color="k", label="reference")
-        ax.set_xlabel("t [s]")
-        ax.set_ylabel("std(x1) [m]")
-        ax.set_title(f"Quarter car, {r['road']} road, {r['distribution']} inputs")
-        ax.legend()
+    for variant in dict.fromkeys(r["variant"] for r in results):
+        rows = [r for r in results if r["variant"] == variant]
+        # Fig 2: a fan of x1(t) over sampled stiffness.
+        fans = [r for r in rows if r["distribution"] == "uniform"] or rows[:1]
+        fig, axes = plt.subplots(1, len(fans), figsize=(6 * len(fans), 3.5))
+        for ax, r in zip(np.atleast_1d(axes), fans, strict=True):
+            ax.plot(r["ts"], r["fan"].T, lw=0.6, color="C0", alpha=0.6)
+            ax.set_xlabel("t [s]")
+            ax.set_ylabel("x1 [m]")
+            ax.set_title(f"{r['road']} road: x1 for {FAN_SAMPLES} sampled (ks, ku)")
         fig.tight_layout()
-        name = f"std_x1_{r['road']}_{r['distribution']}.png"
-        fig.savefig(out / name, dpi=120)
+        name = f"{variant}_fan_x1.png"
+        fig.savefig(out / name, dpi=110)
+        plt.close(fig)
+        names.append(name)
+        # Figs 3-7: std(x1) against time, and the MEgPC element count.
+        for r in rows:
+            fig, (ax, bx) = plt.subplots(
+                2, 1, figsize=(7, 4.5), sharex=True, height_ratios=(3, 1)
+            )
+            ax.plot(r["ts"], r["std"]["SMC"], label=f"SMC ({r['n_mc']} runs)")
+            ax.plot(r["ts"], r["std"]["gPC"], "--", label="gPC P=3")
+            ax.plot(r["ts"], r["std"]["MEgPC"], "-.", label="MEgPC P=3")
+            ax.plot(r["ts"], r["ref_std"], ":", color="k", label="reference")
+            ax.set_ylabel("std(x1) [m]")
+            ax.set_title(f"{variant}: {r['road']} road, {r['distribution']} inputs")
+            ax.legend(fontsize=8)
+            bx.step(r["ts"], r["n_elements"], where="post", color="C2")
+            bx.set_ylabel("elements")
+            bx.set_xlabel("t [s]")
+            fig.tight_layout()
+            name = f"{variant}_std_x1_{r['road']}_{r['distribution']}.png"
+            fig.savefig(out / name, dpi=110)
+            plt.close(fig)
+            names.append(name)
+        # First-order Sobol indices over time.
+        roads = list(dict.fromkeys(r["road"] for r in rows))
+        fig, axes = plt.subplots(1, len(roads), figsize=(6 * len(roads), 3.2))
+        for ax, road in zip(np.atleast_1d(axes), roads, strict=True):
+            for r in (r for r in rows if r["road"] == road):
+                style = "-" if r["distribution"] == "uniform" else "--"
+                for k, s in r["sobol_first"].items():
+                    ax.plot(r["ts"], s, style, label=f"S_{k} ({r['distribution']})")
+            ax.set_ylim(-0.02, 1.02)
+            ax.set_xlabel("t [s]")
+            ax.set_title(f"{variant}: first-order Sobol indices of x1, {road}")
+            ax.legend(fontsize=8)
+        fig.tight_layout()
+        name = f"{variant}_sobol.png"
+        fig.savefig(out / name, dpi=110)
         plt.close(fig)
         names.append(name)
     return names
 
 
-def reproduce_quarter_car(out: str | pathlib.Path, n_mc: int = 2000) -> str:
-    """Run the study, write `report.md` (and PNG figures) into `out`."""
+def _sobol_summary(rows: list[dict]) -> str:
+    parts = []
+    for r in rows:
+        s = r["sobol_first"]
+        mean = {k: float(np.mean(v[1:])) for k, v in s.items()}
+        peak = {k: float(np.max(v[1:])) for k, v in s.items()}
+        parts.append(
+            f"{r['road']}/{r['distribution']}: S_ks averages {mean['ks']:.3f} "
+            f"(peak {peak['ks']:.3f}), S_ku {mean['ku']:.3f}"
+        )
+    return "; ".join(parts) + "."
+
+
+def reproduce_quarter_car(
+    out: str | pathlib.Path,
+    n_mc: int = 2000,
+    *,
+    variants=tuple(VARIANTS),
+    roads=tuple(ROADS),
+    laws=LAWS,
+) -> str:
+    """Run the study, write `report.md` and PNG figures into `out`; returns the
+    report. `variants`, `roads` and `laws` select cases (all by default)."""
     jax.config.update("jax_enable_x64", True)
     out = pathlib.Path(out)
     out.mkdir(parents=True, exist_ok=True)
@@ -171,30 +301,57 @@ def reproduce_quarter_car(out: str | pathlib.Path, n_mc: int = 2000) -> str:
         print(msg, file=sys.stderr, flush=True)
 
     results = [
-        _study(road, dist, n_mc, log)
-        for road in ROADS
-        for dist in ("uniform", "normal")
+        _study(variant, road, law, n_mc, log)
+        for variant in variants
+        for road in roads
+        for law in laws
     ]
     figures = _figures(results, out)
-    body = _tables(results)
-    report = "\n".join(
-        [
-            "# Quarter car under uncertainty (paper section 4.1)",
+    sections = [
+        "# Quarter car under uncertainty (paper section 4.1)",
+        "",
+        "ku = 2000 +- 200 N/m and ks uniform on the given half-widths, or normal "
+        "with sigma = half of them (the paper's sigma_U = 2 sigma_N); step 0.2 m, "
+        "sine 0.1 m / 1 s; t in [0, 10] s, 501 output times; Tsit5, rtol 1e-6, "
+        "atol 1e-9, float64. SMC: random sampling. gPC: P = 3 on the 10 ECM "
+        "nodes. MEgPC: P = 3 per element on ECM nodes, adaptive (theta1 = 1e-3, "
+        "alpha = 0.5, theta2 = 0.5, checked every 10 output intervals), children "
+        "re-solved from t = 0 (`restart='resolve'`, the default); the column "
+        "'eqs 25-27' restarts them from the parent's expansion as in the paper. "
+        "Errors are against a tensor Gauss expansion of order "
+        f"{REFERENCE_ORDER} ({(REFERENCE_ORDER + 1) ** 2} solves).",
+        "",
+        "Timing note: our gPC is one batched solve of 10 nodes, so its time is "
+        "mostly fixed overhead, and MEgPC's host loop (a compiled solve per "
+        "window and batch of 8 elements) costs far more than the paper's 1.6-2.3x.",
+    ]
+    for variant in variants:
+        rows = [r for r in results if r["variant"] == variant]
+        v = VARIANTS[variant]
+        title = "Table 2" if variant == "table2" else "Stiffer spring, lighter damper"
+        sections += [
             "",
-            "Table 2 inputs: ks = 400 +- 40 N/m^3, ku = 2000 +- 200 N/m (uniform "
-            "half-widths, or normal with sigma = half of them); step 0.2 m, sine "
-            "0.1 m / 1 s; t in [0, 10] s, 501 output times; Tsit5, rtol 1e-6, "
-            "atol 1e-9, float64. Errors are relative to a tensor Gauss expansion of "
-            "order 7 (64 solves).",
+            f"## {title}: ks = {v['ks'][0]:g} +- {v['ks'][1]:g} N/m^3, "
+            f"c = {v['c']:g} N s/m",
             "",
-            body,
+            _tables(rows),
             "",
-            "At Table 2's ks = 400 N/m^3 the cubic spring's force is a few newtons "
-            "against hundreds from the damper, so ks barely matters: its Sobol "
-            "index is near zero and ku carries the variance.",
-            "",
-            *[f"![{f}]({f})" for f in figures],
         ]
-    )
+        if variant == "table2":
+            sections.append(
+                "What the indices show: at ks = 400 N/m^3 the cubic spring's force "
+                "is a few newtons against hundreds from the damper, so ks barely "
+                "matters and ku carries the variance: " + _sobol_summary(rows)
+            )
+        else:
+            sections.append(
+                "What the indices show: with the spring 100x stiffer and the "
+                "damper 5x lighter the spring transmits the road to the sprung "
+                "mass, and ks takes a share of the variance that changes over "
+                "time, largest on the step road's free oscillation: "
+                + _sobol_summary(rows)
+            )
+    sections += ["", *[f"![{f}]({f})" for f in figures]]
+    report = "\n".join(sections)
     (out / "report.md").write_text(report + "\n")
-    return body
+    return report
