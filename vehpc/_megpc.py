@@ -558,7 +558,7 @@ def megpc(
     check_every: int | None = None,
     max_elements: int = 256,
     min_width: float = 2.0**-10,
-    element_batch: int = 8,
+    element_batch: int = 16,
     restart: str = "resolve",
     progress: bool = False,
 ) -> MEgPCResult:
@@ -591,7 +591,8 @@ def megpc(
     - `min_width`: adaptive only: no element is halved below this width in `u`
       along any dimension (2**-10), with a warning when it is reached.
     - `element_batch`: adaptive only: elements solved per compiled call (8); the
-      last batch of a window is padded, so the solve compiles once per run.
+      last batch of a window is padded, so the solve compiles once per run
+      (16 measured fastest of 4-32 on the quarter car, `benchmarks/bench_megpc.py`).
     - `restart`: adaptive only: how a split element's children get their states
       at the split time. `"resolve"` (default): the children's nodes are solved
       again from the first output time, which collocation allows since each node

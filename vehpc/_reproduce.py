@@ -323,7 +323,7 @@ def reproduce_quarter_car(
         "",
         "Timing note: our gPC is one batched solve of 10 nodes, so its time is "
         "mostly fixed overhead, and MEgPC's host loop (a compiled solve per "
-        "window and batch of 8 elements) costs far more than the paper's 1.6-2.3x.",
+        "window and batch of 16 elements) costs far more than the paper's 1.6-2.3x.",
     ]
     for variant in variants:
         rows = [r for r in results if r["variant"] == variant]
