@@ -5,7 +5,7 @@ polynomial chaos by collocation (ECM, Gauss, regression), on one vmapped and
 jitted diffrax ensemble solve, differentiable end to end.
 """
 
-from . import models as models
+from . import models as models, terrain as terrain
 from ._basis import PolynomialBasis as PolynomialBasis
 from ._collocation import Design as Design
 from ._distributions import (

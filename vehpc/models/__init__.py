@@ -7,3 +7,9 @@ from ._quarter_car import (
     SineRoad as SineRoad,
     StepRoad as StepRoad,
 )
+from ._roll_yaw import (
+    AbstractSteering as AbstractSteering,
+    ConstantSteer as ConstantSteer,
+    LaneChange as LaneChange,
+    RollYawVehicle as RollYawVehicle,
+)
