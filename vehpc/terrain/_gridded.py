@@ -1,5 +1,6 @@
 """A terrain from an elevation array, interpolated by a C2 bicubic spline."""
 
+import equinox as eqx
 import jax
 import jax.numpy as jnp
 import numpy as np
@@ -69,6 +70,11 @@ def knot_slopes(x: Float[np.ndarray, " n"]) -> Float[np.ndarray, "n n"]:
     b[-1, -2] = h[-1] ** 2 / w
     b[-1, -1] = (2.0 * w + h[-1]) * h[-2] / w
     return np.linalg.solve(a, b @ s)
+
+
+@eqx.filter_jit
+def _heights(terrain, x, y):
+    return jax.vmap(terrain.height)(x, y)
 
 
 def _hermite(x, knots):
@@ -163,7 +169,7 @@ class GriddedTerrain(AbstractTerrain):
             )
         xs_np, ys_np = _axis("xs", xs), _axis("ys", ys)
         gx, gy = np.meshgrid(xs_np, ys_np, indexing="ij")
-        z = jax.vmap(terrain.height)(jnp.asarray(gx.ravel()), jnp.asarray(gy.ravel()))
+        z = _heights(terrain, jnp.asarray(gx.ravel()), jnp.asarray(gy.ravel()))
         return cls(xs_np, ys_np, z.reshape(gx.shape))
 
     def height(self, x, y):
