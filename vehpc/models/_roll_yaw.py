@@ -6,6 +6,7 @@ import abc
 import equinox as eqx
 import jax
 import jax.numpy as jnp
+import numpy as np
 from jaxtyping import Array, ArrayLike, Float, Real
 
 from .._model import AbstractModel
@@ -138,6 +139,24 @@ class RollYawVehicle(AbstractModel):
     y_0: float | Array = 4.0
 
     state_names = ("beta", "psi", "psi_dot", "phi", "phi_dot", "x", "y")
+
+    def __check_init__(self):
+        if not isinstance(self.terrain, AbstractTerrain):
+            raise TypeError(
+                f"`terrain` must be a vehpc.terrain.AbstractTerrain, got "
+                f"{type(self.terrain)}"
+            )
+        if not isinstance(self.steering, AbstractSteering):
+            raise TypeError(
+                f"`steering` must be a vehpc.models.AbstractSteering (e.g. "
+                f"ConstantSteer, LaneChange), got {type(self.steering)}"
+            )
+        for name in ("V", "yw", "m", "ms", "Ixx", "Izz", "lf", "lr"):
+            value = getattr(self, name)
+            if isinstance(value, jax.core.Tracer):
+                continue
+            if not np.all(np.asarray(value) > 0):
+                raise ValueError(f"`{name}` must be positive, got {value!r}")
 
     def wheel_positions(
         self, y: Float[Array, " 7"]
