@@ -8,6 +8,8 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
+from helpers import tensor_gauss_legendre
+from scipy.integrate import solve_ivp
 from test_terrain import rolling_np
 
 import vehpc as vp
@@ -231,3 +233,127 @@ def test_bad_components():
         vp.models.RollYawVehicle(yw=-1.0)
     with pytest.raises(ValueError, match="no field 'k_f'"):
         vp.Problem(vp.models.RollYawVehicle(), {"k_f": vp.Uniform(1.0, 2.0)}, TS)
+
+
+def scipy_trajectories(nodes, ts):
+    """scipy DOP853 solves of `rhs_np` on the rolling terrain at `nodes` (kf,
+    kr), all stacked in one vectorised solve: (nodes, times, states)."""
+    n = nodes.shape[0]
+    p = dict(TABLE_5, kf=nodes[:, 0], kr=nodes[:, 1])
+    y0 = np.zeros((7, n))
+    y0[6] = 4.0
+
+    def rhs(t, flat):
+        return rhs_np(t, flat.reshape(7, n), p, rolling, lambda t: 0.0).ravel()
+
+    sol = solve_ivp(
+        rhs, (ts[0], ts[-1]), y0.ravel(), method="DOP853", t_eval=ts, rtol=1e-10,
+        atol=1e-12,
+    )  # fmt: skip
+    assert sol.success, sol.message
+    return sol.y.reshape(7, n, -1).transpose(1, 2, 0)
+
+
+def moments(weights, ys):
+    mean = np.einsum("n,nts->ts", weights, ys)
+    var = np.einsum("n,nts->ts", weights, (ys - mean) ** 2)
+    return mean, np.sqrt(var)
+
+
+@pytest.fixture(scope="module")
+def references():
+    """Table 6's kf, kr: uniform 30e3 +- 4e3, and normal with sigma 2e3.
+
+    6-point rules per dimension are exact to degree 11; the responses are
+    analytic in kf, kr over these ranges (their gPC coefficients fall by more
+    than 10x per degree), so the rule's error is far below the gPC P=3 error
+    tested against it.
+    """
+    uni_nodes, uni_w = tensor_gauss_legendre([26e3, 26e3], [34e3, 34e3], 6)
+    x, w = np.polynomial.hermite_e.hermegauss(6)
+    g = np.meshgrid(x, x, indexing="ij")
+    nor_nodes = 30e3 + 2e3 * np.stack([g[0].ravel(), g[1].ravel()], 1)
+    nor_w = np.outer(w, w).ravel() / (2 * np.pi)
+    # One stacked solve for both rules: its error control covers every node.
+    ys = scipy_trajectories(np.concatenate([uni_nodes, nor_nodes]), TS)
+    n = uni_nodes.shape[0]
+    return {"uniform": moments(uni_w, ys[:n]), "normal": moments(nor_w, ys[n:])}
+
+
+def roll_yaw_problem(distribution):
+    car = vp.models.RollYawVehicle(terrain=vp.terrain.RollingTerrain(**TERRAIN))
+    law = vp.from_sigma_u(30e3, 4e3, distribution)
+    return vp.Problem(
+        car, {"kf": law, "kr": law}, jnp.asarray(TS),
+        integrator=vp.Integrator(rtol=1e-9, atol=1e-12),
+    )  # fmt: skip
+
+
+def errors(result, ref):
+    mean, std = ref
+    # Relative to the largest value of each state over time.
+    scale_m = np.abs(mean).max(0) + 1e-300
+    scale_s = std.max(0)
+    em = np.abs(np.asarray(result.mean) - mean).max(0) / np.maximum(scale_m, 1e-12)
+    es = np.abs(np.asarray(result.std) - std).max(0) / scale_s
+    return em, es
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("distribution", ["uniform", "normal"])
+def test_gpc_against_quadrature(distribution, references):
+    problem = roll_yaw_problem(distribution)
+    ref = references[distribution]
+    pc = vp.gpc(problem, order=3)
+    em, es = errors(pc, ref)
+    print(distribution, "gPC P=3", em, es)
+    # beta, psi, psi_dot, phi, phi_dot: the P = 3 truncation error of the std is
+    # a few 1e-4 of its peak here (the 4th-degree coefficients are that small
+    # relative to the 1st); the mean is tighter still. x, y start away from 0.
+    assert np.all(em[:5] < 1e-4), em
+    assert np.all(es < 5e-3), es
+
+
+@pytest.mark.slow
+def test_megpc_against_quadrature(references):
+    problem = roll_yaw_problem("uniform")
+    ref = references["uniform"]
+    me = vp.megpc(problem, order=3, grid=2)
+    pc = vp.gpc(problem, order=3)
+    em, es = errors(me, ref)
+    _, es_pc = errors(pc, ref)
+    print("MEgPC 2x2", em, es, es_pc)
+    # Four elements of half the width: the local P = 3 error falls by about
+    # 2^4; it must be well below the single-element error.
+    assert np.all(es < 1e-4), es
+    assert np.all(es < 0.1 * es_pc), (es, es_pc)
+    assert np.all(em[:5] < 1e-5), em
+
+
+@pytest.mark.slow
+def test_gridded_copy_reproduces_trajectories():
+    """The analytic terrain sampled on a grid of spacing h gives the same
+    trajectories up to the interpolation error: the slopes (forces, roll rates)
+    are O(h^3) off and the heights (roll angles) O(h^4), so halving h must cut
+    the trajectory error by about 8 or more."""
+    analytic = roll_yaw_problem("uniform")
+    params = jnp.asarray(np.random.default_rng(6).uniform(26e3, 34e3, (10, 2)))
+    ref = np.asarray(vp.solve_ensemble(analytic, params))
+    # Same number of points at both spacings (one compiled solve): the fine grid
+    # covers the paths (x in [0, 60], |y| < 12 m), the coarse one twice as much.
+    nx, ny = 321, 113
+    errs = []
+    for h in (0.25, 0.5):
+        xs = -10.0 + h * np.arange(nx)
+        ys = -8.0 + h * np.arange(ny)
+        assert xs[-1] > ref[:, :, 5].max() + 2 and ys[-1] > ref[:, :, 6].max() + 2
+        grid = vp.terrain.GriddedTerrain.from_terrain(analytic.model.terrain, xs, ys)
+        problem = eqx.tree_at(lambda q: q.model.terrain, analytic, grid)
+        ys_grid = np.asarray(vp.solve_ensemble(problem, params))
+        errs.append(np.abs(ys_grid - ref).max(axis=(0, 1)))
+    fine, coarse = errs
+    print("gridded errors", fine, coarse)
+    assert np.all(coarse[[0, 3]] > 6.0 * fine[[0, 3]]), errs
+    # At h = 0.25 m the terrain slopes are within ~1e-4 of eq 46's: the roll
+    # angle (rad) and slip angle follow to that order.
+    assert fine[3] < 1e-4 and fine[0] < 1e-3, fine
