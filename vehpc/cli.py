@@ -10,7 +10,7 @@ def main(argv: list[str] | None = None) -> int:
     )
     sub = parser.add_subparsers(dest="command", required=True)
     rep = sub.add_parser("reproduce", help="reproduce a study of the paper")
-    rep.add_argument("study", choices=["quarter-car"])
+    rep.add_argument("study", choices=["quarter-car", "roll-yaw"])
     rep.add_argument("--out", default=None, help="output folder")
     rep.add_argument(
         "--samples", type=int, default=2000, help="Monte Carlo samples (2000)"
@@ -21,6 +21,12 @@ def main(argv: list[str] | None = None) -> int:
 
         out = args.out or "results/quarter-car"
         print(reproduce_quarter_car(out, n_mc=args.samples))
+        print(f"\nwrote {out}/report.md", file=sys.stderr)
+    if args.command == "reproduce" and args.study == "roll-yaw":
+        from ._reproduce_roll_yaw import reproduce_roll_yaw
+
+        out = args.out or "results/roll-yaw"
+        print(reproduce_roll_yaw(out, n_mc=args.samples))
         print(f"\nwrote {out}/report.md", file=sys.stderr)
     return 0
 

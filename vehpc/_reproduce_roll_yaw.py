@@ -1,0 +1,284 @@
+"""The paper's roll/yaw study (section 4.2), as `vehpc reproduce roll-yaw`.
+
+Table 5's vehicle drives straight ahead (delta = 0) at V = 10 m/s for 10 s over
+the rolling terrain of eq 46 (our constants, `vehpc.terrain.RollingTerrain`),
+with the roll stiffnesses kf, kr uncertain (Table 6: 30e3 +- 4e3 Nm/rad,
+uniform; and the normal variant with sigma = 2e3). Standard Monte Carlo (2000
+random samples, the paper's SMC), gPC with P = 3 on ECM nodes and MEgPC with
+P = 3 on a fixed 2 x 2 partition are timed side by side (Table 7) and compared
+with a tensor Gauss expansion of order 9 (100 solves). The test suite checks
+gPC and MEgPC on this model against scipy solves over tensor Gauss rules.
+"""
+
+import pathlib
+import sys
+import time
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from ._distributions import from_sigma_u
+from ._gpc import gpc
+from ._megpc import megpc
+from ._montecarlo import monte_carlo
+from ._problem import Problem
+from .models import RollYawVehicle
+
+# Table 7 of the paper: simulation time relative to gPC.
+PAPER_RATIO = {"SMC": 194.62, "MEgPC": 5.28}
+REFERENCE_ORDER = 9
+MEGPC_GRID = 2
+PHI = 3  # roll angle in the state [beta, psi, psi_dot, phi, phi_dot, x, y]
+REPORT_TIMES = (1.0, 2.5, 5.0, 7.5, 10.0)
+
+
+def roll_yaw_problem(distribution: str = "uniform") -> Problem:
+    """Table 5's vehicle on the default rolling terrain; kf, kr per Table 6."""
+    law = from_sigma_u(30e3, 4e3, distribution)
+    return Problem(
+        model=RollYawVehicle(),
+        uncertain={"kf": law, "kr": law},
+        ts=jnp.linspace(0.0, 10.0, 201),
+    )
+
+
+def _timed(fn, repeats: int):
+    """(result, first-call seconds, best of `repeats` warm seconds)."""
+    t0 = time.perf_counter()
+    result = jax.block_until_ready(fn())
+    cold = time.perf_counter() - t0
+    warm = np.inf
+    for _ in range(repeats):
+        t0 = time.perf_counter()
+        result = jax.block_until_ready(fn())
+        warm = min(warm, time.perf_counter() - t0)
+    return result, cold, warm
+
+
+def _study(distribution: str, n_mc: int, log) -> dict:
+    problem = roll_yaw_problem(distribution)
+    key = jax.random.key(0)
+    log(f"  {distribution}: Monte Carlo ({n_mc} samples) ...")
+    mc, mc_cold, mc_warm = _timed(
+        lambda: monte_carlo(problem, n=n_mc, sampler="random", key=key), repeats=1
+    )
+    log(f"  {distribution}: gPC P=3 (ECM) ...")
+    pc, pc_cold, pc_warm = _timed(lambda: gpc(problem, order=3), repeats=3)
+    log(f"  {distribution}: MEgPC P=3, {MEGPC_GRID}x{MEGPC_GRID} elements ...")
+    me, me_cold, me_warm = _timed(
+        lambda: megpc(problem, order=3, grid=MEGPC_GRID), repeats=3
+    )
+    log(f"  {distribution}: reference (tensor Gauss P={REFERENCE_ORDER}) ...")
+    ref = gpc(problem, order=REFERENCE_ORDER, nodes="gauss")
+    out = {"distribution": distribution, "ts": np.asarray(problem.ts), "n_mc": n_mc}
+    for name, r in (("SMC", mc), ("gPC", pc), ("MEgPC", me), ("ref", ref)):
+        out[name] = (np.asarray(r.mean), np.asarray(r.std))
+    out["time"] = {
+        "SMC": (mc_cold, mc_warm),
+        "gPC": (pc_cold, pc_warm),
+        "MEgPC": (me_cold, me_warm),
+    }
+    out["solves"] = {
+        "SMC": n_mc,
+        "gPC": int(pc.nodes.shape[0]),
+        "MEgPC": int(me.nodes.shape[0]) * len(me.elements),
+        "ref": int(ref.nodes.shape[0]),
+    }
+    return out
+
+
+def _at(ts, values, t):
+    return float(values[int(np.argmin(np.abs(ts - t)))])
+
+
+def _errors(r: dict, method: str, state: int = PHI) -> tuple[float, float]:
+    """Max over time of |mean - ref| / max|ref mean| and of the std likewise."""
+    mean, std = r[method]
+    ref_mean, ref_std = r["ref"]
+    em = np.abs(mean[:, state] - ref_mean[:, state]).max()
+    es = np.abs(std[:, state] - ref_std[:, state]).max()
+    return em / np.abs(ref_mean[:, state]).max(), es / ref_std[:, state].max()
+
+
+def _tables(results: list[dict]) -> str:
+    lines = [
+        "## Table 7: computation time relative to gPC",
+        "",
+        "Wall time in seconds on this machine; warm = best of 3 calls after a "
+        "first, compiling one (SMC: one warm call).",
+        "",
+        "| inputs | method | solves | warm [s] | ratio to gPC | paper ratio | "
+        "first call [s] |",
+        "|---|---|---|---|---|---|---|",
+    ]
+    for r in results:
+        pc_warm = r["time"]["gPC"][1]
+        for m in ("SMC", "gPC", "MEgPC"):
+            cold, warm = r["time"][m]
+            label = f"SMC ({r['n_mc']} runs)" if m == "SMC" else m
+            paper = PAPER_RATIO.get(m, 1.0)
+            lines.append(
+                f"| {r['distribution']} | {label} | {r['solves'][m]} | {warm:.3f} | "
+                f"{warm / pc_warm:.1f} | {paper} | {cold:.2f} |"
+            )
+    lines += [
+        "",
+        f"## Errors of the roll angle against the reference (tensor Gauss, "
+        f"P = {REFERENCE_ORDER}, {results[0]['solves']['ref']} solves)",
+        "",
+        "Maximum over t in [0, 10] s of the absolute error, relative to the "
+        "reference's peak |mean| or peak std.",
+        "",
+        "| inputs | method | mean error | std error |",
+        "|---|---|---|---|",
+    ]
+    for r in results:
+        for m in ("SMC", "gPC", "MEgPC"):
+            em, es = _errors(r, m)
+            lines.append(f"| {r['distribution']} | {m} | {em:.2e} | {es:.2e} |")
+    lines += [
+        "",
+        "## Roll angle [deg]: mean and std at selected times",
+        "",
+        "| inputs | t [s] | mean (ref) | std SMC | std gPC | std MEgPC | std ref |",
+        "|---|---|---|---|---|---|---|",
+    ]
+    for r in results:
+        ts = r["ts"]
+        for t in REPORT_TIMES:
+            mean = np.degrees(_at(ts, r["ref"][0][:, PHI], t))
+            stds = [
+                np.degrees(_at(ts, r[m][1][:, PHI], t))
+                for m in ("SMC", "gPC", "MEgPC", "ref")
+            ]
+            lines.append(
+                f"| {r['distribution']} | {t:g} | {mean:.4f} | "
+                + " | ".join(f"{s:.5f}" for s in stds)
+                + " |"
+            )
+    return "\n".join(lines)
+
+
+def _figures(results: list[dict], out: pathlib.Path) -> list[str]:
+    try:
+        import matplotlib
+
+        matplotlib.use("Agg")
+        import matplotlib.pyplot as plt
+    except ImportError:
+        return []
+    names = []
+    terrain = roll_yaw_problem().model.terrain
+    r = results[0]
+    mean, std = r["ref"]
+    x, y = mean[:, 5], mean[:, 6]
+    gx, gy = np.meshgrid(
+        np.linspace(-10.0, 110.0, 241), np.linspace(-20.0, 30.0, 101), indexing="ij"
+    )
+    z = np.asarray(
+        jax.jit(jax.vmap(terrain.height))(jnp.asarray(gx.ravel()), gy.ravel())
+    ).reshape(gx.shape)
+    fig, (ax, ax2) = plt.subplots(
+        2, 1, figsize=(8, 6.5), gridspec_kw={"height_ratios": [2, 1]}
+    )
+    cs = ax.contourf(gx, gy, z, levels=30, cmap="terrain")
+    fig.colorbar(cs, ax=ax, label="z [m]")
+    ax.plot(x, y, "k", lw=1.5, label="mean path (reference)")
+    ax.fill_between(x, y - 2 * std[:, 6], y + 2 * std[:, 6], color="r", alpha=0.5)
+    ax.plot(mean[0, 5], mean[0, 6], "ko")
+    ax.set_xlabel("x [m]")
+    ax.set_ylabel("y [m]")
+    ax.set_aspect("equal")
+    ax.set_title(f"Terrain (eq 46), mean path +- 2 std ({r['distribution']} kf, kr)")
+    ax.legend(loc="lower right")
+    for m, style in (("SMC", "-"), ("gPC", "--"), ("MEgPC", "-."), ("ref", ":")):
+        ax2.plot(x, r[m][1][:, 6] * 1e3, style, label=m)
+    ax2.set_xlabel("x [m] along the mean path")
+    ax2.set_ylabel("std(y) [mm]")
+    ax2.legend()
+    fig.tight_layout()
+    fig.savefig(out / "fig9_terrain_path.png", dpi=120)
+    plt.close(fig)
+    names.append("fig9_terrain_path.png")
+    for stat, label, fname in (
+        (0, "mean", "fig10_mean_roll"),
+        (1, "std", "fig11_std_roll"),
+    ):
+        fig, axes = plt.subplots(
+            len(results), 1, figsize=(7, 3.2 * len(results)), squeeze=False
+        )
+        for ax, r in zip(axes[:, 0], results, strict=True):
+            for m, style, name in (
+                ("SMC", "-", f"SMC ({r['n_mc']} runs)"),
+                ("gPC", "--", "gPC P=3"),
+                ("MEgPC", "-.", f"MEgPC P=3, {MEGPC_GRID}x{MEGPC_GRID}"),
+                ("ref", ":", f"reference (Gauss P={REFERENCE_ORDER})"),
+            ):
+                ax.plot(r["ts"], np.degrees(r[m][stat][:, PHI]), style, label=name)
+            ax.set_xlabel("t [s]")
+            ax.set_ylabel(f"{label}(phi) [deg]")
+            ax.set_title(f"Roll angle, {r['distribution']} kf, kr")
+            ax.legend(fontsize=8)
+        fig.tight_layout()
+        fig.savefig(out / f"{fname}.png", dpi=120)
+        plt.close(fig)
+        names.append(f"{fname}.png")
+    return names
+
+
+def reproduce_roll_yaw(out: str | pathlib.Path, n_mc: int = 2000) -> str:
+    """Run the study, write `report.md` (and PNG figures) into `out`."""
+    jax.config.update("jax_enable_x64", True)
+    out = pathlib.Path(out)
+    out.mkdir(parents=True, exist_ok=True)
+
+    def log(msg):
+        print(msg, file=sys.stderr, flush=True)
+
+    results = [_study(dist, n_mc, log) for dist in ("uniform", "normal")]
+    figures = _figures(results, out)
+    body = _tables(results)
+    em_pc = max(_errors(r, "gPC")[1] for r in results)
+    report = "\n".join(
+        [
+            "# Roll/yaw vehicle on rolling terrain under uncertainty "
+            "(paper section 4.2)",
+            "",
+            "Table 5's vehicle (`vehpc.models.RollYawVehicle`, eqs 43-45 with the "
+            "terrain inputs of eqs 38-42) drives straight ahead (delta = 0) at "
+            "V = 10 m/s from (0, 4) m for 10 s over the rolling terrain of eq 46 "
+            "with the constants of `vehpc.terrain.RollingTerrain` (the paper gives "
+            "none). Uncertain: kf, kr = 30e3 +- 4e3 Nm/rad (Table 6), uniform, and "
+            "normal with sigma 2e3. 201 output times; Tsit5, rtol 1e-6, atol 1e-9, "
+            "float64.",
+            "",
+            body,
+            "",
+            "Notes:",
+            "",
+            f"- gPC with P = 3 is accurate here (roll std within {em_pc:.1e} of its "
+            "peak): the roll angle is a smooth function of kf, kr over +-13%. The "
+            "paper reports a substantial gPC error in the std (its Fig 11); we do "
+            "not see one with these terrain constants.",
+            "- The time ratios count the ensemble solves only. SMC costs about "
+            "n / n_nodes gPC solves; MEgPC's 4 x 10 nodes go through one batched "
+            "solve, so its cost over gPC is below the node ratio of 4.",
+            "- MEgPC on the normal inputs is the least accurate: its elements are "
+            "boxes in the probability cube, so the two outer intervals per "
+            "dimension reach the normal's tails, where the response composed with "
+            "the inverse CDF is not smooth and Legendre convergence is only "
+            "algebraic (see `vehpc.megpc`). On the uniform inputs it is the most "
+            "accurate method.",
+            "- The roll std peaks at t = 0.3 s because the vehicle starts level "
+            "(phi = 0) on a side slope and settles onto the terrain's roll.",
+            "- With Table 5's values the lateral/yaw dynamics are oversteering "
+            "beyond the critical speed (one real eigenvalue near +0.24 /s), and the "
+            "tiny cornering stiffnesses let the terrain's lateral forces drive "
+            "slip angles of tenths of a radian: the path drifts over the terrain.",
+            "",
+            *[f"![{f}]({f})" for f in figures],
+        ]
+    )
+    (out / "report.md").write_text(report + "\n")
+    return body
