@@ -16,8 +16,10 @@ class RollingTerrain(AbstractTerrain):
 
     The paper leaves the constants open. The defaults are ours, chosen for
     gentle rolling terrain: amplitudes of 0.05-0.10 m on wavelengths of
-    4 pi / (0.5 ... 1.3) = 10-25 m, so slopes stay below about 0.12 and the
-    terrain roll angle between two wheels 1.56 m apart reaches 3-5 degrees.
+    2 pi / k = 10-21 m (k = 0.3 ... 0.65 /m), so slopes stay below 0.12 and the
+    terrain roll angle between two wheels 1.56 m apart stays within about 6
+    degrees (up to 5.2 degrees, body roll 5.4, along the default path of
+    `vehpc.models.RollYawVehicle` over 10 s).
     Elevation in metres, `x`, `y` in metres, z up.
 
     `sin(0.5 G0 r)` has a cone point at the origin (its gradient is undefined
