@@ -590,9 +590,9 @@ def megpc(
       with a warning when it is reached.
     - `min_width`: adaptive only: no element is halved below this width in `u`
       along any dimension (2**-10), with a warning when it is reached.
-    - `element_batch`: adaptive only: elements solved per compiled call (8); the
-      last batch of a window is padded, so the solve compiles once per run
-      (16 measured fastest of 4-32 on the quarter car, `benchmarks/bench_megpc.py`).
+    - `element_batch`: adaptive only: elements solved per compiled call (16,
+      the fastest of 4-32 on the quarter car in `benchmarks/bench_megpc.py`);
+      the last batch of a window is padded, so the solve compiles once per run.
     - `restart`: adaptive only: how a split element's children get their states
       at the split time. `"resolve"` (default): the children's nodes are solved
       again from the first output time, which collocation allows since each node
