@@ -5,7 +5,7 @@ the rolling terrain of eq 46 (our constants, `vehpc.terrain.RollingTerrain`),
 with the roll stiffnesses kf, kr uncertain (Table 6: 30e3 +- 4e3 Nm/rad,
 uniform; and the normal variant with sigma = 2e3). Standard Monte Carlo (2000
 random samples, the paper's SMC), gPC with P = 3 on ECM nodes and MEgPC with
-P = 3 on a fixed 2 x 2 partition are timed side by side (Table 7) and compared
+P = 3 adaptive (theta1 = 1e-3, alpha = 0.5) are timed side by side (Table 7) and compared
 with a tensor Gauss expansion of order 9 (100 solves). The test suite checks
 gPC and MEgPC on this model against scipy solves over tensor Gauss rules.
 """
@@ -28,7 +28,7 @@ from .models import RollYawVehicle
 # Table 7 of the paper: simulation time relative to gPC.
 PAPER_RATIO = {"SMC": 194.62, "MEgPC": 5.28}
 REFERENCE_ORDER = 9
-MEGPC_GRID = 2
+MEGPC = {"theta1": 1e-3, "alpha": 0.5, "theta2": 0.5}
 PHI = 3  # roll angle in the state [beta, psi, psi_dot, phi, phi_dot, x, y]
 REPORT_TIMES = (1.0, 2.5, 5.0, 7.5, 10.0)
 
@@ -65,9 +65,9 @@ def _study(distribution: str, n_mc: int, log) -> dict:
     )
     log(f"  {distribution}: gPC P=3 (ECM) ...")
     pc, pc_cold, pc_warm = _timed(lambda: gpc(problem, order=3), repeats=3)
-    log(f"  {distribution}: MEgPC P=3, {MEGPC_GRID}x{MEGPC_GRID} elements ...")
+    log(f"  {distribution}: MEgPC P=3, adaptive (theta1=1e-3, alpha=0.5) ...")
     me, me_cold, me_warm = _timed(
-        lambda: megpc(problem, order=3, grid=MEGPC_GRID), repeats=3
+        lambda: megpc(problem, 3, **MEGPC, progress=True), repeats=1
     )
     log(f"  {distribution}: reference (tensor Gauss P={REFERENCE_ORDER}) ...")
     ref = gpc(problem, order=REFERENCE_ORDER, nodes="gauss")
@@ -212,7 +212,7 @@ def _figures(results: list[dict], out: pathlib.Path) -> list[str]:
             for m, style, name in (
                 ("SMC", "-", f"SMC ({r['n_mc']} runs)"),
                 ("gPC", "--", "gPC P=3"),
-                ("MEgPC", "-.", f"MEgPC P=3, {MEGPC_GRID}x{MEGPC_GRID}"),
+                ("MEgPC", "-.", "MEgPC P=3, adaptive"),
                 ("ref", ":", f"reference (Gauss P={REFERENCE_ORDER})"),
             ):
                 ax.plot(r["ts"], np.degrees(r[m][stat][:, PHI]), style, label=name)
@@ -262,14 +262,14 @@ def reproduce_roll_yaw(out: str | pathlib.Path, n_mc: int = 2000) -> str:
             "paper reports a substantial gPC error in the std (its Fig 11); we do "
             "not see one with these terrain constants.",
             "- The time ratios count the ensemble solves only. SMC costs about "
-            "n / n_nodes gPC solves; MEgPC's 4 x 10 nodes go through one batched "
-            "solve, so its cost over gPC is below the node ratio of 4.",
-            "- MEgPC on the normal inputs is the least accurate: its elements are "
-            "boxes in the probability cube, so the two outer intervals per "
-            "dimension reach the normal's tails, where the response composed with "
+            "n / n_nodes gPC solves. Adaptive MEgPC integrates window by window "
+            "(a compiled solve per window and batch of elements) and splits "
+            "between windows, so its cost is far above its node count's share.",
+            "- MEgPC on the normal inputs is less accurate than on the uniform "
+            "ones: its elements are boxes in the probability cube, so the outer "
+            "intervals reach the normal's tails, where the response composed with "
             "the inverse CDF is not smooth and Legendre convergence is only "
-            "algebraic (see `vehpc.megpc`). On the uniform inputs it is the most "
-            "accurate method.",
+            "algebraic (see `vehpc.megpc`); the adaptive splitting refines there.",
             "- The roll std peaks at t = 0.3 s because the vehicle starts level "
             "(phi = 0) on a side slope and settles onto the terrain's roll.",
             "- With Table 5's values the lateral/yaw dynamics are oversteering "
