@@ -5,9 +5,9 @@ the rolling terrain of eq 46 (our constants, `vehpc.terrain.RollingTerrain`),
 with the roll stiffnesses kf, kr uncertain (Table 6: 30e3 +- 4e3 Nm/rad,
 uniform; and the normal variant with sigma = 2e3). Standard Monte Carlo (2000
 random samples, the paper's SMC), gPC with P = 3 on ECM nodes and MEgPC with
-P = 3 adaptive (theta1 = 1e-3, alpha = 0.5) are timed side by side (Table 7) and compared
-with a tensor Gauss expansion of order 9 (100 solves). The test suite checks
-gPC and MEgPC on this model against scipy solves over tensor Gauss rules.
+P = 3 adaptive (theta1 = 1e-3, alpha = 0.5) are timed side by side (Table 7)
+and compared with a tensor Gauss expansion of order 9 (100 solves). The test
+suite checks gPC and MEgPC on this model against scipy solves over tensor Gauss rules.
 """
 
 import pathlib
