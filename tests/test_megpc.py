@@ -145,9 +145,12 @@ def test_two_inputs():
 
 
 def test_normal_input():
-    """Elements in u-space: the outer ones hold the normal's tails, where the
-    response as a function of u has a singular derivative, so the error falls
-    only algebraically, about as 1/N for the mean."""
+    """Each element's basis is orthonormal under the normal's conditional law on
+    it (built by Stieltjes), so one element is Hermite gPC, and refining helps at
+    every time. The outer elements keep an unbounded range in the standard
+    variable, and exp(-k t) grows into the lower tail (E[exp(-2 k t)] weighs k
+    near mu - 2 sd^2 t), so the variance error at t = 5 falls only about as
+    N^-1 on equal-probability grids; adaptive splitting refines there."""
     mu, sd = 1.0, 0.2
     mean = np.exp(-mu * T + 0.5 * sd**2 * T**2)
     var = np.exp(-2 * mu * T + 2 * sd**2 * T**2) - mean**2
@@ -158,17 +161,24 @@ def test_normal_input():
             np.abs(me.mean[1:, 0] - mean[1:]) / mean[1:],
             np.abs(me.var[1:, 0] - var[1:]) / var[1:],
         )
+    pc = vp.gpc(NORMAL, order=3)
+    np.testing.assert_allclose(_normal_run(1).mean, pc.mean, rtol=1e-8)
+    np.testing.assert_allclose(_normal_run(1).var, pc.var, rtol=1e-6, atol=1e-20)
     mean_err, var_err = errors[4]
-    # Measured at N = 4: mean 2.4e-3 at t = 1 rising to 8.0e-2 at t = 5, as the
-    # moments weigh the lower tail (k ~ mu - 2 sd^2 t) more and more; the
-    # variance 7e-2 to 0.31. The bounds leave ~20% of margin.
-    assert mean_err.max() < 0.1
-    assert var_err.max() < 0.37
-    # Algebraic convergence at every time: measured mean ratios 2.8 (1 -> 4)
-    # and 1.7 (4 -> 8); the variance falls slower (0.39, 0.31, 0.25 at t = 5).
-    assert np.all(errors[4][0] < errors[1][0] / 2)
-    assert np.all(errors[8][0] < errors[4][0] / 1.5)
-    assert errors[8][1][-1] < errors[4][1][-1] < errors[1][1][-1]
+    # Measured at N = 4: mean 1.4e-5 at t = 1 rising to 3.3e-3 at t = 5 (Hermite
+    # gPC: 8.1e-4 and 7.6e-2); variance 3.3e-4 to 7.1e-2.
+    assert mean_err.max() < 5e-3
+    assert var_err.max() < 0.1
+    later = T[1:] >= 1.5  # where the errors are far above rounding
+    for which in (0, 1):
+        assert np.all(errors[8][which][later] < errors[4][which][later])
+    assert np.all(errors[4][0][later] < errors[1][0][later])
+    # One element's variance error peaks at t = 4.5 (7.3e-2) and falls again by
+    # cancellation (6.8e-2 at t = 5, against 7.1e-2 for N = 4).
+    assert np.all(errors[4][1][T[1:] <= 4.0] < errors[1][1][T[1:] <= 4.0])
+    # Measured mean ratios at t = 5: 23 (1 -> 4) and 2.4 (4 -> 8).
+    assert errors[4][0][-1] < errors[1][0][-1] / 10
+    assert errors[8][0][-1] < errors[4][0][-1] / 2
 
 
 def test_surrogate():
@@ -503,14 +513,13 @@ ROADS = {
     "road, law, tol",
     [
         # Measured (theta1 = 1e-3, alpha = 0.5, P = 3), error of std(x1) over
-        # 0-10 s relative to its peak: 4.5e-5 (step, 10 elements), 8e-6 (sine,
-        # 19), 6.6e-4 (step, normal, 46) and 8.6e-4 (sine, normal, 45), against
-        # 32%, 22%, 67% and 40% for single-element gPC P = 3. The normal laws go
-        # through the CDF map, whose outer elements converge algebraically.
+        # 0-10 s relative to its peak: 4.7e-5 (step, 9 elements), 8e-6 (sine,
+        # 19), 1.7e-5 (step, normal, 19) and 8.4e-5 (sine, normal, 25), against
+        # 32%, 22%, 67% and 40% for single-element gPC P = 3.
         ("step", "uniform", 2e-4),
         ("sine", "uniform", 2e-4),
-        ("step", "normal", 3e-3),
-        ("sine", "normal", 3e-3),
+        ("step", "normal", 3e-4),
+        ("sine", "normal", 3e-4),
     ],
 )
 def test_quarter_car_adaptive_against_quadrature(road, law, tol):
@@ -542,3 +551,31 @@ def test_adaptive_progress_bar(capsys):
     vp.megpc(ADAPT, 2, 1e-2, 0.5, check_every=5, progress=True)
     err = capsys.readouterr().err
     assert "megpc [" in err and "100%" in err and "t = 5" in err
+
+
+def test_gamma_input():
+    """k ~ Gamma(3, 0.5): E[exp(-k t)] = (1 + theta t)^-3 and the second moment
+    (1 + 2 theta t)^-3 (the Laplace transform). Elements carry the Gamma's
+    conditional law, one element is Laguerre gPC."""
+    problem = vp.Problem(Decay(), {"k": vp.Gamma(3.0, 0.5)}, TS, TIGHT)
+    m1, m2 = (1 + 0.5 * T[1:]) ** -3.0, (1 + 1.0 * T[1:]) ** -3.0
+    errors = []
+    for n in (1, 2, 4, 8):
+        me = vp.megpc(problem, 3, grid=n)
+        errors.append(
+            (
+                np.max(np.abs(me.mean[1:, 0] - m1) / m1),
+                np.max(np.abs(me.var[1:, 0] - (m2 - m1**2)) / (m2 - m1**2)),
+            )
+        )
+        if n == 1:
+            # The element's law is discretised by 96 Gauss-Legendre points over
+            # [0, 40] (the Gamma cut at 1e-14): measured 3e-8 from Laguerre.
+            pc = vp.gpc(problem, order=3)
+            np.testing.assert_allclose(me.mean, pc.mean, rtol=1e-6)
+    errors = np.array(errors)
+    # exp(-2.5 x) against x ~ Gamma(3) at t = 5 is far from cubic: measured mean
+    # errors 0.36, 0.18, 0.041, 0.0089 and variance errors 0.65, 0.55, 0.19,
+    # 0.053 for N = 1, 2, 4, 8 (about N^-2 once N >= 2).
+    assert np.all(np.diff(errors, axis=0) < 0)
+    assert errors[-1, 0] < 0.015 and errors[-1, 1] < 0.08

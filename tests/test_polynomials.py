@@ -16,6 +16,8 @@ from vehpc._polynomials import (
     Jacobi,
     Laguerre,
     Legendre,
+    Tabulated,
+    stieltjes,
 )
 
 # Compilation dominates the run time, so most checks go through these jitted
@@ -409,3 +411,34 @@ def test_bad_degree_and_n():
 def test_abstract_cannot_be_instantiated():
     with pytest.raises(TypeError):
         AbstractPolynomials()
+
+
+def test_tabulated_reproduces_a_family():
+    a, b = Legendre().recurrence(6)
+    x = np.linspace(-1, 1, 7)
+    np.testing.assert_allclose(
+        Tabulated(a, b)(x, 5), Legendre()(x, 5), rtol=1e-14, atol=1e-14
+    )
+    with pytest.raises(ValueError, match="holds 6"):
+        Tabulated(a, b).recurrence(7)
+    with pytest.raises(ValueError, match="positive"):
+        Tabulated(a, -b)
+
+
+def test_stieltjes_against_hermite_and_truncated_normal():
+    # A 40-point Gauss-Hermite rule is a discrete measure with the normal's
+    # first 80 moments: its recurrence is Hermite's, a_k = 0 and b_k = k.
+    x, w = np.polynomial.hermite_e.hermegauss(40)
+    a, b = stieltjes(x, w / w.sum(), 8)
+    np.testing.assert_allclose(a, 0.0, atol=1e-12)
+    np.testing.assert_allclose(b, [1, 1, 2, 3, 4, 5, 6, 7], rtol=1e-12)
+    # The normal truncated to [0.3, 2.5], discretised by Gauss-Legendre: its
+    # mean a_0 and variance b_1 against scipy's truncnorm.
+    g, gw = np.polynomial.legendre.leggauss(96)
+    lo, hi = 0.3, 2.5
+    xs = (lo + hi) / 2 + (hi - lo) / 2 * g
+    ws = gw * np.exp(-(xs**2) / 2)
+    a, b = stieltjes(xs, ws / ws.sum(), 3)
+    law = stats.truncnorm(lo, hi)
+    np.testing.assert_allclose(a[0], law.mean(), rtol=1e-13)
+    np.testing.assert_allclose(b[1], law.var(), rtol=1e-12)

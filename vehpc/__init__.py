@@ -36,6 +36,8 @@ from ._polynomials import (
     Jacobi as Jacobi,
     Laguerre as Laguerre,
     Legendre as Legendre,
+    Tabulated as Tabulated,
+    stieltjes as stieltjes,
 )
 from ._problem import Integrator as Integrator, Problem as Problem
 from ._sampling import SAMPLERS as SAMPLERS, sample_unit as sample_unit

@@ -43,8 +43,22 @@ class Design(eqx.Module):
     condition: float = eqx.field(static=True)
 
 
+@eqx.filter_jit
+def _evaluate(polynomials, x, degree: int):
+    # Compiled once per family type and shape: eagerly, the recurrence's
+    # `lax.scan` would be compiled again on every call (MEgPC builds a design
+    # per element).
+    return polynomials(x, degree)
+
+
 def _basis_matrix(basis: PolynomialBasis, xi: np.ndarray) -> np.ndarray:
-    return np.asarray(basis(np.asarray(xi, dtype=np.float64)), dtype=np.float64)
+    xi = np.asarray(xi, dtype=np.float64)
+    out = np.ones((xi.shape[0], basis.n_terms))
+    index = basis.multiindex
+    for i, family in enumerate(basis.families):
+        values = np.asarray(_evaluate(family, xi[:, i], basis.order), np.float64)
+        out *= values[:, index[:, i]]
+    return out
 
 
 def _check_condition(matrix: np.ndarray, rule: str) -> float:
@@ -80,7 +94,8 @@ def _cached(build):
             tuple(
                 (type(f).__name__,)
                 + tuple(
-                    float(np.asarray(getattr(f, x.name))) for x in dataclasses.fields(f)
+                    tuple(np.asarray(getattr(f, x.name), dtype=float).ravel().tolist())
+                    for x in dataclasses.fields(f)
                 )
                 for f in basis.families
             ),
@@ -123,7 +138,7 @@ def ecm(basis: PolynomialBasis) -> Design:
         axis = np.append(roots, centre)
         coords.append(axis)
         axes.append((axis - centre) / spread)
-        tables.append(np.asarray(family(axis, order), dtype=np.float64))
+        tables.append(np.asarray(_evaluate(family, axis, order), dtype=np.float64))
     centre_id = order + 1
 
     def row(c: tuple[int, ...]) -> np.ndarray:

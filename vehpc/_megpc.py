@@ -1,22 +1,26 @@
-"""Multi-element generalised polynomial chaos (paper section 3.2), fixed partition.
+"""Multi-element generalised polynomial chaos (paper section 3.2).
 
 The random space is cut into boxes, each with its own local gPC; the global
-moments are recombined from the local ones (eqs 18-20).
+moments are recombined from the local ones (eqs 18-20), and elements split
+adaptively during the time integration (eqs 21-27).
 
 **Where the elements live.** Elements are boxes `[a, b]` in the unit cube of
-probabilities `u`, with `u_i = CDF_i(X_i)`; `u` is uniform on `[0, 1]^d` whatever
-the input laws, so an element's probability is `prod(b_i - a_i)` (the paper's
-`V_k`) and the conditional law of `u` on it is uniform. The local variable
-`xi^k` in `[-1, 1]^d` maps to `u = a + (b - a)(xi^k + 1)/2` (eq 16), then to the
-standard point by `Problem.standard_icdf(u)` and to physical values by
-`Problem.from_standard`. The local basis is Legendre in `xi^k`, orthonormal for
-that conditional measure.
+probabilities `u`, with `u_i = CDF_i(X_i)`, so an element's probability is
+`prod(b_i - a_i)` (the paper's `V_k`) whatever the input laws.
 
-For a uniform input the map through the CDF is affine, so this is exactly eq 16.
-For any other law the response is composed with the inverse CDF: smooth inside
-the interior elements, but with a singular derivative as `u -> 0` or `1` (an
-unbounded law's tails), so convergence in the outer elements is algebraic,
-not spectral.
+**Local bases.** In each element every input keeps its own conditional law, and
+the local basis is orthonormal under it (Wan & Karniadakis's ME-gPC for
+arbitrary measures). For a uniform input the conditional law is uniform: Legendre
+polynomials in the affine local variable of eq 16, exactly the paper's
+construction. For any other law (normal, Gamma, Beta) the element's conditional
+density of the standard variable is discretised by a 96-point Gauss-Legendre rule
+over its range (unbounded tails cut at probability 1e-14) and the recurrence of
+its orthonormal polynomials follows by the Stieltjes procedure, in the local
+variable `z = (x - m) / s` with `m`, `s` the conditional mean and standard
+deviation. The response stays a smooth function of `z`, so even the elements
+holding a normal's tails converge spectrally. (The discretisation is exact to
+rounding for densities smooth over the element; a Gamma or Beta density that is
+unbounded at an end of its support is resolved less well in the element there.)
 """
 
 import itertools
@@ -31,8 +35,9 @@ from jaxtyping import Array, ArrayLike, Float, Int
 
 from . import _collocation
 from ._basis import PolynomialBasis
+from ._distributions import Normal, Uniform
 from ._ensemble import solve_ensemble
-from ._polynomials import Legendre
+from ._polynomials import Legendre, Tabulated, stieltjes
 from ._problem import Problem, substitute
 from ._progress import ProgressBar
 from ._statistics import safe_sqrt
@@ -164,16 +169,23 @@ class MEgPCResult(eqx.Module):
     """A piecewise gPC expansion over a partition of the unit cube of `u`.
 
     - `coefficients`: `(n_elements, n_terms, times, states)`, element `k`'s
-      local coefficients in `basis` (Legendre in the local variable).
+      local coefficients in its own orthonormal basis, whose terms follow
+      `basis`'s multi-indices.
     - `elements`: the `Element`s, in the order of `coefficients`.
     - `mean`, `var`, `std`: `(times, states)`, by eqs 18-20.
-    - `nodes`: the local collocation nodes shared by every element, `(n, dim)`.
+    - `nodes`: each element's local collocation nodes, `(n_elements, n, dim)`,
+      in its local variables `z = (x - local_shift) / local_scale` of the
+      standard variables `x`.
+    - `local_a`, `local_b`: `(n_elements, dim, order + 2)`, the recurrences of
+      each element's orthonormal family per dimension (`vehpc.Tabulated`).
+    - `local_shift`, `local_scale`: `(n_elements, dim)`, the local variables.
     - `born`: `(n_elements,)`, the time at which each element was created (the
       first output time for the initial partition; the split time otherwise).
     - `n_elements`: `(times,)`, how many elements were active at each output time.
     - `split_times`: the output times at which some element was split (empty for
       a fixed partition).
-    - `basis`, `names`, `distributions`, `ts`, `rule`.
+    - `basis`: the multi-index structure (degrees of the terms); `names`,
+      `distributions`, `ts`, `rule`.
 
     Before its split time an element's coefficients are its ancestor's expansion
     restricted to it (exact: a polynomial restricted to a sub-box is a polynomial
@@ -185,7 +197,11 @@ class MEgPCResult(eqx.Module):
     coefficients: Float[Array, "elements terms times states"]
     elements: tuple[Element, ...]
     basis: PolynomialBasis
-    nodes: Float[Array, "nodes dim"]
+    nodes: Float[Array, "elements nodes dim"]
+    local_a: Float[Array, "elements dim m"]
+    local_b: Float[Array, "elements dim m"]
+    local_shift: Float[Array, "elements dim"]
+    local_scale: Float[Array, "elements dim"]
     distributions: tuple
     ts: Float[Array, " times"]
     born: Float[np.ndarray, " elements"]
@@ -247,11 +263,15 @@ class MEgPCResult(eqx.Module):
             )
         low = jnp.asarray(np.stack([e.low for e in self.elements]))
         high = jnp.asarray(np.stack([e.high for e in self.elements]))
-        return _evaluate(self.basis, self.coefficients, low, high, u)
+        x = jnp.stack(
+            [d.standard_icdf(u[..., i]) for i, d in enumerate(self.distributions)],
+            axis=-1,
+        )
+        return _evaluate(self, low, high, u, x)
 
 
 @eqx.filter_jit
-def _evaluate(basis, coefficients, low, high, u):
+def _evaluate(result: "MEgPCResult", low, high, u, x):
     # Compiled: evaluated eagerly, the basis's `lax.scan` recompiles on every call.
     lead = (slice(None),) + (None,) * (u.ndim - 1)
     lo, hi = low[lead], high[lead]
@@ -259,8 +279,16 @@ def _evaluate(basis, coefficients, low, high, u):
     inside = jnp.all((u >= lo) & upper, axis=-1)
     k = jnp.argmax(inside, axis=0)
     found = jnp.any(inside, axis=0)
-    xi = 2.0 * (u - low[k]) / (high[k] - low[k]) - 1.0
-    values = jnp.einsum("...j,...jts->...ts", basis(xi), coefficients[k])
+    z = (x - result.local_shift[k]) / result.local_scale[k]
+    order = result.basis.order
+
+    def one(zj, kj):
+        basis = _element_basis(result.local_a[kj], result.local_b[kj], order)
+        return basis(zj)
+
+    flat = jax.vmap(one)(z.reshape(-1, z.shape[-1]), k.reshape(-1))
+    phi = flat.reshape(z.shape[:-1] + flat.shape[-1:])
+    values = jnp.einsum("...j,...jts->...ts", phi, result.coefficients[k])
     return jnp.where(found[..., None, None], values, jnp.nan)
 
 
@@ -308,8 +336,8 @@ class _Splitting(eqx.Module):
 
 
 def _local_coefficients(projection, ys):
-    # (terms, nodes) x (elements, nodes, ..., states) -> (elements, terms, ...)
-    return np.einsum("jn,kn...->kj...", projection, ys)
+    # (elements, terms, nodes) x (elements, nodes, ...) -> (elements, terms, ...)
+    return np.einsum("kjn,kn...->kj...", projection, ys)
 
 
 def _eta(basis: PolynomialBasis, c: np.ndarray, noise: float):
@@ -353,25 +381,106 @@ def _children(low: np.ndarray, high: np.ndarray, dims: np.ndarray):
     return out
 
 
-def _child_values(basis, design, parent, child) -> np.ndarray:
-    """The parent's basis at the child's nodes, `(nodes, terms)` (eqs 25-27).
+# An element's conditional law of a non-uniform input is discretised by this many
+# Gauss-Legendre points over its range, cut at this probability in each
+# unbounded tail.
+_DISCRETE = 96
+_TAIL = 1e-14
 
-    Times the parent's local coefficients it gives the child's nodal states at a
-    split; the child's projection of it maps parent coefficients to the child's.
-    A polynomial of total degree `p` restricted to a sub-box is one of total
-    degree `p` in the child's variable, so that map is exact.
+
+class _Local(eqx.Module):
+    """Each element's local variable, family and design, per dimension.
+
+    The local variable `z` of dimension `i` in element `k` is
+    `(x_i - shift[k, i]) / scale[k, i]`, with `x` the standard variable, and
+    `Tabulated(a[k, i], b[k, i])` is orthonormal under the element's conditional
+    law of `z`. `nodes` `(K, n, d)` are the local collocation nodes in `z`, and
+    `projection` `(K, terms, n)` maps nodal values to local coefficients.
     """
-    (plo, phi), (clo, chi) = parent, child
-    u = clo + (chi - clo) * (np.asarray(design.nodes) + 1.0) / 2.0
-    z = 2.0 * (u - plo) / (phi - plo) - 1.0
-    return np.asarray(_basis_values(basis, jnp.asarray(z)))
+
+    a: np.ndarray
+    b: np.ndarray
+    shift: np.ndarray
+    scale: np.ndarray
+    nodes: np.ndarray
+    projection: np.ndarray
+
+    def __getitem__(self, rows) -> "_Local":
+        return jax.tree.map(lambda x: x[rows], self)
+
+    def basis(self, k: int, order: int) -> PolynomialBasis:
+        return _element_basis(self.a[k], self.b[k], order)
+
+    def standard(self) -> np.ndarray:
+        """The nodes as standard points, `(K * n, d)`."""
+        x = self.shift[:, None] + self.scale[:, None] * self.nodes
+        return x.reshape(-1, x.shape[-1])
 
 
-def _to_params(problem: Problem, xi: np.ndarray, low, high) -> Array:
-    u = (low[:, None] + (high - low)[:, None] * (xi[None] + 1.0) / 2.0).reshape(
-        -1, problem.dim
+def _element_basis(a, b, order: int) -> PolynomialBasis:
+    return PolynomialBasis(
+        tuple(Tabulated(a[i], b[i]) for i in range(a.shape[0])), order
     )
-    return problem.from_standard(problem.standard_icdf(jnp.asarray(u)))
+
+
+def _conditional_families(problem: Problem, order: int, low, high):
+    """Recurrences `(a, b)` `(K, d, order + 2)` and the affine local variable
+    (`shift`, `scale` `(K, d)`) of each element's conditional law per input."""
+    n_el, dim = low.shape
+    m = order + 2
+    a = np.zeros((n_el, dim, m))
+    b = np.zeros((n_el, dim, m))
+    shift, scale = np.zeros((n_el, dim)), np.zeros((n_el, dim))
+    legendre_a, legendre_b = (np.asarray(v) for v in Legendre().recurrence(m))
+    gl_x, gl_w = np.polynomial.legendre.leggauss(_DISCRETE)
+    for i, dist in enumerate(problem.distributions):
+        if isinstance(dist, Uniform):
+            # The conditional law of a uniform input is uniform: Legendre in the
+            # affine variable of eq 16.
+            lo, hi = 2.0 * low[:, i] - 1.0, 2.0 * high[:, i] - 1.0
+            a[:, i], b[:, i] = legendre_a, legendre_b
+            shift[:, i], scale[:, i] = (lo + hi) / 2, (hi - lo) / 2
+            continue
+        if not isinstance(dist, Normal) and any(
+            isinstance(leaf, jax.core.Tracer) for leaf in jax.tree.leaves(dist)
+        ):
+            raise TypeError(
+                f"megpc builds each element's basis for {type(dist).__name__} "
+                f"input {problem.names[i]!r} from its concrete shape parameters; "
+                "they cannot be traced (differentiate with respect to other fields)"
+            )
+        u_lo = np.clip(low[:, i], _TAIL, 1 - _TAIL)
+        u_hi = np.clip(high[:, i], _TAIL, 1 - _TAIL)
+        x_lo = np.asarray(dist.standard_icdf(jnp.asarray(u_lo)))
+        x_hi = np.asarray(dist.standard_icdf(jnp.asarray(u_hi)))
+        x = (x_lo + x_hi)[:, None] / 2 + (x_hi - x_lo)[:, None] / 2 * gl_x
+        w = gl_w * np.asarray(dist.standard_pdf(jnp.asarray(x)))
+        w = w / w.sum(axis=1, keepdims=True)
+        for k in range(n_el):
+            ak, bk = stieltjes(x[k], w[k], m)
+            centre, spread = ak[0], np.sqrt(bk[1])
+            a[k, i] = (ak - centre) / spread
+            b[k, i] = np.concatenate([[1.0], bk[1:] / spread**2])
+            shift[k, i], scale[k, i] = centre, spread
+    return a, b, shift, scale
+
+
+def _local(problem: Problem, order: int, low, high, rule: str) -> _Local:
+    a, b, shift, scale = _conditional_families(problem, order, low, high)
+    build = _collocation.ecm if rule == "ecm" else _collocation.gauss
+    designs = [build(_element_basis(a[k], b[k], order)) for k in range(low.shape[0])]
+    return _Local(
+        a=a,
+        b=b,
+        shift=shift,
+        scale=scale,
+        nodes=np.stack([np.asarray(d.nodes) for d in designs]),
+        projection=np.stack([np.asarray(d.projection) for d in designs]),
+    )
+
+
+def _to_params(problem: Problem, local: _Local) -> Array:
+    return problem.from_standard(jnp.asarray(local.standard()))
 
 
 @eqx.filter_jit
@@ -379,24 +488,23 @@ def _initial_states(model, names, params):
     return jax.vmap(lambda p: substitute(model, names, p).initial_state())(params)
 
 
-def _solve_elements(problem, xi, low, high, y0, window, batch, span):
-    """Nodal trajectories `(elements, nodes, len(window), states)` of the boxes
-    `low, high`, solved `batch` elements per call (the last call padded with
+def _solve_elements(problem, local: _Local, y0, window, batch, span):
+    """Nodal trajectories `(elements, nodes, len(window), states)` of the
+    elements `local`, solved `batch` elements per call (the last call padded with
     repeats, so every call has the same shape), from `y0` `(elements, nodes,
     states)` or, if `None`, from each node's initial state."""
-    n_el, n_nodes = low.shape[0], xi.shape[0]
+    n_el, n_nodes = local.nodes.shape[:2]
     out = []
     for start in range(0, n_el, batch):
         rows = np.minimum(np.arange(start, start + batch), n_el - 1)
+        start_states = None if y0 is None else y0[rows].reshape(batch * n_nodes, -1)
         ys = solve_ensemble(
             problem,
-            _to_params(problem, xi, low[rows], high[rows]),
+            _to_params(problem, local[rows]),
             labels=[
                 f"element {k} node {m} ({span})" for k in rows for m in range(n_nodes)
             ],
-            y0=None
-            if y0 is None
-            else jnp.asarray(y0[rows].reshape(batch * n_nodes, -1)),
+            y0=None if start_states is None else jnp.asarray(start_states),
             ts=jnp.asarray(window),
         )
         ys = np.asarray(ys).reshape((batch, n_nodes) + ys.shape[1:])
@@ -404,26 +512,41 @@ def _solve_elements(problem, xi, low, high, y0, window, batch, span):
     return np.concatenate(out)
 
 
-def _adaptive(problem, basis, design, elements, split: _Splitting, progress: bool):
+class _State(eqx.Module):
+    """The adaptive loop's elements: boxes, birth times, local variables and
+    designs, nodal states at the current time and coefficient histories."""
+
+    low: np.ndarray
+    high: np.ndarray
+    born: np.ndarray
+    local: _Local
+    y: np.ndarray
+    history: np.ndarray
+
+    def __getitem__(self, rows) -> "_State":
+        return jax.tree.map(lambda x: x[rows], self)
+
+
+def _adaptive(problem, basis, rule, elements, split: _Splitting, progress: bool):
     """Integrate window by window, splitting elements between windows.
 
-    Returns the final boxes, each element's birth time and coefficient history
-    `(elements, terms, times, states)`, the active count per time, and the split
-    times.
+    Returns the final `_State` (with each element's coefficient history
+    `(elements, terms, times, states)`), the active count per time, and the
+    split times.
     """
-    xi = np.asarray(design.nodes)
-    n_nodes = xi.shape[0]
+    order = basis.order
     ts = np.asarray(problem.ts)
     n_times = ts.shape[0]
     width = split.check_every
     low = np.stack([e.low for e in elements])
     high = np.stack([e.high for e in elements])
-    born = np.full(low.shape[0], ts[0])
-    params = _to_params(problem, xi, low, high)
+    local = _local(problem, order, low, high, rule)
+    params = _to_params(problem, local)
     y = np.asarray(_initial_states(problem.model, problem.names, params))
-    y = y.reshape(low.shape[0], n_nodes, -1)
+    y = y.reshape(low.shape[0], local.nodes.shape[1], -1)
     history = np.zeros((low.shape[0], basis.n_terms, n_times, y.shape[-1]))
-    history[:, :, 0] = _local_coefficients(design.projection, y)
+    history[:, :, 0] = _local_coefficients(local.projection, y)
+    state = _State(low, high, np.full(low.shape[0], ts[0]), local, y, history)
     n_active = np.zeros(n_times, dtype=int)
     splits, warned = [], set()
     bar = ProgressBar("megpc", ts[-1] - ts[0], progress)
@@ -431,11 +554,9 @@ def _adaptive(problem, basis, design, elements, split: _Splitting, progress: boo
     while True:
         # Split the elements whose criterion (eq 22) holds at ts[i] (not at the
         # last time: nothing would be integrated on the children).
-        fresh = np.zeros(low.shape[0], dtype=bool)
+        fresh = np.zeros(state.low.shape[0], dtype=bool)
         if i < n_times - 1:
-            low, high, born, y, history, fresh = _split(
-                problem, basis, design, split, i, low, high, born, y, history, warned
-            )
+            state, fresh = _split(problem, basis, rule, split, i, state, warned)
         if fresh.any():
             splits.append(ts[i])
         if fresh.any() and split.restart == "resolve" and i > 0:
@@ -445,19 +566,17 @@ def _adaptive(problem, basis, design, elements, split: _Splitting, progress: boo
             new = np.flatnonzero(fresh)
             ys = _solve_elements(
                 problem,
-                xi,
-                low[new],
-                high[new],
+                state.local[new],
                 None,
                 window,
                 split.element_batch,
                 f"re-solved from t = {ts[0]:.6g} to {ts[i]:.6g}",
             )
-            history[new, :, : i + 1] = _local_coefficients(
-                design.projection, ys[:, :, : i + 1]
+            state.history[new, :, : i + 1] = _local_coefficients(
+                state.local.projection[new], ys[:, :, : i + 1]
             )
-            y[new] = ys[:, :, i]
-        n_active[i] = low.shape[0]
+            state.y[new] = ys[:, :, i]
+        n_active[i] = state.low.shape[0]
         if i == n_times - 1:
             break
         j = min(i + width, n_times - 1)
@@ -465,27 +584,28 @@ def _adaptive(problem, basis, design, elements, split: _Splitting, progress: boo
         window = np.concatenate([ts[i : j + 1], np.full(i + width - j, ts[j])])
         ys = _solve_elements(
             problem,
-            xi,
-            low,
-            high,
-            y,
+            state.local,
+            state.y,
             window,
             split.element_batch,
             f"window t = {ts[i]:.6g} to {ts[j]:.6g}",
         )
-        history[:, :, i + 1 : j + 1] = _local_coefficients(
-            design.projection, ys[:, :, 1 : j - i + 1]
+        state.history[:, :, i + 1 : j + 1] = _local_coefficients(
+            state.local.projection, ys[:, :, 1 : j - i + 1]
         )
-        n_active[i + 1 : j] = low.shape[0]
-        y = ys[:, :, j - i]
+        n_active[i + 1 : j] = state.low.shape[0]
+        state = eqx.tree_at(lambda s: s.y, state, ys[:, :, j - i])
         i = j
-        bar.update(ts[i] - ts[0], f"t = {ts[i]:.4g}, {low.shape[0]} elements")
+        bar.update(ts[i] - ts[0], f"t = {ts[i]:.4g}, {state.low.shape[0]} elements")
     bar.close()
-    return low, high, born, history, n_active, np.asarray(splits)
+    return state, n_active, np.asarray(splits)
 
 
-def _split(problem, basis, design, split, i, low, high, born, y, history, warned):
-    c = _local_coefficients(design.projection, y)
+def _split(problem, basis, rule, split, i, state: _State, warned):
+    """Apply eqs 22-24 at `ts[i]`: the new state, and which elements are new."""
+    unchanged = state, np.zeros(state.low.shape[0], dtype=bool)
+    low, high = state.low, state.high
+    c = _local_coefficients(state.local.projection, state.y)
     eta, sq = _eta(basis, c, split.noise)
     worst = np.argmax(eta, axis=1)
     eta = eta[np.arange(eta.shape[0]), worst]
@@ -493,7 +613,7 @@ def _split(problem, basis, design, split, i, low, high, born, y, history, warned
     score = eta**split.alpha * volume
     candidates = [int(k) for k in np.argsort(-score) if score[k] > split.theta1]
     if not candidates:
-        return low, high, born, y, history, np.zeros(low.shape[0], dtype=bool)
+        return unchanged
     count = low.shape[0]
     plan = {}
     for k in candidates:
@@ -526,23 +646,43 @@ def _split(problem, basis, design, split, i, low, high, born, y, history, warned
         count += extra
         plan[k] = dims
     if not plan:
-        return low, high, born, y, history, np.zeros(low.shape[0], dtype=bool)
-    rows = []  # (low, high, born, nodal states, history, fresh) of each element
+        return unchanged
+    parts, fresh = [], []
     for k in range(low.shape[0]):
         if k not in plan:
-            rows.append((low[k], high[k], born[k], y[k], history[k], False))
+            parts.append(state[np.array([k])])
+            fresh.append(False)
             continue
-        for clo, chi in _children(low[k], high[k], plan[k]):
-            values = _child_values(basis, design, (low[k], high[k]), (clo, chi))
-            # The child inherits the parent's past restricted to its box, and
-            # restarts from the parent's expansion at its own nodes.
-            restrict = np.asarray(design.projection) @ values
-            child_h = np.zeros_like(history[k])
-            child_h[:, : i + 1] = np.einsum(
-                "ab,b...->a...", restrict, history[k, :, : i + 1]
+        boxes = _children(low[k], high[k], plan[k])
+        clo = np.stack([lo for lo, _ in boxes])
+        chi = np.stack([hi for _, hi in boxes])
+        local = _local(problem, basis.order, clo, chi, rule)
+        parent = state.local.basis(k, basis.order)
+        z = (local.standard() - state.local.shift[k]) / state.local.scale[k]
+        # The parent's basis at the children's nodes, `(children, nodes, terms)`:
+        # times the parent's coefficients it gives the children's nodal states
+        # (eqs 25-27); the children's projections of it restrict the parent's
+        # past to them, exactly (a polynomial restricted to a sub-box is a
+        # polynomial of the same degree).
+        values = np.asarray(_basis_values(parent, jnp.asarray(z)))
+        values = values.reshape(len(boxes), -1, basis.n_terms)
+        restrict = np.einsum("cjn,cnl->cjl", local.projection, values)
+        history = np.zeros((len(boxes),) + state.history.shape[1:])
+        history[:, :, : i + 1] = np.einsum(
+            "cjl,l...->cj...", restrict, state.history[k, :, : i + 1]
+        )
+        parts.append(
+            _State(
+                clo,
+                chi,
+                np.full(len(boxes), float(problem.ts[i])),
+                local,
+                np.einsum("cnl,ls->cns", values, c[k]),
+                history,
             )
-            rows.append((clo, chi, float(problem.ts[i]), values @ c[k], child_h, True))
-    return tuple(np.stack(column) for column in zip(*rows, strict=True))
+        )
+        fresh += [True] * len(boxes)
+    return jax.tree.map(lambda *x: np.concatenate(x), *parts), np.asarray(fresh)
 
 
 def megpc(
@@ -600,20 +740,18 @@ def megpc(
       at the cost of integrating the new nodes up to the split time. `"project"`:
       the paper's eqs 25-27, the parent's expansion evaluated at the children's
       nodes, as a Galerkin MEgPC must; the expansion's error at the split then
-      stays in the children's trajectories (on the quarter car with normal
-      inputs and the step road, 2.3% of the peak std against 0.07% re-solved).
+      stays in the children's trajectories (for dy/dt = -k y, k ~ U(-1, 1),
+      P = 2, the variance at t = 5 is 1e-2 off, against 5e-10 re-solved).
     - `progress`: adaptive only: show a progress bar of the time reached (and the
       element count) on stderr.
 
     **Returns:** a `MEgPCResult`.
 
-    Elements are boxes in the unit cube of probabilities `u = CDF(X)`; element
-    `k`'s local variable `xi` in `[-1, 1]^d` maps to `u = a + (b - a)(xi + 1)/2`,
-    then through `Problem.standard_icdf` and `Problem.from_standard`, and the
-    local basis is Legendre in `xi`. Uniform inputs give exactly eq 16. For other
-    laws the response is composed with the inverse CDF, whose derivative is
-    singular as `u -> 0, 1`: the outer elements converge only algebraically
-    (about 1/N in the mean for a normal input).
+    Elements are boxes in the unit cube of probabilities `u = CDF(X)`. Each
+    element's local basis is orthonormal under the inputs' conditional laws on it:
+    Legendre in the local variable of eq 16 for uniform inputs, and polynomials
+    built numerically (Stieltjes) for any other law, so normal inputs converge
+    spectrally too (see the module's documentation).
 
     **Adaptive splitting.** Time is cut into windows of `check_every` output
     intervals. All elements' nodes are integrated over a window (from their
@@ -656,24 +794,24 @@ def megpc(
             restart=_check_choice("restart", restart, _RESTARTS),
             noise=10.0 * problem.integrator.atol,
         )
-    design = _collocation.ecm(basis) if nodes == "ecm" else _collocation.gauss(basis)
-    xi = np.asarray(design.nodes)
     if split is not None:
-        low, high, born, history, n_active, split_times = _adaptive(
-            problem, basis, design, elements, split, progress
+        state, n_active, split_times = _adaptive(
+            problem, basis, nodes, elements, split, progress
         )
+        local, low, high, born = state.local, state.low, state.high, state.born
         elements = tuple(Element(lo, hi) for lo, hi in zip(low, high, strict=True))
-        coefficients = jnp.asarray(history)
+        coefficients = jnp.asarray(state.history)
     else:
-        n_elements, n_nodes = len(elements), xi.shape[0]
         low = np.stack([e.low for e in elements])
         high = np.stack([e.high for e in elements])
+        local = _local(problem, order, low, high, nodes)
+        n_elements, n_nodes = local.nodes.shape[:2]
         labels = [
             f"element {k} node {j}" for k in range(n_elements) for j in range(n_nodes)
         ]
-        ys = solve_ensemble(problem, _to_params(problem, xi, low, high), labels=labels)
+        ys = solve_ensemble(problem, _to_params(problem, local), labels=labels)
         ys = ys.reshape((n_elements, n_nodes) + ys.shape[1:])
-        coefficients = jnp.einsum("jn,knts->kjts", jnp.asarray(design.projection), ys)
+        coefficients = jnp.einsum("kjn,knts->kjts", jnp.asarray(local.projection), ys)
         born = np.full(n_elements, float(problem.ts[0]))
         n_active = np.full(n_times, n_elements)
         split_times = np.zeros(0)
@@ -681,7 +819,11 @@ def megpc(
         coefficients=coefficients,
         elements=elements,
         basis=basis,
-        nodes=jnp.asarray(xi),
+        nodes=jnp.asarray(local.nodes),
+        local_a=jnp.asarray(local.a),
+        local_b=jnp.asarray(local.b),
+        local_shift=jnp.asarray(local.shift),
+        local_scale=jnp.asarray(local.scale),
         distributions=problem.distributions,
         ts=problem.ts,
         born=born,

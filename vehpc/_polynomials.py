@@ -261,3 +261,62 @@ class Jacobi(AbstractPolynomials):
         a = jnp.concatenate([a0, a_rest])[:n]
         b = jnp.concatenate([one, b1, b_rest])[:n]
         return a, b
+
+
+class Tabulated(AbstractPolynomials):
+    """Polynomials orthonormal under a measure given by its recurrence
+    coefficients, e.g. the conditional law of an input on one MEgPC element.
+
+    **Arguments:**
+
+    - `a`, `b`: the monic recurrence coefficients $a_k, b_k$, shape `(m,)`, with
+      $b_0 = 1$ and $b_k > 0$; families up to degree `m - 1` can be evaluated.
+    """
+
+    a: Float[Array, " m"]
+    b: Float[Array, " m"]
+
+    name: ClassVar[str] = "tabulated"
+    support: ClassVar[tuple[float, float]] = (-math.inf, math.inf)
+
+    def __check_init__(self):
+        if isinstance(self.a, jax.core.Tracer) or isinstance(self.b, jax.core.Tracer):
+            return
+        if np.shape(self.a) != np.shape(self.b) or np.ndim(self.a) != 1:
+            raise ValueError(
+                f"`a` and `b` must be 1-D of one length, got shapes "
+                f"{np.shape(self.a)} and {np.shape(self.b)}"
+            )
+        if not np.all(np.asarray(self.b) > 0):
+            raise ValueError("the recurrence coefficients `b` must be positive")
+
+    def recurrence(self, n: int) -> tuple[Float[Array, " n"], Float[Array, " n"]]:
+        if n > self.a.shape[0]:
+            raise ValueError(
+                f"this family holds {self.a.shape[0]} recurrence coefficients, "
+                f"{n} were asked for"
+            )
+        return jnp.asarray(self.a)[:n], jnp.asarray(self.b)[:n]
+
+
+def stieltjes(
+    nodes: Float[np.ndarray, " q"], weights: Float[np.ndarray, " q"], n: int
+) -> tuple[np.ndarray, np.ndarray]:
+    """Monic recurrence coefficients `(a, b)`, `n` of each, of the discrete
+    measure `sum_j weights_j delta(x - nodes_j)` (weights summing to one), by the
+    discretised Stieltjes procedure, in numpy float64. Exact for the discrete
+    measure while `n` is well below the number of nodes."""
+    x, w = np.asarray(nodes, np.float64), np.asarray(weights, np.float64)
+    a, b = np.zeros(n), np.zeros(n)
+    b[0] = 1.0
+    p_prev, p = np.zeros_like(x), np.ones_like(x)
+    norm = np.sum(w * p * p)
+    for k in range(n):
+        a[k] = np.sum(w * x * p * p) / norm
+        if k + 1 == n:
+            break
+        p_prev, p = p, (x - a[k]) * p - (b[k] if k else 0.0) * p_prev
+        new_norm = np.sum(w * p * p)
+        b[k + 1] = new_norm / norm
+        norm = new_norm
+    return a, b

@@ -82,7 +82,7 @@ def _study(distribution: str, n_mc: int, log) -> dict:
     out["solves"] = {
         "SMC": n_mc,
         "gPC": int(pc.nodes.shape[0]),
-        "MEgPC": int(me.nodes.shape[0]) * len(me.elements),
+        "MEgPC": int(me.nodes.shape[0] * me.nodes.shape[1]),
         "ref": int(ref.nodes.shape[0]),
     }
     return out
