@@ -8,6 +8,7 @@ jitted diffrax ensemble solve, differentiable end to end.
 from . import models as models
 from ._basis import PolynomialBasis as PolynomialBasis
 from ._collocation import Design as Design
+from ._design import with_design as with_design
 from ._distributions import (
     AbstractDistribution as AbstractDistribution,
     Beta as Beta,

@@ -34,7 +34,9 @@ def _controller(integrator: Integrator, norm=optx.rms_norm):
     return diffrax.PIDController(rtol=integrator.rtol, atol=integrator.atol, norm=norm)
 
 
-def _diffeqsolve(integrator: Integrator, vector_field, y0, ts, norm):
+def _diffeqsolve(integrator: Integrator, vector_field, y0, ts, norm, args=None):
+    # Parameters travel in `args`, not in the vector field's closure: adjoints
+    # with a custom VJP (BacksolveAdjoint) differentiate only explicit inputs.
     return diffrax.diffeqsolve(
         diffrax.ODETerm(vector_field),
         integrator.solver,
@@ -42,6 +44,7 @@ def _diffeqsolve(integrator: Integrator, vector_field, y0, ts, norm):
         t1=ts[-1],
         dt0=integrator.dt0,
         y0=y0,
+        args=args,
         saveat=diffrax.SaveAt(ts=ts),
         stepsize_controller=_controller(integrator, norm),
         adjoint=integrator.adjoint,
@@ -69,10 +72,15 @@ def _solve_batch(
     if integrator.layout == "stacked":
 
         def vector_field(t, y, args):
-            return jax.vmap(lambda yi, pi: member(pi).vector_field(t, yi))(y, params)
+            base, ps = args
+            return jax.vmap(
+                lambda yi, pi: substitute(base, names, pi).vector_field(t, yi)
+            )(y, ps)
 
         y0 = jax.vmap(lambda p: member(p).initial_state())(params)
-        sol = _diffeqsolve(integrator, vector_field, y0, ts, _batch_norm)
+        sol = _diffeqsolve(
+            integrator, vector_field, y0, ts, _batch_norm, (model, params)
+        )
         ys = jnp.swapaxes(sol.ys, 0, 1)
         solved = jnp.broadcast_to(diffrax.is_successful(sol.result), ys.shape[:1])
     else:
@@ -81,10 +89,11 @@ def _solve_batch(
             m = member(p)
             sol = _diffeqsolve(
                 integrator,
-                lambda t, y, args: m.vector_field(t, y),
+                lambda t, y, args: args.vector_field(t, y),
                 m.initial_state(),
                 ts,
                 optx.rms_norm,
+                m,
             )
             return sol.ys, diffrax.is_successful(sol.result)
 
