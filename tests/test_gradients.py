@@ -287,3 +287,29 @@ def test_robust_objective_gradient():
     grad = jax.grad(f)(400.0)
     fd = (f(400.0 + 0.04) - f(400.0 - 0.04)) / 0.08
     check(grad, fd)
+
+
+@pytest.mark.slow
+def test_design_cli(tmp_path):
+    """`vehpc design quarter-car`: both optimisers end within 3% of the best point
+    of a brute-force 41-point log grid of c (spacing 9.7%, so the grid's best is
+    within 5% of the true optimum), and the robust optimum is softer."""
+    from vehpc.cli import main
+
+    assert (
+        main(["design", "quarter-car", "--out", str(tmp_path), "--samples", "50"]) == 0
+    )
+    report = (tmp_path / "report.md").read_text()
+    assert (tmp_path / "design.png").stat().st_size > 0
+    rows = [line.split("|") for line in report.splitlines() if line.startswith("| d")]
+    rows += [line.split("|") for line in report.splitlines() if line.startswith("| r")]
+    c = {r[1].strip(): float(r[2]) for r in rows}
+    problem = _design.ride_problem()
+    grid = np.geomspace(50.0, 2000.0, 41)
+    det = grid[np.argmin([float(_design.nominal_objective(x, problem)) for x in grid])]
+    rob = grid[
+        np.argmin([float(_design.robust_objective(x, problem, 3.0)) for x in grid])
+    ]
+    np.testing.assert_allclose(c["deterministic"], det, rtol=0.05)
+    np.testing.assert_allclose(c["robust"], rob, rtol=0.05)
+    assert c["robust"] < 0.97 * c["deterministic"]

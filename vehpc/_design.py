@@ -210,7 +210,7 @@ def design_quarter_car(
     out: str | pathlib.Path,
     *,
     lam: float = 3.0,
-    spread: float = 2.0,
+    spread: float = 1.0,
     steps: int = 60,
     n_mc: int = 2000,
 ) -> str:

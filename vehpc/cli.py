@@ -15,7 +15,23 @@ def main(argv: list[str] | None = None) -> int:
     rep.add_argument(
         "--samples", type=int, default=2000, help="Monte Carlo samples (2000)"
     )
+    des = sub.add_parser("design", help="a design study under uncertainty")
+    des.add_argument("study", choices=["quarter-car"])
+    des.add_argument("--out", default=None, help="output folder")
+    des.add_argument("--lam", type=float, default=3.0, help="weight of Std[J] (3)")
+    des.add_argument("--steps", type=int, default=60, help="Adam steps (60)")
+    des.add_argument(
+        "--samples", type=int, default=2000, help="Monte Carlo check samples (2000)"
+    )
     args = parser.parse_args(argv)
+    if args.command == "design" and args.study == "quarter-car":
+        from ._design import design_quarter_car
+
+        out = args.out or "results/design"
+        print(
+            design_quarter_car(out, lam=args.lam, steps=args.steps, n_mc=args.samples)
+        )
+        print(f"\nwrote {out}/report.md", file=sys.stderr)
     if args.command == "reproduce" and args.study == "quarter-car":
         from ._reproduce import reproduce_quarter_car
 

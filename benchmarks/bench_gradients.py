@@ -1,0 +1,271 @@
+"""Cost of gradients of output statistics, and against finite differences.
+
+Quarter car on the step road, ks ~ U(360, 440), ku ~ U(1800 +- 200) about a
+mean that is a design parameter, `ts = linspace(0, 10, 501)`, Tsit5 at the
+Integrator defaults (rtol 1e-6, atol 1e-9). The statistic is
+
+    S(c, ku_mean) = sum over t of std(x1(t)) + sum over t of mean(x2(t))
+
+(every output time enters, so the whole trajectory is differentiated), and its
+gradient with respect to the damping `c` and the mean of `ku`.
+
+Tables:
+
+1. value-and-gradient time over value time, for gPC (P = 3, ECM, 10 solves) and
+   Monte Carlo (2000 LHS samples), per adjoint: `RecursiveCheckpointAdjoint`
+   with diffrax's default checkpoints (log2 of max_steps) and with 1024,
+   `DirectAdjoint` (reverse), and `ForwardMode` (`jax.jacfwd`). `BacksolveAdjoint`
+   is reported if it fails.
+2. against finite differences through chaospy + scipy: the same gPC on the same
+   nodes, each node solved by `solve_ivp` RK45, fitted by chaospy, central
+   differences of step h; error against a reference gradient (vehpc reverse mode
+   at rtol 1e-10, atol 1e-12; the tests check such gradients against central
+   differences to 1e-5). The cheapest (tolerance, h) at least as accurate as
+   vehpc's default-tolerance gradient is timed against it.
+
+    .venv/bin/python benchmarks/bench_gradients.py [--quick]
+"""
+
+import argparse
+import time
+
+import jax
+
+jax.config.update("jax_enable_x64", True)
+
+import diffrax  # noqa: E402
+import jax.numpy as jnp  # noqa: E402
+import numpy as np  # noqa: E402
+from _common import KS_BOUNDS, MS, MU, STEP_HEIGHT, best_of, table  # noqa: E402
+from scipy.integrate import solve_ivp  # noqa: E402
+
+import vehpc as vp  # noqa: E402
+
+TS = jnp.linspace(0.0, 10.0, 501)
+THETA = np.array([600.0, 2000.0])  # c, ku mean
+KU_HALF = 200.0
+
+
+def problem_at(theta, integrator):
+    car = vp.models.QuarterCar(road=vp.models.StepRoad(height=STEP_HEIGHT), c=theta[0])
+    return vp.Problem(
+        car,
+        {
+            "ks": vp.Uniform(*KS_BOUNDS),
+            "ku": vp.Uniform(theta[1] - KU_HALF, theta[1] + KU_HALF),
+        },
+        TS,
+        integrator,
+    )
+
+
+def statistic(result):
+    return jnp.sum(result.std[:, 0]) + jnp.sum(result.mean[:, 2])
+
+
+def gpc_stat(theta, integrator):
+    return statistic(vp.gpc(problem_at(theta, integrator), order=3))
+
+
+def mc_stat(theta, integrator):
+    q = problem_at(theta, integrator)
+    return statistic(vp.monte_carlo(q, n=2000, sampler="lhs", key=jax.random.key(0)))
+
+
+ADJOINTS = {
+    "RecursiveCheckpoint (default checkpoints)": diffrax.RecursiveCheckpointAdjoint(),
+    "RecursiveCheckpoint (checkpoints=1024)": diffrax.RecursiveCheckpointAdjoint(1024),
+    "Direct": diffrax.DirectAdjoint(),
+    "Backsolve": diffrax.BacksolveAdjoint(),
+    "ForwardMode (jacfwd)": diffrax.ForwardMode(),
+}
+
+
+def value_and_grad(fun, adjoint):
+    integrator = vp.Integrator(adjoint=adjoint)
+    if isinstance(adjoint, diffrax.ForwardMode):
+        # One forward pass pushing one tangent per parameter; the value rides
+        # along as the auxiliary output of the same evaluation.
+        def both(t):
+            value = fun(t, integrator)
+            return value, value
+
+        def vg(theta):
+            jac, value = jax.jacfwd(both, has_aux=True)(theta)
+            return value, jac
+
+        return vg
+    return jax.value_and_grad(lambda t: fun(t, integrator))
+
+
+def cost_table(repeats: int) -> tuple[str, dict]:
+    theta = jnp.asarray(THETA)
+    rows, grads = [], {}
+    for label, fun in (("gPC P=3 (10 solves)", gpc_stat), ("MC 2000 LHS", mc_stat)):
+        base = vp.Integrator()
+        value_s = best_of(lambda: jax.block_until_ready(fun(theta, base)), repeats)  # noqa: B023
+        rows.append([label, "value only", value_s, 1.0, "-"])
+        for name, adjoint in ADJOINTS.items():
+            vg = value_and_grad(fun, adjoint)
+            try:
+                s = best_of(lambda: jax.block_until_ready(vg(theta)), repeats)  # noqa: B023
+            except Exception as e:  # report, do not hide
+                rows.append([label, name, "failed", "-", f"{type(e).__name__}"])
+                continue
+            g = np.asarray(vg(theta)[1])
+            grads[(label, name)] = g
+            rows.append([label, name, s, s / value_s, f"{g[0]:.6g}, {g[1]:.6g}"])
+    headers = ["method", "gradient", "seconds", "ratio to value", "dS/dc, dS/dku_mean"]
+    return table(headers, rows), grads
+
+
+# --- chaospy + scipy pipeline with finite differences ----------------------
+
+
+def scipy_rhs(t, y, ks, ku, c):
+    x1, v1, x2, v2 = y
+    spring = ks * (x1 - x2) ** 3
+    damper = c * (v1 - v2)
+    tyre = ku * (STEP_HEIGHT - x2)
+    return [v1, -(spring + damper) / MS, v2, (spring + damper + tyre) / MU]
+
+
+def chaospy_stat(theta, xi, rtol, atol) -> float:
+    """The statistic by chaospy on the ECM nodes `xi` (standard, in [-1, 1]^2)."""
+    import chaospy
+
+    c, ku_mean = float(theta[0]), float(theta[1])
+    lo_ks, hi_ks = KS_BOUNDS
+    joint = chaospy.J(
+        chaospy.Uniform(lo_ks, hi_ks),
+        chaospy.Uniform(ku_mean - KU_HALF, ku_mean + KU_HALF),
+    )
+    nodes = np.stack(
+        [
+            0.5 * (lo_ks + hi_ks) + 0.5 * (hi_ks - lo_ks) * xi[:, 0],
+            ku_mean + KU_HALF * xi[:, 1],
+        ],
+        axis=1,
+    )
+    ts = np.asarray(TS)
+    evals = []
+    for ks, ku in nodes:
+        sol = solve_ivp(
+            scipy_rhs,
+            (ts[0], ts[-1]),
+            np.zeros(4),
+            t_eval=ts,
+            rtol=rtol,
+            atol=atol,
+            args=(float(ks), float(ku), c),
+        )
+        assert sol.success, sol.message
+        evals.append(sol.y.T)
+    evals = np.stack(evals)
+    expansion = chaospy.generate_expansion(3, joint, normed=True)
+    model = chaospy.fit_regression(expansion, nodes.T, evals)
+    mean = np.asarray(chaospy.E(model, joint))
+    std = np.asarray(chaospy.Std(model, joint))
+    return float(np.sum(std[:, 0]) + np.sum(mean[:, 2]))
+
+
+def fd_gradient(f, theta, h_rel):
+    g = []
+    for i in range(len(theta)):
+        h = h_rel * abs(theta[i])
+        up, down = theta.copy(), theta.copy()
+        up[i] += h
+        down[i] -= h
+        g.append((f(up) - f(down)) / (2 * h))
+    return np.asarray(g)
+
+
+def fd_table(grads, quick: bool) -> str:
+    theta = jnp.asarray(THETA)
+    tight = vp.Integrator(rtol=1e-10, atol=1e-12)
+    reference = np.asarray(jax.grad(lambda t: gpc_stat(t, tight))(theta))
+    xi = np.asarray(vp.gpc(problem_at(theta, vp.Integrator()), order=3).nodes)
+
+    def rel(g):
+        return float(np.max(np.abs(g - reference) / np.abs(reference)))
+
+    rows = []
+    vehpc_rows = [
+        ("RecursiveCheckpoint (default checkpoints)", "value_and_grad"),
+        ("ForwardMode (jacfwd)", "jacfwd"),
+    ]
+    theta_np = np.asarray(THETA)
+    for name, how in vehpc_rows:
+        adjoint = ADJOINTS[name]
+        vg = value_and_grad(gpc_stat, adjoint)
+        s = best_of(lambda: jax.block_until_ready(vg(theta)), 3)  # noqa: B023
+        g = np.asarray(vg(theta)[1])
+        rows.append([f"vehpc {how} ({name})", "1e-6", "-", s, rel(g)])
+    target = min(r[-1] for r in rows)
+    tolerances = (
+        [(1e-6, 1e-9), (1e-8, 1e-11)]
+        if quick
+        else [
+            (1e-6, 1e-9),
+            (1e-8, 1e-11),
+            (1e-10, 1e-12),
+        ]
+    )
+    steps = [1e-3, 1e-4] if quick else [1e-2, 1e-3, 1e-4, 1e-5]
+    candidates = []
+    for rtol, atol in tolerances:
+        for h in steps:
+            start = time.perf_counter()
+            chaospy_stat(theta_np, xi, rtol, atol)  # the value itself
+            g = fd_gradient(lambda t: chaospy_stat(t, xi, rtol, atol), theta_np, h)  # noqa: B023
+            s = time.perf_counter() - start
+            err = rel(g)
+            candidates.append((s, err))
+            rows.append(
+                ["chaospy + scipy RK45, central FD", f"{rtol:g}", f"{h:g}", s, err]
+            )
+    ok = [c for c in candidates if c[1] <= target]
+    lines = [
+        table(
+            ["pipeline", "rtol", "FD step (rel.)", "seconds", "max rel. error"],
+            rows,
+        ),
+        "",
+        f"Reference gradient (vehpc, rtol 1e-10): {reference[0]:.8g}, "
+        f"{reference[1]:.8g}.",
+    ]
+    fastest_vehpc = min(r[3] for r in rows[: len(vehpc_rows)])
+    if ok:
+        best = min(ok)
+        lines.append(
+            f"Cheapest chaospy + FD at least as accurate as vehpc ({target:.2g}): "
+            f"{best[0]:.3g} s, {best[0] / fastest_vehpc:.0f}x vehpc's "
+            f"{fastest_vehpc:.3g} s."
+        )
+    else:
+        best = min(candidates, key=lambda c: c[1])
+        lines.append(
+            f"No chaospy + FD setting tried reaches vehpc's error {target:.2g}; "
+            f"the most accurate ({best[1]:.2g}) took {best[0]:.3g} s, "
+            f"{best[0] / fastest_vehpc:.0f}x vehpc's {fastest_vehpc:.3g} s."
+        )
+    return "\n".join(lines)
+
+
+def main():
+    parser = argparse.ArgumentParser()
+    parser.add_argument("--quick", action="store_true")
+    args = parser.parse_args()
+    repeats = 2 if args.quick else 5
+    print(
+        f"jax {jax.__version__}, diffrax {diffrax.__version__}, devices {jax.devices()}"
+    )
+    cost, grads = cost_table(repeats)
+    print("\n## Value and gradient against value (warm, best of repeats)\n")
+    print(cost)
+    print("\n## Against finite differences through chaospy + scipy\n")
+    print(fd_table(grads, args.quick))
+
+
+if __name__ == "__main__":
+    main()
