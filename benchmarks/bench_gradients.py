@@ -76,13 +76,15 @@ ADJOINTS = {
     "RecursiveCheckpoint (default checkpoints)": diffrax.RecursiveCheckpointAdjoint(),
     "RecursiveCheckpoint (checkpoints=1024)": diffrax.RecursiveCheckpointAdjoint(1024),
     "Direct": diffrax.DirectAdjoint(),
-    "Backsolve": diffrax.BacksolveAdjoint(),
+    "Backsolve (layout='vmap')": diffrax.BacksolveAdjoint(),
     "ForwardMode (jacfwd)": diffrax.ForwardMode(),
 }
 
 
 def value_and_grad(fun, adjoint):
-    integrator = vp.Integrator(adjoint=adjoint)
+    # BacksolveAdjoint needs per-member solves (the stacked layout refuses it).
+    layout = "vmap" if isinstance(adjoint, diffrax.BacksolveAdjoint) else "stacked"
+    integrator = vp.Integrator(adjoint=adjoint, layout=layout)
     if isinstance(adjoint, diffrax.ForwardMode):
         # One forward pass pushing one tangent per parameter; the value rides
         # along as the auxiliary output of the same evaluation.
@@ -106,8 +108,8 @@ def cost_table(repeats: int) -> tuple[str, dict]:
         value_s = best_of(lambda: jax.block_until_ready(fun(theta, base)), repeats)  # noqa: B023
         rows.append([label, "value only", value_s, 1.0, "-"])
         for name, adjoint in ADJOINTS.items():
-            vg = value_and_grad(fun, adjoint)
             try:
+                vg = value_and_grad(fun, adjoint)
                 s = best_of(lambda: jax.block_until_ready(vg(theta)), repeats)  # noqa: B023
             except Exception as e:  # report, do not hide
                 rows.append([label, name, "failed", "-", f"{type(e).__name__}"])

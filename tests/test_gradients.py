@@ -180,6 +180,25 @@ def test_default_tolerances_gradient_agrees_loosely():
     check(grad, central_jacobian(f, THETA, 1e-2 * np.abs(THETA)), rtol=1e-3)
 
 
+def test_backsolve_adjoint_needs_vmap_layout():
+    with pytest.raises(ValueError, match="needs `layout='vmap'`"):
+        vp.Integrator(adjoint=diffrax.BacksolveAdjoint())
+
+
+def test_backsolve_adjoint_with_vmap_layout():
+    """The continuous adjoint solves a second ODE backwards, so its gradient is
+    that of the exact solution up to the backward solve's error (~rtol 1e-10
+    relative to the adjoint's scale), not the discrete one's: 1e-5 again."""
+    backsolve = vp.Integrator(
+        rtol=1e-10, atol=1e-12, adjoint=diffrax.BacksolveAdjoint(), layout="vmap"
+    )
+
+    def f(theta):
+        return jnp.sum(statistics(vp.gpc(build(theta, backsolve), order=3)))
+
+    check(jax.grad(f)(jnp.asarray(THETA)), central_jacobian(f, THETA))
+
+
 # --- with_design and bad input ---------------------------------------------
 
 
@@ -291,9 +310,10 @@ def test_robust_objective_gradient():
 
 @pytest.mark.slow
 def test_design_cli(tmp_path):
-    """`vehpc design quarter-car`: both optimisers end within 3% of the best point
-    of a brute-force 41-point log grid of c (spacing 9.7%, so the grid's best is
-    within 5% of the true optimum), and the robust optimum is softer."""
+    """`vehpc design quarter-car`: each optimiser ends near the best point of a
+    brute-force 41-point log grid of c (ratio 1.097 between points, so the grid's
+    best is within a factor 1.049 of the true optimum; 6% allows for that and the
+    optimiser's own error), and the robust optimum is softer."""
     from vehpc.cli import main
 
     assert (
@@ -301,15 +321,18 @@ def test_design_cli(tmp_path):
     )
     report = (tmp_path / "report.md").read_text()
     assert (tmp_path / "design.png").stat().st_size > 0
-    rows = [line.split("|") for line in report.splitlines() if line.startswith("| d")]
-    rows += [line.split("|") for line in report.splitlines() if line.startswith("| r")]
-    c = {r[1].strip(): float(r[2]) for r in rows}
+    rows = [line.split("|") for line in report.splitlines()]
+    c = {
+        r[1].strip(): float(r[2])
+        for r in rows
+        if len(r) > 2 and r[1].strip() in ("deterministic", "robust")
+    }
     problem = _design.ride_problem()
     grid = np.geomspace(50.0, 2000.0, 41)
     det = grid[np.argmin([float(_design.nominal_objective(x, problem)) for x in grid])]
     rob = grid[
         np.argmin([float(_design.robust_objective(x, problem, 3.0)) for x in grid])
     ]
-    np.testing.assert_allclose(c["deterministic"], det, rtol=0.05)
-    np.testing.assert_allclose(c["robust"], rob, rtol=0.05)
+    np.testing.assert_allclose(c["deterministic"], det, rtol=0.06)
+    np.testing.assert_allclose(c["robust"], rob, rtol=0.06)
     assert c["robust"] < 0.97 * c["deterministic"]

@@ -53,6 +53,14 @@ class Integrator(eqx.Module):
                 raise ValueError(
                     f"`{name}` must be a positive finite number, got {value!r}"
                 )
+        if self.layout == "stacked" and isinstance(
+            self.adjoint, diffrax.BacksolveAdjoint
+        ):
+            raise ValueError(
+                "`adjoint=BacksolveAdjoint()` needs `layout='vmap'`: the stacked "
+                "layout's error norm (max over members) does not apply to the "
+                "adjoint's augmented state"
+            )
         if not (isinstance(self.max_steps, int) and self.max_steps > 0):
             raise ValueError(
                 f"`max_steps` must be a positive integer, got {self.max_steps!r}"
