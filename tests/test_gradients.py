@@ -185,6 +185,7 @@ def test_backsolve_adjoint_needs_vmap_layout():
         vp.Integrator(adjoint=diffrax.BacksolveAdjoint())
 
 
+@pytest.mark.slow
 def test_backsolve_adjoint_with_vmap_layout():
     """The continuous adjoint solves a second ODE backwards, so its gradient is
     that of the exact solution up to the backward solve's error (~rtol 1e-10

@@ -33,7 +33,12 @@ class Integrator(eqx.Module):
       `benchmarks/bench_monte_carlo.py`): the batched while-loop of `vmap` pays for
       control flow per member. Per-member steps win when members differ so much
       that one stiff or fast member would force small steps on all of them.
-    - `adjoint`: diffrax adjoint for reverse-mode gradients.
+    - `adjoint`: diffrax adjoint for gradients. The default
+      `RecursiveCheckpointAdjoint()` differentiates the discrete solve in
+      reverse mode (`jax.grad`, `jax.jacrev`); for `jax.jacfwd` use
+      `diffrax.ForwardMode()`, which is also the cheaper choice for a few
+      parameters (see `benchmarks/bench_gradients.py`). `BacksolveAdjoint`
+      needs `layout="vmap"`.
     """
 
     solver: diffrax.AbstractSolver = diffrax.Tsit5()
