@@ -5,7 +5,7 @@ polynomial chaos by collocation (ECM, Gauss, regression), on one vmapped and
 jitted diffrax ensemble solve, differentiable end to end.
 """
 
-from . import models as models
+from . import models as models, physics as physics
 from ._basis import PolynomialBasis as PolynomialBasis
 from ._collocation import Design as Design
 from ._distributions import (
@@ -24,7 +24,10 @@ from ._gpc import (
     gpc_design as gpc_design,
 )
 from ._megpc import Element as Element, MEgPCResult as MEgPCResult, megpc as megpc
-from ._model import AbstractModel as AbstractModel
+from ._model import (
+    AbstractHostModel as AbstractHostModel,
+    AbstractModel as AbstractModel,
+)
 from ._montecarlo import (
     MonteCarloResult as MonteCarloResult,
     monte_carlo as monte_carlo,

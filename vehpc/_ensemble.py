@@ -17,6 +17,7 @@ import numpy as np
 import optimistix as optx
 from jaxtyping import Array, Bool, Float, PyTree
 
+from ._model import AbstractHostModel
 from ._problem import Integrator, Problem, substitute
 
 
@@ -156,6 +157,37 @@ def _check_solved(problem: Problem, params, ok, ys, *, labels=None):
     return ys
 
 
+def _solve_host(problem: Problem, params, *, labels, reduce, reduce_args):
+    """`solve_ensemble` for an `AbstractHostModel`: simulate on the host, check
+    every member's outputs are finite, then apply `reduce` to the result."""
+    if isinstance(params, jax.core.Tracer):
+        raise TypeError(
+            f"{type(problem.model).__name__} is a host model (vehpc."
+            "AbstractHostModel): it is simulated outside JAX, so its statistics "
+            "cannot be taken under jax.jit, jax.grad or jax.vmap"
+        )
+    params = np.asarray(params, dtype=np.float64)
+    ts = np.asarray(problem.ts, dtype=np.float64)
+    ys = np.asarray(problem.model.simulate(problem.names, params, ts), dtype=float)
+    if ys.ndim != 3 or ys.shape[:2] != (params.shape[0], ts.shape[0]):
+        raise ValueError(
+            f"{type(problem.model).__name__}.simulate must return shape (batch, "
+            f"times, outputs) = ({params.shape[0]}, {ts.shape[0]}, ...), got "
+            f"{ys.shape}"
+        )
+    ok = np.all(np.isfinite(ys), axis=(1, 2))
+    if not ok.all():
+        bad = np.flatnonzero(~ok)
+        shown = "; ".join(_describe(problem.names, params, i, labels) for i in bad[:5])
+        more = f" and {len(bad) - 5} more" if len(bad) > 5 else ""
+        raise SolveError(
+            f"{type(problem.model).__name__} simulation gave non-finite outputs for "
+            f"{len(bad)} of {len(ok)} members: {shown}{more}."
+        )
+    ys = jnp.asarray(ys)
+    return ys if reduce is None else reduce(ys, reduce_args)
+
+
 def solve_ensemble(
     problem: Problem,
     params: Float[Array, "batch dim"],
@@ -185,7 +217,12 @@ def solve_ensemble(
     A failed member raises `SolveError` naming it. When the stacked layout fails,
     the batch is solved again member by member, to find which one failed (and to
     return per-member solutions, with a warning, if each succeeds alone).
+
+    For an `AbstractHostModel` the batch goes to its `simulate` on the host.
     """
+    if isinstance(problem.model, AbstractHostModel):
+        kwargs = dict(labels=labels, reduce=reduce, reduce_args=reduce_args)
+        return _solve_host(problem, params, **kwargs)
     params = _shard(jnp.asarray(params))
     integrator = problem.integrator
     args = (problem.model, problem.names, params, problem.ts)

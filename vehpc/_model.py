@@ -1,9 +1,10 @@
-"""The model interface: a pure-JAX vector field held by an `eqx.Module`."""
+"""The model interfaces: a pure-JAX vector field, or a simulator run on the host."""
 
 import abc
 from typing import ClassVar
 
 import equinox as eqx
+import numpy as np
 from jaxtyping import Array, Float, Real
 
 
@@ -30,3 +31,45 @@ class AbstractModel(eqx.Module):
     @abc.abstractmethod
     def initial_state(self) -> Float[Array, " states"]:
         """State at the first output time."""
+
+
+class AbstractHostModel(eqx.Module):
+    """A model simulated outside JAX, on the host (e.g. by a physics engine).
+
+    Like an `AbstractModel`, its parameters are the module's fields and the keys
+    of `Problem`'s `uncertain` name them. Instead of a vector field it has
+    `simulate`, which runs a whole batch of parameter rows and returns the
+    outputs at the requested times; `solve_ensemble` calls it for every method
+    (`gpc`, `monte_carlo`, `megpc`). Nothing is traced, so statistics of a host
+    model are not differentiable and cannot be taken under `jax.jit`.
+
+    Subclasses implement `simulate`, and may set `output_names`.
+    """
+
+    output_names: ClassVar[tuple[str, ...] | None] = None
+
+    @abc.abstractmethod
+    def simulate(
+        self,
+        names: tuple[str, ...],
+        params: Float[np.ndarray, "batch dim"],
+        ts: Float[np.ndarray, " times"],
+    ) -> Float[np.ndarray, "batch times outputs"]:
+        """Outputs of every member at the times `ts`.
+
+        **Arguments:**
+
+        - `names`: the (dotted) field names that the columns of `params` set.
+        - `params`: physical parameter values, one row per member (float64).
+        - `ts`: strictly increasing output times (float64).
+
+        **Returns:** a float array of shape `(batch, len(ts), n_outputs)`; a
+        member whose simulation failed should have non-finite entries, which
+        `solve_ensemble` reports as a `SolveError` naming the member.
+        """
+
+    def with_values(self, names: tuple[str, ...], values) -> "AbstractHostModel":
+        """This model with the (dotted) fields `names` set to the floats `values`."""
+        from ._problem import substitute
+
+        return substitute(self, tuple(names), [float(v) for v in values])

@@ -11,7 +11,7 @@ import numpy as np
 from jaxtyping import Array, ArrayLike, Float
 
 from ._distributions import AbstractDistribution
-from ._model import AbstractModel
+from ._model import AbstractHostModel, AbstractModel
 
 LAYOUTS = ("stacked", "vmap")
 
@@ -144,7 +144,8 @@ class Problem(eqx.Module):
 
     **Arguments:**
 
-    - `model`: an `AbstractModel`.
+    - `model`: an `AbstractModel`, or an `AbstractHostModel` simulated on the
+      host (the `integrator` is then unused).
     - `uncertain`: a mapping from field names of `model` (dotted paths for nested
       fields, e.g. `"road.height"`) to independent `AbstractDistribution`s. Its
       order fixes the order of the random dimensions.
@@ -156,7 +157,7 @@ class Problem(eqx.Module):
     distributions' parameters.
     """
 
-    model: AbstractModel
+    model: AbstractModel | AbstractHostModel
     distributions: tuple[AbstractDistribution, ...]
     ts: Float[Array, " times"]
     integrator: Integrator
@@ -169,9 +170,10 @@ class Problem(eqx.Module):
         ts: Float[ArrayLike, " times"],
         integrator: Integrator | None = None,
     ):
-        if not isinstance(model, AbstractModel):
+        if not isinstance(model, (AbstractModel, AbstractHostModel)):
             raise TypeError(
-                f"`model` must be a vehpc.AbstractModel, got {type(model).__name__}"
+                "`model` must be a vehpc.AbstractModel or vehpc.AbstractHostModel, "
+                f"got {type(model).__name__}"
             )
         if not isinstance(uncertain, Mapping) or len(uncertain) == 0:
             raise ValueError(
@@ -192,7 +194,8 @@ class Problem(eqx.Module):
                 f"`integrator` must be a vehpc.Integrator, got "
                 f"{type(integrator).__name__}"
             )
-        model = _floats_to_arrays(model)
+        if isinstance(model, AbstractModel):  # a host model keeps its floats
+            model = _floats_to_arrays(model)
         _check_finite_leaves(model)
         self.model = model
         self.names = tuple(uncertain.keys())
