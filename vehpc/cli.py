@@ -10,17 +10,26 @@ def main(argv: list[str] | None = None) -> int:
     )
     sub = parser.add_subparsers(dest="command", required=True)
     rep = sub.add_parser("reproduce", help="reproduce a study of the paper")
-    rep.add_argument("study", choices=["quarter-car"])
+    rep.add_argument("study", choices=["quarter-car", "obstacle"])
     rep.add_argument("--out", default=None, help="output folder")
     rep.add_argument(
-        "--samples", type=int, default=2000, help="Monte Carlo samples (2000)"
+        "--samples",
+        type=int,
+        default=None,
+        help="Monte Carlo samples (quarter-car 2000, obstacle 500)",
     )
     args = parser.parse_args(argv)
     if args.command == "reproduce" and args.study == "quarter-car":
         from ._reproduce import reproduce_quarter_car
 
         out = args.out or "results/quarter-car"
-        print(reproduce_quarter_car(out, n_mc=args.samples))
+        print(reproduce_quarter_car(out, n_mc=args.samples or 2000))
+        print(f"\nwrote {out}/report.md", file=sys.stderr)
+    if args.command == "reproduce" and args.study == "obstacle":
+        from ._reproduce_obstacle import reproduce_obstacle
+
+        out = args.out or "results/obstacle"
+        print(reproduce_obstacle(out, n_mc=args.samples or 500))
         print(f"\nwrote {out}/report.md", file=sys.stderr)
     return 0
 
