@@ -119,3 +119,24 @@ def test_not_differentiable_gives_clear_error():
     with pytest.raises(TypeError, match="host model"):
         jax.grad(std_end)(jnp.asarray(1.5))
     assert problem.model.k == 1.0  # floats stay Python floats on a host model
+
+
+def test_vehpc_imports_without_mujoco():
+    # MuJoCo is imported only when a robot is simulated; with it blocked,
+    # `import vehpc` works and a simulation says what to install.
+    import subprocess
+    import sys
+
+    code = (
+        "import sys; sys.modules['mujoco'] = None\n"
+        "import numpy as np, vehpc\n"
+        "robot = vehpc.physics.SkidSteerRobot()\n"
+        "try:\n"
+        "    robot.simulate((), np.zeros((1, 0)), np.linspace(0.0, 1.0, 3))\n"
+        "except ImportError as e:\n"
+        "    print(e)\n"
+    )
+    out = subprocess.run(
+        [sys.executable, "-c", code], capture_output=True, text=True, check=True
+    )
+    assert "pip install 'vehpc[physics]'" in out.stdout

@@ -169,14 +169,32 @@ class SkidSteerRobot(AbstractHostModel):
         for k, row in enumerate(params):
             values = {n: float(v) for n, v in zip(names, row, strict=True)}
             check_robot_values(values, f" (member {k})")
+        _mujoco()  # a clear error before anything runs if it is missing
         members = [self.with_values(names, row) for row in params]
-        threads = self.threads or len(os.sched_getaffinity(0))
+        threads = self.threads or _cores()
         if threads == 1 or len(members) == 1:
             out = [_simulate_one(m, ts) for m in members]
         else:
             with concurrent.futures.ThreadPoolExecutor(threads) as pool:
                 out = list(pool.map(lambda m: _simulate_one(m, ts), members))
         return np.stack(out)
+
+
+def _mujoco():
+    try:
+        import mujoco
+    except ImportError as e:
+        raise ImportError(
+            "SkidSteerRobot simulates with MuJoCo, which is not installed: "
+            "pip install 'vehpc[physics]' (or pip install mujoco)"
+        ) from e
+    return mujoco
+
+
+def _cores() -> int:
+    if hasattr(os, "sched_getaffinity"):
+        return len(os.sched_getaffinity(0))
+    return os.cpu_count() or 1
 
 
 def _float_fields(robot: SkidSteerRobot) -> dict[str, float]:
@@ -252,7 +270,7 @@ def _roll_yaw(quat: np.ndarray) -> tuple[float, float]:
 
 def _simulate_one(robot: SkidSteerRobot, ts: np.ndarray) -> np.ndarray:
     """(len(ts), 3) outputs of one robot: roll, x, y, interpolated onto `ts`."""
-    import mujoco
+    mujoco = _mujoco()
 
     model = mujoco.MjModel.from_xml_string(robot.mjcf())
     data = mujoco.MjData(model)
