@@ -140,3 +140,22 @@ def test_vehpc_imports_without_mujoco():
         [sys.executable, "-c", code], capture_output=True, text=True, check=True
     )
     assert "pip install 'vehpc[physics]'" in out.stdout
+
+
+def test_adaptive_megpc_needs_restarts_so_is_refused():
+    # Adaptive MEgPC continues each element from its states at a split time; a
+    # host model always starts from its own initial state, so it says so.
+    problem = vp.Problem(NumpyDecay(), UNCERTAIN, TS)
+    with pytest.raises(TypeError, match="cannot be restarted from"):
+        vp.megpc(problem, order=2, theta1=1e-12)
+
+
+def test_solve_ensemble_times_and_states():
+    problem = vp.Problem(NumpyDecay(), UNCERTAIN, TS)
+    params = np.array([[1.0, 2.0], [0.5, 1.0]])
+    ts = np.array([0.0, 0.5, 1.0, 1.0])  # other output times, a repeated last
+    ys = vp.solve_ensemble(problem, params, ts=ts)
+    exact = params[:, 1:] * np.exp(-params[:, :1] * ts[None, :])
+    np.testing.assert_allclose(ys[..., 0], exact, rtol=1e-14)
+    with pytest.raises(TypeError, match="cannot be restarted from given states"):
+        vp.solve_ensemble(problem, params, y0=np.ones((2, 1)))
