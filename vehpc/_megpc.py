@@ -20,7 +20,6 @@ not spectral.
 """
 
 import itertools
-import sys
 import warnings
 from collections.abc import Sequence
 
@@ -36,6 +35,7 @@ from ._ensemble import solve_ensemble
 from ._model import AbstractHostModel
 from ._polynomials import Legendre
 from ._problem import Problem, substitute
+from ._progress import ProgressBar
 from ._statistics import safe_sqrt
 
 _RULES = ("ecm", "gauss")
@@ -427,6 +427,7 @@ def _adaptive(problem, basis, design, elements, split: _Splitting, progress: boo
     history[:, :, 0] = _local_coefficients(design.projection, y)
     n_active = np.zeros(n_times, dtype=int)
     splits, warned = [], set()
+    bar = ProgressBar("megpc", ts[-1] - ts[0], progress)
     i = 0
     while True:
         # Split the elements whose criterion (eq 22) holds at ts[i] (not at the
@@ -479,14 +480,8 @@ def _adaptive(problem, basis, design, elements, split: _Splitting, progress: boo
         n_active[i + 1 : j] = low.shape[0]
         y = ys[:, :, j - i]
         i = j
-        if progress:
-            print(
-                f"\rmegpc: t = {ts[i]:.4g} of {ts[-1]:.4g}, {low.shape[0]} elements",
-                end="",
-                file=sys.stderr,
-            )
-    if progress:
-        print(file=sys.stderr)
+        bar.update(ts[i] - ts[0], f"t = {ts[i]:.4g}, {low.shape[0]} elements")
+    bar.close()
     return low, high, born, history, n_active, np.asarray(splits)
 
 
@@ -564,7 +559,7 @@ def megpc(
     check_every: int | None = None,
     max_elements: int = 256,
     min_width: float = 2.0**-10,
-    element_batch: int = 8,
+    element_batch: int = 16,
     restart: str = "resolve",
     progress: bool = False,
 ) -> MEgPCResult:
@@ -596,8 +591,9 @@ def megpc(
       with a warning when it is reached.
     - `min_width`: adaptive only: no element is halved below this width in `u`
       along any dimension (2**-10), with a warning when it is reached.
-    - `element_batch`: adaptive only: elements solved per compiled call (8); the
-      last batch of a window is padded, so the solve compiles once per run.
+    - `element_batch`: adaptive only: elements solved per compiled call (16,
+      the fastest of 4-32 on the quarter car in `benchmarks/bench_megpc.py`);
+      the last batch of a window is padded, so the solve compiles once per run.
     - `restart`: adaptive only: how a split element's children get their states
       at the split time. `"resolve"` (default): the children's nodes are solved
       again from the first output time, which collocation allows since each node
@@ -607,7 +603,8 @@ def megpc(
       nodes, as a Galerkin MEgPC must; the expansion's error at the split then
       stays in the children's trajectories (on the quarter car with normal
       inputs and the step road, 2.3% of the peak std against 0.07% re-solved).
-    - `progress`: adaptive only: print the time reached to stderr.
+    - `progress`: adaptive only: show a progress bar of the time reached (and the
+      element count) on stderr.
 
     **Returns:** a `MEgPCResult`.
 

@@ -10,13 +10,13 @@ def main(argv: list[str] | None = None) -> int:
     )
     sub = parser.add_subparsers(dest="command", required=True)
     rep = sub.add_parser("reproduce", help="reproduce a study of the paper")
-    rep.add_argument("study", choices=["quarter-car", "obstacle"])
+    rep.add_argument("study", choices=["quarter-car", "roll-yaw", "obstacle"])
     rep.add_argument("--out", default=None, help="output folder")
     rep.add_argument(
         "--samples",
         type=int,
         default=None,
-        help="Monte Carlo samples (quarter-car 2000, obstacle 500)",
+        help="Monte Carlo samples (quarter-car, roll-yaw 2000; obstacle 500)",
     )
     args = parser.parse_args(argv)
     if args.command == "reproduce" and args.study == "quarter-car":
@@ -30,6 +30,12 @@ def main(argv: list[str] | None = None) -> int:
 
         out = args.out or "results/obstacle"
         print(reproduce_obstacle(out, n_mc=args.samples or 500))
+        print(f"\nwrote {out}/report.md", file=sys.stderr)
+    if args.command == "reproduce" and args.study == "roll-yaw":
+        from ._reproduce_roll_yaw import reproduce_roll_yaw
+
+        out = args.out or "results/roll-yaw"
+        print(reproduce_roll_yaw(out, n_mc=args.samples or 2000))
         print(f"\nwrote {out}/report.md", file=sys.stderr)
     return 0
 
