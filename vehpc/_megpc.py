@@ -37,6 +37,7 @@ from . import _collocation
 from ._basis import PolynomialBasis
 from ._distributions import Normal, Uniform
 from ._ensemble import solve_ensemble
+from ._model import AbstractHostModel
 from ._polynomials import Legendre, Tabulated, stieltjes
 from ._problem import Problem, substitute
 from ._progress import ProgressBar
@@ -779,6 +780,12 @@ def megpc(
     if theta1 is not None:
         if isinstance(problem.ts, jax.core.Tracer):
             raise TypeError("adaptive megpc needs concrete `ts`, not traced ones")
+        if isinstance(problem.model, AbstractHostModel):
+            raise TypeError(
+                "adaptive megpc restarts elements from their states, which a host "
+                "model (vehpc.AbstractHostModel) cannot be restarted from; use a "
+                "fixed partition (theta1=None)"
+            )
         if check_every is None:
             check_every = max(1, n_times // 50)
         split = _Splitting(
