@@ -3,7 +3,7 @@
 Standard Monte Carlo (2000 random samples, as the paper's SMC), gPC with P = 3 on
 ECM nodes and adaptive MEgPC with P = 3 (theta1 = 1e-3, alpha = 0.5, theta2 =
 0.5), for the step (0.2 m) and sine (0.1 m, 1 s) roads with Table 2's inputs,
-uniform and normal. A tensor Gauss expansion of order 11 (144 solves) is the
+uniform and normal. A tensor Gauss expansion of order 15 (256 solves) is the
 converged reference for the error columns; the test suite checks such tensor
 rules against scipy quadrature independently.
 
@@ -46,7 +46,7 @@ REPORT_TIMES = (1.0, 2.0, 5.0, 10.0)
 PAPER_SMC_RATIO = {"step": 191.96, "sine": 197.76}
 PAPER_MEGPC_RATIO = {"step": 1.585, "sine": 2.33}
 MEGPC = {"theta1": 1e-3, "alpha": 0.5, "theta2": 0.5}
-REFERENCE_ORDER = 11
+REFERENCE_ORDER = 15
 FAN_SAMPLES = 30
 
 
@@ -107,6 +107,8 @@ def _study(variant: str, road: str, distribution: str, n_mc: int, log) -> dict:
     log(f"{name}: reference (tensor Gauss P={REFERENCE_ORDER})")
     ref = gpc(problem, order=REFERENCE_ORDER, nodes="gauss")
     ref_std = np.asarray(ref.std[:, 0])
+    # The reference's own accuracy: its distance from two orders lower.
+    lower = gpc(problem, order=REFERENCE_ORDER - 2, nodes="gauss")
     std = {
         "SMC": np.asarray(mc.std[:, 0]),
         "gPC": np.asarray(pc.std[:, 0]),
@@ -121,6 +123,7 @@ def _study(variant: str, road: str, distribution: str, n_mc: int, log) -> dict:
         "std": std,
         "ref_std": ref_std,
         "errors": {k: _max_error(v, ref_std) for k, v in std.items()},
+        "ref_error": _max_error(np.asarray(lower.std[:, 0]), ref_std),
         "fan": np.asarray(fan.trajectories[:, :, 0]),
         "elements": (len(me.elements), len(proj.elements)),
         "n_elements": np.asarray(me.n_elements),
@@ -160,14 +163,15 @@ def _tables(results: list[dict]) -> str:
         "### Largest error of std(x1) over 0-10 s, relative to its peak",
         "",
         "| road | inputs | SMC | gPC P=3 | MEgPC P=3 (elements) | "
-        "MEgPC eqs 25-27 (elements) |",
-        "|---|---|---|---|---|---|",
+        f"MEgPC eqs 25-27 (elements) | reference P={REFERENCE_ORDER - 2} |",
+        "|---|---|---|---|---|---|---|",
     ]
     for r in results:
         e, (n_me, n_proj) = r["errors"], r["elements"]
         lines.append(
             f"| {r['road']} | {r['distribution']} | {e['SMC']:.2e} | {e['gPC']:.2e} "
-            f"| {e['MEgPC']:.2e} ({n_me}) | {e['MEgPC eqs 25-27']:.2e} ({n_proj}) |"
+            f"| {e['MEgPC']:.2e} ({n_me}) | {e['MEgPC eqs 25-27']:.2e} ({n_proj}) "
+            f"| {r['ref_error']:.1e} |"
         )
     lines += [
         "",
@@ -319,7 +323,9 @@ def reproduce_quarter_car(
         "re-solved from t = 0 (`restart='resolve'`, the default); the column "
         "'eqs 25-27' restarts them from the parent's expansion as in the paper. "
         "Errors are against a tensor Gauss expansion of order "
-        f"{REFERENCE_ORDER} ({(REFERENCE_ORDER + 1) ** 2} solves).",
+        f"{REFERENCE_ORDER} ({(REFERENCE_ORDER + 1) ** 2} solves); the last error "
+        f"column is the order-{REFERENCE_ORDER - 2} expansion's distance from it, "
+        "a bound on the reference's own error.",
         "",
         "Timing note: our gPC is one batched solve of 10 nodes, so its time is "
         "mostly fixed overhead, and MEgPC's host loop (a compiled solve per "

@@ -12,7 +12,6 @@ suite checks gPC and MEgPC on this model against scipy solves over tensor Gauss 
 
 import pathlib
 import sys
-import time
 
 import jax
 import jax.numpy as jnp
@@ -23,6 +22,7 @@ from ._gpc import gpc
 from ._megpc import megpc
 from ._montecarlo import monte_carlo
 from ._problem import Problem
+from ._reproduce import _timed
 from .models import RollYawVehicle
 
 # Table 7 of the paper: simulation time relative to gPC.
@@ -41,19 +41,6 @@ def roll_yaw_problem(distribution: str = "uniform") -> Problem:
         uncertain={"kf": law, "kr": law},
         ts=jnp.linspace(0.0, 10.0, 201),
     )
-
-
-def _timed(fn, repeats: int):
-    """(result, first-call seconds, best of `repeats` warm seconds)."""
-    t0 = time.perf_counter()
-    result = jax.block_until_ready(fn())
-    cold = time.perf_counter() - t0
-    warm = np.inf
-    for _ in range(repeats):
-        t0 = time.perf_counter()
-        result = jax.block_until_ready(fn())
-        warm = min(warm, time.perf_counter() - t0)
-    return result, cold, warm
 
 
 def _study(distribution: str, n_mc: int, log) -> dict:
