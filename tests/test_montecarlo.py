@@ -69,3 +69,26 @@ def test_progress_bar(capsys):
     err = capsys.readouterr().err
     assert "monte_carlo [" in err and "40/40 samples" in err and "100%" in err
     assert "16/40 samples" in err  # one update per chunk
+
+
+def test_keep_a_subset_of_trajectories():
+    problem = vp.Problem(Decay(), {"k": vp.Uniform(0.5, 1.5)}, jnp.linspace(0, 1, 5))
+    key = jax.random.key(3)
+    full = vp.monte_carlo(problem, n=40, key=key, chunk_size=16)
+    some = vp.monte_carlo(problem, n=40, key=key, chunk_size=16, keep_trajectories=20)
+    # Chunks of 16: the first is kept whole, the second in part, the third not.
+    assert some.trajectories.shape == (20, 5, 1)
+    k = np.asarray(some.samples[:20, 0])
+    exact = np.exp(-k[:, None] * np.asarray(problem.ts)[None])
+    np.testing.assert_allclose(some.trajectories[:, :, 0], exact, rtol=1e-6)
+    np.testing.assert_allclose(some.mean, full.mean, rtol=1e-13)
+    np.testing.assert_allclose(some.var, full.var, rtol=1e-12)
+    assert full.trajectories is None
+    every = vp.monte_carlo(
+        problem, n=40, key=key, chunk_size=16, keep_trajectories=True
+    )
+    assert every.trajectories.shape == (40, 5, 1)
+    with pytest.raises(TypeError, match="keep_trajectories"):
+        vp.monte_carlo(problem, n=40, key=key, keep_trajectories=2.5)
+    with pytest.raises(ValueError, match="keep_trajectories"):
+        vp.monte_carlo(problem, n=40, key=key, keep_trajectories=-1)

@@ -21,13 +21,14 @@ class MonteCarloResult(eqx.Module):
       `n / (n - 1)`).
     - `sem`: standard error of the mean, `std / sqrt(n)`.
     - `samples`: the physical parameter values, `(n, dim)`.
-    - `trajectories`: `(n, times, states)` when asked for, else `None`.
+    - `trajectories`: `(m, times, states)` for the first `m` samples when asked
+      for (`m = n` with `keep_trajectories=True`), else `None`.
     """
 
     mean: Float[Array, "times states"]
     var: Float[Array, "times states"]
     samples: Float[Array, "n dim"]
-    trajectories: Float[Array, "n times states"] | None
+    trajectories: Float[Array, "m times states"] | None
     ts: Float[Array, " times"]
     n: int = eqx.field(static=True)
     names: tuple[str, ...] = eqx.field(static=True)
@@ -60,7 +61,7 @@ def monte_carlo(
     key: PRNGKeyArray | None = None,
     *,
     chunk_size: int | None = None,
-    keep_trajectories: bool = False,
+    keep_trajectories: bool | int = False,
     progress: bool = False,
 ) -> MonteCarloResult:
     """Monte Carlo estimate of the trajectories' mean and variance.
@@ -80,7 +81,9 @@ def monte_carlo(
       per second than 4096, whose stage arrays no longer stay in cache; on two
       devices 4096 did best (14,300 samples/s against 13,400 at 1024), and at
       n = 2000 one sharded batch took 0.11 s against 0.24 s for two of 1024.
-    - `keep_trajectories`: also return every trajectory.
+    - `keep_trajectories`: also return the trajectories: `True` for every
+      sample, an int `m` for the first `m` samples only (memory grows with `m`,
+      not `n`: the others are reduced to moments inside the solve).
     - `progress`: show a progress bar of the solved samples on stderr.
 
     **Returns:** a `MonteCarloResult`.
@@ -91,6 +94,10 @@ def monte_carlo(
     if chunk_size is None:
         chunk_size = 512 if jax.local_device_count() == 1 else 4096
     chunk_size = _check_int("chunk_size", chunk_size, 1)
+    if isinstance(keep_trajectories, bool):
+        keep = n if keep_trajectories else 0
+    else:
+        keep = min(_check_int("keep_trajectories", keep_trajectories, 0), n)
     check_sampler(sampler)
     check_key(key)
     u = sample_unit(key, n, problem.dim, sampler)
@@ -107,10 +114,10 @@ def monte_carlo(
             block = jnp.concatenate([block, jnp.repeat(block[-1:], pad, axis=0)])
             weights = weights.at[chunk - pad :].set(0.0)
         labels = [f"sample {start + k}" for k in range(chunk)]
-        if keep_trajectories:
+        if start < keep:
             ys = solve_ensemble(problem, block, labels=labels)
             m = _moments(ys, weights)
-            kept.append(ys[: stop - start])
+            kept.append(ys[: min(stop, keep) - start])
         else:
             m = solve_ensemble(
                 problem, block, labels=labels, reduce=Moments.of, reduce_args=weights
@@ -122,7 +129,7 @@ def monte_carlo(
         mean=moments.mean,
         var=moments.var,
         samples=params,
-        trajectories=jnp.concatenate(kept) if keep_trajectories else None,
+        trajectories=jnp.concatenate(kept) if keep else None,
         ts=problem.ts,
         n=n,
         names=problem.names,
