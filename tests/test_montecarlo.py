@@ -92,3 +92,57 @@ def test_keep_a_subset_of_trajectories():
         vp.monte_carlo(problem, n=40, key=key, keep_trajectories=2.5)
     with pytest.raises(ValueError, match="keep_trajectories"):
         vp.monte_carlo(problem, n=40, key=key, keep_trajectories=-1)
+
+
+def test_streamed_histogram_and_quantiles():
+    ts = jnp.linspace(0, 2, 9)
+    problem = vp.Problem(Decay(), {"k": vp.Uniform(0.5, 1.5)}, ts)
+    key = jax.random.key(4)
+    edges = np.linspace(0.0, 0.8, 17)  # bins of 0.05; y in (0.05, 0.78)
+    mc = vp.monte_carlo(
+        problem, n=300, key=key, chunk_size=64, histogram=([0.5, 2.0], edges)
+    )
+    full = vp.monte_carlo(
+        problem, n=300, key=key, chunk_size=64, keep_trajectories=True
+    )
+    h = mc.histogram
+    assert h.counts.shape == (2, 1, 18) and float(h.counts.sum()) == 600.0
+    assert float(h.counts[:, :, [0, -1]].sum()) == 0.0
+    for row, i in enumerate((2, 8)):
+        y = np.asarray(full.trajectories[:, i, 0])
+        inside, _ = np.histogram(y, bins=edges)
+        np.testing.assert_array_equal(h.counts[row, 0, 1:-1], inside)
+        assert h.counts[row, 0, 0] == np.sum(y < edges[0])
+        assert h.counts[row, 0, -1] == np.sum(y >= edges[-1])
+        # Within a bin the CDF is interpolated linearly: exact to a bin width.
+        for q in (0.1, 0.5, 0.9):
+            assert abs(float(h.quantile(q)[row, 0]) - np.quantile(y, q)) < 0.05
+    np.testing.assert_allclose(mc.mean, full.mean, rtol=1e-13)
+    with pytest.raises(ValueError, match="output times"):
+        vp.monte_carlo(problem, n=10, key=key, histogram=([0.3], edges))
+    with pytest.raises(ValueError, match="increasing"):
+        vp.monte_carlo(problem, n=10, key=key, histogram=([0.5], edges[::-1]))
+    with pytest.raises(ValueError, match="rows"):
+        vp.monte_carlo(
+            problem, n=10, key=key, histogram=([0.5], np.ones((2, 1)) * edges)
+        )
+    with pytest.raises(TypeError, match="tuple"):
+        vp.monte_carlo(problem, n=10, key=key, histogram=edges)
+
+
+def test_histogram_underflow_overflow_and_merge():
+    from vehpc._statistics import Histogram
+
+    x = jax.random.normal(jax.random.key(5), (200, 1, 2))
+    edges = jnp.asarray([[-1.0, 0.0, 1.0], [-0.5, 0.5, 2.0]])
+    w = jnp.ones(200).at[150:].set(0.0)  # padding rows count zero
+    h = Histogram.of(x[:100], w[:100], jnp.zeros(1), edges).merge(
+        Histogram.of(x[100:], w[100:], jnp.zeros(1), edges)
+    )
+    for s in range(2):
+        y = np.asarray(x[:150, 0, s])
+        e = np.asarray(edges[s])
+        expected = [np.sum(y < e[0]), *np.histogram(y, bins=e)[0], np.sum(y >= e[-1])]
+        # numpy's last bin is closed; ours is half-open, with the edge in overflow.
+        np.testing.assert_array_equal(h.counts[0, s], expected)
+    assert np.isnan(float(h.quantile(0.01)[0, 0]))  # in the underflow bin

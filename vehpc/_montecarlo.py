@@ -7,10 +7,11 @@ import numpy as np
 from jaxtyping import Array, Float, PRNGKeyArray
 
 from ._ensemble import solve_ensemble
+from ._model import AbstractModel
 from ._problem import Problem
 from ._progress import ProgressBar
 from ._sampling import check_key, check_sampler, sample_unit
-from ._statistics import Moments, safe_sqrt
+from ._statistics import Histogram, Moments, safe_sqrt
 
 
 class MonteCarloResult(eqx.Module):
@@ -23,12 +24,15 @@ class MonteCarloResult(eqx.Module):
     - `samples`: the physical parameter values, `(n, dim)`.
     - `trajectories`: `(m, times, states)` for the first `m` samples when asked
       for (`m = n` with `keep_trajectories=True`), else `None`.
+    - `histogram`: a streamed `Histogram` at the chosen times when asked for,
+      else `None`; `histogram.quantile(q)` gives quantiles to a bin width.
     """
 
     mean: Float[Array, "times states"]
     var: Float[Array, "times states"]
     samples: Float[Array, "n dim"]
     trajectories: Float[Array, "m times states"] | None
+    histogram: Histogram | None
     ts: Float[Array, " times"]
     n: int = eqx.field(static=True)
     names: tuple[str, ...] = eqx.field(static=True)
@@ -43,7 +47,55 @@ class MonteCarloResult(eqx.Module):
         return self.std / np.sqrt(self.n)
 
 
-_moments = eqx.filter_jit(Moments.of)
+def _statistics(ys, args):
+    """Moments of a chunk, and its histogram at the chosen times if asked for."""
+    weights, hist = args
+    moments = Moments.of(ys, weights)
+    if hist is None:
+        return moments, None
+    index, times, edges = hist
+    edges = jnp.broadcast_to(edges, (ys.shape[-1], edges.shape[-1]))
+    return moments, Histogram.of(ys[:, index], weights, times, edges)
+
+
+_statistics_jit = eqx.filter_jit(_statistics)
+
+
+def _check_histogram(problem: Problem, histogram):
+    """`(indices into ts, times, edges)` from the user's `(times, edges)`."""
+    if not (isinstance(histogram, tuple) and len(histogram) == 2):
+        raise TypeError(
+            "`histogram` must be a tuple (times, edges): output times and bin edges "
+            f"(one row per state, or one row for all), got {type(histogram)}"
+        )
+    times = np.atleast_1d(np.asarray(histogram[0], dtype=float))
+    edges = np.asarray(histogram[1], dtype=float)
+    ts = np.asarray(problem.ts)
+    if times.ndim != 1 or times.size == 0:
+        raise ValueError(f"histogram times must be a 1-D array, got {times.shape}")
+    index = np.abs(ts[None] - times[:, None]).argmin(axis=1)
+    scale = max(abs(ts[-1]), abs(ts[0]), 1.0)
+    off = np.abs(ts[index] - times) > 1e-9 * scale
+    if off.any():
+        raise ValueError(
+            f"histogram times must be output times of the problem (`ts`); "
+            f"{times[off][0]!r} is not"
+        )
+    if edges.ndim not in (1, 2) or edges.shape[-1] < 2:
+        raise ValueError(
+            f"histogram edges must have shape (bins + 1,) or (states, bins + 1) "
+            f"with at least one bin, got {edges.shape}"
+        )
+    if not np.all(np.isfinite(edges)) or not np.all(np.diff(edges, axis=-1) > 0):
+        raise ValueError("histogram edges must be finite and strictly increasing")
+    if edges.ndim == 2 and isinstance(problem.model, AbstractModel):
+        states = jax.eval_shape(problem.model.initial_state).shape[0]
+        if edges.shape[0] != states:
+            raise ValueError(
+                f"histogram edges have {edges.shape[0]} rows, the model has "
+                f"{states} states"
+            )
+    return jnp.asarray(index), jnp.asarray(ts[index]), jnp.asarray(edges)
 
 
 def _check_int(name: str, value, minimum: int) -> int:
@@ -62,6 +114,7 @@ def monte_carlo(
     *,
     chunk_size: int | None = None,
     keep_trajectories: bool | int = False,
+    histogram: tuple | None = None,
     progress: bool = False,
 ) -> MonteCarloResult:
     """Monte Carlo estimate of the trajectories' mean and variance.
@@ -84,6 +137,10 @@ def monte_carlo(
     - `keep_trajectories`: also return the trajectories: `True` for every
       sample, an int `m` for the first `m` samples only (memory grows with `m`,
       not `n`: the others are reduced to moments inside the solve).
+    - `histogram`: `(times, edges)` to also stream a `Histogram` of every state
+      at those output times, with bin `edges` of shape `(bins + 1,)` (shared by
+      the states) or `(states, bins + 1)`; values outside count in an underflow
+      and an overflow bin.
     - `progress`: show a progress bar of the solved samples on stderr.
 
     **Returns:** a `MonteCarloResult`.
@@ -98,12 +155,13 @@ def monte_carlo(
         keep = n if keep_trajectories else 0
     else:
         keep = min(_check_int("keep_trajectories", keep_trajectories, 0), n)
+    hist = None if histogram is None else _check_histogram(problem, histogram)
     check_sampler(sampler)
     check_key(key)
     u = sample_unit(key, n, problem.dim, sampler)
     params = problem.from_standard(problem.standard_icdf(u))
     chunk = min(chunk_size, n)
-    moments, kept = None, []
+    moments, counts, kept = None, None, []
     bar = ProgressBar("monte_carlo", n, progress)
     for start in range(0, n, chunk):
         stop = min(start + chunk, n)
@@ -116,13 +174,18 @@ def monte_carlo(
         labels = [f"sample {start + k}" for k in range(chunk)]
         if start < keep:
             ys = solve_ensemble(problem, block, labels=labels)
-            m = _moments(ys, weights)
+            m, h = _statistics_jit(ys, (weights, hist))
             kept.append(ys[: min(stop, keep) - start])
         else:
-            m = solve_ensemble(
-                problem, block, labels=labels, reduce=Moments.of, reduce_args=weights
+            m, h = solve_ensemble(
+                problem,
+                block,
+                labels=labels,
+                reduce=_statistics,
+                reduce_args=(weights, hist),
             )
         moments = m if moments is None else moments.merge(m)
+        counts = h if counts is None else counts.merge(h)
         bar.update(stop, f"{stop}/{n} samples")
     bar.close()
     return MonteCarloResult(
@@ -130,6 +193,7 @@ def monte_carlo(
         var=moments.var,
         samples=params,
         trajectories=jnp.concatenate(kept) if keep else None,
+        histogram=counts,
         ts=problem.ts,
         n=n,
         names=problem.names,

@@ -44,3 +44,55 @@ class Moments(eqx.Module):
     def var(self) -> Float[Array, "*shape"]:
         """Unbiased sample variance, `M2 / (n - 1)`."""
         return self.m2 / (self.count - 1.0)
+
+
+class Histogram(eqx.Module):
+    """Counts of a stream of samples in fixed bins, per chosen time and state.
+
+    - `times`: the output times of the histogram, `(H,)`.
+    - `edges`: bin edges per state, `(states, bins + 1)`, increasing.
+    - `counts`: `(H, states, bins + 2)`; the first and last bins count the
+      samples below `edges[:, 0]` and at or above `edges[:, -1]`.
+
+    Counts of chunks add (`merge`), so a histogram streams in bounded memory.
+    """
+
+    times: Float[Array, " H"]
+    edges: Float[Array, "states edges"]
+    counts: Float[Array, "H states bins"]
+
+    @classmethod
+    def of(cls, x, weights, times, edges) -> "Histogram":
+        """The histogram of the rows of `x` `(n, H, states)`; weights 0 drop
+        rows (padding)."""
+        # Bin 0 (underflow) to bins + 1 (overflow) of each value.
+        index = jnp.sum(x[..., None] >= edges[None, None], axis=-1)
+        onehot = index[..., None] == jnp.arange(edges.shape[-1] + 1)
+        counts = jnp.sum(weights[:, None, None, None] * onehot, axis=0)
+        return cls(times, edges, counts)
+
+    def merge(self, other: "Histogram") -> "Histogram":
+        return Histogram(self.times, self.edges, self.counts + other.counts)
+
+    def quantile(self, q: float) -> Float[Array, "H states"]:
+        """The `q`-quantile per time and state, interpolating the empirical CDF
+        linearly within a bin (exact to one bin width; NaN when it falls in the
+        underflow or overflow bin)."""
+        total = jnp.sum(self.counts, axis=-1, keepdims=True)
+        cdf = jnp.cumsum(self.counts, axis=-1) / total
+        # The first bin whose cumulative share reaches q; bin j in 1..bins spans
+        # edges[j - 1] to edges[j].
+        j = jnp.sum(cdf < q, axis=-1)
+        n_edges = self.edges.shape[-1]
+        inner = (j >= 1) & (j <= n_edges - 1)
+        j = jnp.clip(j, 1, n_edges - 1)
+        edges = jnp.broadcast_to(self.edges, cdf.shape[:-1] + (n_edges,))
+
+        def at(a, k):
+            return jnp.take_along_axis(a, k[..., None], axis=-1)[..., 0]
+
+        c_lo, c_hi = at(cdf, j - 1), at(cdf, j)
+        width = c_hi - c_lo
+        share = jnp.where(width > 0, (q - c_lo) / jnp.where(width > 0, width, 1), 0.5)
+        value = at(edges, j - 1) + share * (at(edges, j) - at(edges, j - 1))
+        return jnp.where(inner, value, jnp.nan)
