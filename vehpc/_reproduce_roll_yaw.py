@@ -252,11 +252,10 @@ def reproduce_roll_yaw(out: str | pathlib.Path, n_mc: int = 2000) -> str:
             "n / n_nodes gPC solves. Adaptive MEgPC integrates window by window "
             "(a compiled solve per window and batch of elements) and splits "
             "between windows, so its cost is far above its node count's share.",
-            "- MEgPC on the normal inputs is less accurate than on the uniform "
-            "ones: its elements are boxes in the probability cube, so the outer "
-            "intervals reach the normal's tails, where the response composed with "
-            "the inverse CDF is not smooth and Legendre convergence is only "
-            "algebraic (see `vehpc.megpc`); the adaptive splitting refines there.",
+            "- MEgPC's elements are boxes in the probability cube; on normal "
+            "inputs each element's basis is orthonormal under the normal's "
+            "conditional law on it (see `vehpc.megpc`), so the elements holding "
+            "the tails converge like the others.",
             "- The roll std peaks at t = 0.3 s because the vehicle starts level "
             "(phi = 0) on a side slope and settles onto the terrain's roll.",
             "- With Table 5's values the lateral/yaw dynamics are oversteering "
