@@ -61,6 +61,29 @@ def _statistics(ys, args):
 _statistics_jit = eqx.filter_jit(_statistics)
 
 
+def _merge_processes(moments, counts, histogram: bool):
+    """Every process's moments (and histogram), gathered and merged in process
+    order, so all processes return the same statistics."""
+    from jax.experimental import multihost_utils
+
+    arrays = [moments.count, moments.mean, moments.m2]
+    if histogram:
+        arrays.append(counts.counts)
+    gathered = [
+        np.asarray(multihost_utils.process_allgather(x, tiled=False)) for x in arrays
+    ]
+    count, mean, m2 = gathered[:3]
+    merged = Moments(jnp.asarray(count[0]), jnp.asarray(mean[0]), jnp.asarray(m2[0]))
+    for p in range(1, count.shape[0]):
+        merged = merged.merge(
+            Moments(jnp.asarray(count[p]), jnp.asarray(mean[p]), jnp.asarray(m2[p]))
+        )
+    if histogram:
+        total = jnp.asarray(gathered[3].sum(axis=0))
+        counts = Histogram(counts.times, counts.edges, total)
+    return merged, counts
+
+
 def _check_histogram(problem: Problem, histogram):
     """`(indices into ts, times, edges)` from the user's `(times, edges)`."""
     if not (isinstance(histogram, tuple) and len(histogram) == 2):
@@ -144,6 +167,13 @@ def monte_carlo(
     - `progress`: show a progress bar of the solved samples on stderr.
 
     **Returns:** a `MonteCarloResult`.
+
+    **Several processes.** After `jax.distributed.initialize(...)`, every
+    process draws the same samples (same `key`), solves the chunks `i` with
+    `i % jax.process_count() == jax.process_index()` (each process sharding its
+    chunks over its own devices), and the moments and histograms of all
+    processes are gathered and merged in process order: every process returns
+    the same result, equal to a one-process run to rounding.
     """
     if not isinstance(problem, Problem):
         raise TypeError(f"`problem` must be a vehpc.Problem, got {type(problem)}")
@@ -161,10 +191,23 @@ def monte_carlo(
     u = sample_unit(key, n, problem.dim, sampler)
     params = problem.from_standard(problem.standard_icdf(u))
     chunk = min(chunk_size, n)
+    processes, rank = jax.process_count(), jax.process_index()
+    if processes > 1 and -(-n // chunk) < processes:
+        raise ValueError(
+            f"n = {n} in chunks of {chunk} gives fewer chunks than the "
+            f"{processes} processes; lower `chunk_size`"
+        )
+    if processes > 1 and keep:
+        raise ValueError(
+            "`keep_trajectories` is not available when the run spans several "
+            "processes (jax.distributed); each process would hold only its chunks"
+        )
     moments, counts, kept = None, None, []
     bar = ProgressBar("monte_carlo", n, progress)
-    for start in range(0, n, chunk):
+    for index, start in enumerate(range(0, n, chunk)):
         stop = min(start + chunk, n)
+        if index % processes != rank:
+            continue  # another process's chunk
         block = params[start:stop]
         pad = chunk - (stop - start)
         weights = jnp.ones(chunk)
@@ -188,6 +231,8 @@ def monte_carlo(
         counts = h if counts is None else counts.merge(h)
         bar.update(stop, f"{stop}/{n} samples")
     bar.close()
+    if processes > 1:
+        moments, counts = _merge_processes(moments, counts, hist is not None)
     return MonteCarloResult(
         mean=moments.mean,
         var=moments.var,
