@@ -145,6 +145,14 @@ def _describe(names, params, index, labels) -> str:
     return f"{label} ({values})"
 
 
+def _failed(problem: Problem, params, ok: np.ndarray, labels) -> str:
+    """`"k of n members: <the first five, named, with their values>"`."""
+    bad = np.flatnonzero(~ok)
+    shown = "; ".join(_describe(problem.names, params, i, labels) for i in bad[:5])
+    more = f" and {len(bad) - 5} more" if len(bad) > 5 else ""
+    return f"{len(bad)} of {len(ok)} members: {shown}{more}"
+
+
 def _check_solved(problem: Problem, params, ok, ys, *, labels=None):
     """Raise `SolveError` naming each failed member; return `ys` unchanged.
 
@@ -160,12 +168,9 @@ def _check_solved(problem: Problem, params, ok, ys, *, labels=None):
         )
     ok = np.asarray(ok)
     if not ok.all():
-        bad = np.flatnonzero(~ok)
-        shown = "; ".join(_describe(problem.names, params, i, labels) for i in bad[:5])
-        more = f" and {len(bad) - 5} more" if len(bad) > 5 else ""
         raise SolveError(
             f"ODE solve failed (step budget exhausted, step size collapsed, or a "
-            f"non-finite state) for {len(bad)} of {len(ok)} members: {shown}{more}. "
+            f"non-finite state) for {_failed(problem, params, ok, labels)}. "
             f"Check the parameter ranges, or raise Integrator.max_steps."
         )
     return ys
@@ -198,12 +203,9 @@ def _solve_host(problem: Problem, params, *, labels, reduce, reduce_args, y0, ts
         )
     ok = np.all(np.isfinite(ys), axis=(1, 2))
     if not ok.all():
-        bad = np.flatnonzero(~ok)
-        shown = "; ".join(_describe(problem.names, params, i, labels) for i in bad[:5])
-        more = f" and {len(bad) - 5} more" if len(bad) > 5 else ""
         raise SolveError(
             f"{type(problem.model).__name__} simulation gave non-finite outputs for "
-            f"{len(bad)} of {len(ok)} members: {shown}{more}."
+            f"{_failed(problem, params, ok, labels)}."
         )
     ys = jnp.asarray(ys)
     return ys if reduce is None else reduce(ys, reduce_args)

@@ -210,13 +210,22 @@ def _tables(results: list[dict]) -> str:
     return "\n".join(lines)
 
 
-def _figures(results: list[dict], out: pathlib.Path) -> list[str]:
+def pyplot():
+    """matplotlib's pyplot on the file-only Agg backend, or `None` without the
+    `plot` extra (the reports are then written without figures)."""
     try:
         import matplotlib
 
         matplotlib.use("Agg")
         import matplotlib.pyplot as plt
     except ImportError:
+        return None
+    return plt
+
+
+def _figures(results: list[dict], out: pathlib.Path) -> list[str]:
+    plt = pyplot()
+    if plt is None:
         return []
     names = []
     for variant in dict.fromkeys(r["variant"] for r in results):

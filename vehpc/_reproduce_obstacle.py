@@ -17,6 +17,7 @@ import numpy as np
 
 from ._gpc import gpc, gpc_design
 from ._montecarlo import monte_carlo
+from ._reproduce import pyplot
 
 OUTPUTS = ("roll [deg]", "x [m]", "y [m]")
 
@@ -138,12 +139,8 @@ def _tables(results: list[dict]) -> str:
 
 
 def _figures(results: list[dict], out: pathlib.Path) -> list[str]:
-    try:
-        import matplotlib
-
-        matplotlib.use("Agg")
-        import matplotlib.pyplot as plt
-    except ImportError:
+    plt = pyplot()
+    if plt is None:
         return []
     names = []
     styles = {

@@ -22,7 +22,7 @@ from ._gpc import gpc
 from ._megpc import megpc
 from ._montecarlo import monte_carlo
 from ._problem import Problem
-from ._reproduce import _timed
+from ._reproduce import _timed, pyplot
 from .models import RollYawVehicle
 
 # Table 7 of the paper: simulation time relative to gPC.
@@ -148,12 +148,8 @@ def _tables(results: list[dict]) -> str:
 
 
 def _figures(results: list[dict], out: pathlib.Path) -> list[str]:
-    try:
-        import matplotlib
-
-        matplotlib.use("Agg")
-        import matplotlib.pyplot as plt
-    except ImportError:
+    plt = pyplot()
+    if plt is None:
         return []
     names = []
     terrain = roll_yaw_problem().model.terrain
