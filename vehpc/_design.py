@@ -11,7 +11,6 @@ minimises `E[J] + lambda * Std[J]` for a ride cost `J` (see `RideCost`), with
 
 import dataclasses
 import pathlib
-import sys
 import time
 from collections.abc import Mapping
 
@@ -27,6 +26,7 @@ from ._gpc import gpc
 from ._model import AbstractModel
 from ._montecarlo import monte_carlo
 from ._problem import Problem, get_path
+from ._reproduce import log, start_study
 from .models import QuarterCar, StepRoad
 
 
@@ -226,12 +226,7 @@ def design_quarter_car(
 
     **Returns:** the report's text.
     """
-    jax.config.update("jax_enable_x64", True)
-    out = pathlib.Path(out)
-    out.mkdir(parents=True, exist_ok=True)
-
-    def log(msg):
-        print(msg, file=sys.stderr, flush=True)
+    out = start_study(out)
 
     problem = ride_problem(spread=spread)
     c0 = 600.0

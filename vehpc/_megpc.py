@@ -39,7 +39,7 @@ from ._distributions import Normal, Uniform
 from ._ensemble import solve_ensemble
 from ._model import AbstractHostModel
 from ._polynomials import Legendre, Tabulated, stieltjes
-from ._problem import Problem, substitute
+from ._problem import Problem, check_int, substitute
 from ._progress import ProgressBar
 from ._statistics import safe_sqrt
 
@@ -312,14 +312,6 @@ def _check_choice(name: str, value, choices: tuple[str, ...]) -> str:
     if value not in choices:
         raise ValueError(f"`{name}` must be one of {choices}, got {value!r}")
     return value
-
-
-def _check_count(name: str, value, minimum: int) -> int:
-    if isinstance(value, bool) or not isinstance(value, (int, np.integer)):
-        raise TypeError(f"`{name}` must be an integer, got {value!r}")
-    if value < minimum:
-        raise ValueError(f"`{name}` must be >= {minimum}, got {value}")
-    return int(value)
 
 
 class _Splitting(eqx.Module):
@@ -792,12 +784,12 @@ def megpc(
             theta1=_check_fraction("theta1", theta1, 0.0, np.inf),
             alpha=_check_fraction("alpha", alpha, 0.0, 1.0),
             theta2=_check_fraction("theta2", theta2, 0.0, 1.0, open_high=False),
-            check_every=_check_count("check_every", check_every, 1),
-            max_elements=_check_count("max_elements", max_elements, len(elements)),
+            check_every=check_int("check_every", check_every, 1),
+            max_elements=check_int("max_elements", max_elements, len(elements)),
             min_width=_check_fraction(
                 "min_width", min_width, 0.0, 0.5, open_high=False
             ),
-            element_batch=_check_count("element_batch", element_batch, 1),
+            element_batch=check_int("element_batch", element_batch, 1),
             restart=_check_choice("restart", restart, _RESTARTS),
             noise=10.0 * problem.integrator.atol,
         )

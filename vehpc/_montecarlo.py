@@ -8,7 +8,7 @@ from jaxtyping import Array, Float, PRNGKeyArray
 
 from ._ensemble import solve_ensemble
 from ._model import AbstractModel
-from ._problem import Problem
+from ._problem import Problem, check_int
 from ._progress import ProgressBar
 from ._sampling import check_key, check_sampler, sample_unit
 from ._statistics import Histogram, Moments, safe_sqrt
@@ -121,14 +121,6 @@ def _check_histogram(problem: Problem, histogram):
     return jnp.asarray(index), jnp.asarray(ts[index]), jnp.asarray(edges)
 
 
-def _check_int(name: str, value, minimum: int) -> int:
-    if isinstance(value, bool) or not isinstance(value, (int, np.integer)):
-        raise TypeError(f"`{name}` must be an integer, got {value!r}")
-    if value < minimum:
-        raise ValueError(f"`{name}` must be >= {minimum}, got {value}")
-    return int(value)
-
-
 def monte_carlo(
     problem: Problem,
     n: int,
@@ -177,14 +169,14 @@ def monte_carlo(
     """
     if not isinstance(problem, Problem):
         raise TypeError(f"`problem` must be a vehpc.Problem, got {type(problem)}")
-    n = _check_int("n", n, 2)
+    n = check_int("n", n, 2)
     if chunk_size is None:
         chunk_size = 512 if jax.local_device_count() == 1 else 4096
-    chunk_size = _check_int("chunk_size", chunk_size, 1)
+    chunk_size = check_int("chunk_size", chunk_size, 1)
     if isinstance(keep_trajectories, bool):
         keep = n if keep_trajectories else 0
     else:
-        keep = min(_check_int("keep_trajectories", keep_trajectories, 0), n)
+        keep = min(check_int("keep_trajectories", keep_trajectories, 0), n)
     hist = None if histogram is None else _check_histogram(problem, histogram)
     check_sampler(sampler)
     check_key(key)

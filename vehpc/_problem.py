@@ -72,6 +72,16 @@ class Integrator(eqx.Module):
             )
 
 
+def check_int(name: str, value, minimum: int) -> int:
+    """`value` as an int, with a clear error for a non-integer or one below
+    `minimum` (the argument checks of `monte_carlo` and `megpc`)."""
+    if isinstance(value, bool) or not isinstance(value, (int, np.integer)):
+        raise TypeError(f"`{name}` must be an integer, got {value!r}")
+    if value < minimum:
+        raise ValueError(f"`{name}` must be >= {minimum}, got {value}")
+    return int(value)
+
+
 def get_path(model: eqx.Module, path: str):
     """The value of the (dotted) field `path` of `model`."""
     node = model

@@ -210,6 +210,19 @@ def _tables(results: list[dict]) -> str:
     return "\n".join(lines)
 
 
+def log(msg: str) -> None:
+    """A progress line of a study, on stderr."""
+    print(msg, file=sys.stderr, flush=True)
+
+
+def start_study(out: str | pathlib.Path) -> pathlib.Path:
+    """Set float64 (every study's precision) and create the output folder."""
+    jax.config.update("jax_enable_x64", True)
+    out = pathlib.Path(out)
+    out.mkdir(parents=True, exist_ok=True)
+    return out
+
+
 def pyplot():
     """matplotlib's pyplot on the file-only Agg backend, or `None` without the
     `plot` extra (the reports are then written without figures)."""
@@ -306,12 +319,7 @@ def reproduce_quarter_car(
 ) -> str:
     """Run the study, write `report.md` and PNG figures into `out`; returns the
     report. `variants`, `roads` and `laws` select cases (all by default)."""
-    jax.config.update("jax_enable_x64", True)
-    out = pathlib.Path(out)
-    out.mkdir(parents=True, exist_ok=True)
-
-    def log(msg):
-        print(msg, file=sys.stderr, flush=True)
+    out = start_study(out)
 
     results = [
         _study(variant, road, law, n_mc, log)

@@ -9,7 +9,6 @@ the roll angle and the path (x, y); simulation only (Figs 17 and 19).
 """
 
 import pathlib
-import sys
 import time
 
 import jax
@@ -17,7 +16,7 @@ import numpy as np
 
 from ._gpc import gpc, gpc_design
 from ._montecarlo import monte_carlo
-from ._reproduce import pyplot
+from ._reproduce import log, pyplot, start_study
 
 OUTPUTS = ("roll [deg]", "x [m]", "y [m]")
 
@@ -194,12 +193,7 @@ def _figures(results: list[dict], out: pathlib.Path) -> list[str]:
 
 def reproduce_obstacle(out: str | pathlib.Path, n_mc: int = 500) -> str:
     """Run both scenarios, write `report.md` (and PNG figures) into `out`."""
-    jax.config.update("jax_enable_x64", True)
-    out = pathlib.Path(out)
-    out.mkdir(parents=True, exist_ok=True)
-
-    def log(msg):
-        print(msg, file=sys.stderr, flush=True)
+    out = start_study(out)
 
     results = [_study(s, n_mc, log) for s in (1, 2)]
     figures = _figures(results, out)

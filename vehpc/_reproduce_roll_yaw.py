@@ -11,7 +11,6 @@ suite checks gPC and MEgPC on this model against scipy solves over tensor Gauss 
 """
 
 import pathlib
-import sys
 
 import jax
 import jax.numpy as jnp
@@ -22,7 +21,7 @@ from ._gpc import gpc
 from ._megpc import megpc
 from ._montecarlo import monte_carlo
 from ._problem import Problem
-from ._reproduce import _timed, pyplot
+from ._reproduce import _timed, log, pyplot, start_study
 from .models import RollYawVehicle
 
 # Table 7 of the paper: simulation time relative to gPC.
@@ -212,12 +211,7 @@ def _figures(results: list[dict], out: pathlib.Path) -> list[str]:
 
 def reproduce_roll_yaw(out: str | pathlib.Path, n_mc: int = 2000) -> str:
     """Run the study, write `report.md` (and PNG figures) into `out`."""
-    jax.config.update("jax_enable_x64", True)
-    out = pathlib.Path(out)
-    out.mkdir(parents=True, exist_ok=True)
-
-    def log(msg):
-        print(msg, file=sys.stderr, flush=True)
+    out = start_study(out)
 
     results = [_study(dist, n_mc, log) for dist in ("uniform", "normal")]
     figures = _figures(results, out)
