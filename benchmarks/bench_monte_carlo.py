@@ -31,7 +31,6 @@ jax.config.update("jax_enable_x64", True)
 import equinox as eqx  # noqa: E402
 import jax.numpy as jnp  # noqa: E402
 import numpy as np  # noqa: E402
-import optimistix as optx  # noqa: E402
 from _common import (  # noqa: E402
     ATOL,
     KS_BOUNDS,
@@ -54,7 +53,6 @@ from _common import (  # noqa: E402
 
 import vehpc as vp  # noqa: E402
 from vehpc import _ensemble  # noqa: E402
-from vehpc._problem import substitute  # noqa: E402
 
 N_SAMPLES = 2000
 TARGET, GOAL = 500, 2000
@@ -93,40 +91,12 @@ def run_mc(problem: vp.Problem, keep: bool = False) -> vp.MonteCarloResult:
 # --- profile: the solve alone, with diffrax's step statistics ----------------
 
 
-def _member(model, p):
-    return substitute(model, ("ks", "ku"), p)
-
-
-# vehpc's own pieces of the solve, so the profile times the same computation.
-_solve = _ensemble._diffeqsolve
-
-
 @eqx.filter_jit
 def solve_with_stats(model, params, ts, integrator):
-    """The same solve as vehpc's `_solve_batch` (either layout), plus `stats`."""
-    if integrator.layout == "stacked":
-
-        def vector_field(t, y, args):
-            return jax.vmap(lambda yi, pi: _member(model, pi).vector_field(t, yi))(
-                y, params
-            )
-
-        y0 = jax.vmap(lambda p: _member(model, p).initial_state())(params)
-        sol = _solve(integrator, vector_field, y0, ts, _ensemble._batch_norm)
-        return jnp.swapaxes(sol.ys, 0, 1), sol.stats
-
-    def one(p):
-        m = _member(model, p)
-        sol = _solve(
-            integrator,
-            lambda t, y, args: m.vector_field(t, y),
-            m.initial_state(),
-            ts,
-            optx.rms_norm,
-        )
-        return sol.ys, sol.stats
-
-    return jax.vmap(one)(params)
+    """vehpc's own solve (`_ensemble._trajectories`, either layout), as
+    `monte_carlo` runs it, returning diffrax's step statistics too."""
+    ys, _, stats = _ensemble._trajectories(model, ("ks", "ku"), params, ts, integrator)
+    return ys, stats
 
 
 def profile(problems, params, ys_mc, repeats):

@@ -183,6 +183,11 @@ RUN_CASES = [
     ("mc-n-bool", lambda: vp.monte_carlo(PROBLEM, True, key=KEY), "`n`"),
     ("mc-no-key", lambda: vp.monte_carlo(PROBLEM, 10), "`key`"),
     ("mc-chunk", lambda: vp.monte_carlo(PROBLEM, 10, key=KEY, chunk_size=0), "chunk"),
+    (
+        "mc-across-processes",
+        lambda: vp.monte_carlo(PROBLEM, 10, key=KEY, across_processes="grid"),
+        "`across_processes`",
+    ),
     ("mc-problem", lambda: vp.monte_carlo(CAR, 10, key=KEY), "`problem`"),
     # gpc
     ("gpc-order-neg", lambda: vp.gpc(PROBLEM, order=-1), "`order`"),

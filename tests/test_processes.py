@@ -1,5 +1,6 @@
-"""A Monte Carlo run across two processes (jax.distributed on the CPU) equals
-the one-process run."""
+"""A Monte Carlo run across two processes (jax.distributed on the CPU), with
+chunks split over the processes or on the global mesh, equals the one-process
+run."""
 
 import json
 import os
@@ -26,12 +27,12 @@ _CHILD = textwrap.dedent(
     jax.distributed.initialize(sys.argv[2], num_processes=2, process_id=rank)
     sys.path.insert(0, sys.argv[1])
     from test_processes import run
-    print(json.dumps(run()))
+    print(json.dumps({mode: run(mode) for mode in ("chunks", "mesh")}))
     """
 )
 
 
-def run() -> dict:
+def run(across_processes: str = "chunks") -> dict:
     problem = vp.Problem(
         Decay(), {"k": vp.Uniform(0.5, 1.5)}, jnp.linspace(0.0, 2.0, 9)
     )
@@ -41,6 +42,7 @@ def run() -> dict:
         key=jax.random.key(7),
         chunk_size=16,
         histogram=([1.0], jnp.linspace(0.0, 1.0, 11)),
+        across_processes=across_processes,
     )
     return {
         "mean": np.asarray(mc.mean).tolist(),
@@ -78,9 +80,11 @@ def test_two_processes_match_one():
     one = run()
     assert one["processes"] == 1
     for r in results:
-        assert r["processes"] == 2
-        # Seven chunks: process 0 solves 0, 2, 4, 6 and process 1 the others;
-        # the merge order differs from one process's, so equal to rounding.
-        np.testing.assert_allclose(r["mean"], one["mean"], rtol=1e-13)
-        np.testing.assert_allclose(r["var"], one["var"], rtol=1e-12)
-        np.testing.assert_array_equal(r["counts"], one["counts"])
+        for mode in ("chunks", "mesh"):
+            assert r[mode]["processes"] == 2
+            # Chunks: seven of them, process 0 solves 0, 2, 4, 6 and process 1
+            # the others, merged in another order than one process's. Mesh:
+            # each chunk's sums run over two devices. Equal to rounding.
+            np.testing.assert_allclose(r[mode]["mean"], one["mean"], rtol=1e-13)
+            np.testing.assert_allclose(r[mode]["var"], one["var"], rtol=1e-12)
+            np.testing.assert_array_equal(r[mode]["counts"], one["counts"])

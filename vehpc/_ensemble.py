@@ -1,12 +1,13 @@
 """The one ensemble solve: a batch of parameter sets through `diffeqsolve`.
 
-Monte Carlo samples, collocation nodes and (later) the nodes of every MEgPC
-element all go through `solve_ensemble`. The batch is integrated under `jit`
+Monte Carlo samples, collocation nodes and the nodes of every MEgPC element
+all go through `solve_ensemble`. The batch is integrated under `jit`
 either as one stacked ODE (default) or by `vmap` of `diffeqsolve`; see
 `Integrator.layout`.
 """
 
 import dataclasses
+import functools
 import warnings
 
 import diffrax
@@ -19,28 +20,33 @@ from jaxtyping import Array, Bool, Float, PyTree
 
 from ._model import AbstractHostModel
 from ._problem import Integrator, Problem, substitute
+from ._solver import is_small, straight_line
 
 
 class SolveError(RuntimeError):
     """An ODE solve of one or more ensemble members failed."""
 
 
-def _batch_norm(x: Float[Array, "batch states"]) -> Float[Array, ""]:
-    # Max over members of each member's RMS norm: no member's error is diluted
-    # by the others', so each meets the tolerances as if it were solved alone.
-    return jnp.max(jax.vmap(optx.rms_norm)(x))
+def _member_norms(x: Float[Array, "..."], axis: int) -> Float[Array, ""]:
+    """Max over members of each member's RMS norm (over `axis`, the states): no
+    member's error is diluted by the others', so each meets the tolerances as
+    if it were solved alone."""
+    return jnp.max(jnp.sqrt(jnp.mean(jnp.abs(x) ** 2, axis=axis)))
 
 
 def _controller(integrator: Integrator, norm=optx.rms_norm):
     return diffrax.PIDController(rtol=integrator.rtol, atol=integrator.atol, norm=norm)
 
 
-def _diffeqsolve(integrator: Integrator, vector_field, y0, ts, norm, args=None):
+def _diffeqsolve(
+    integrator: Integrator, vector_field, y0, ts, norm, args=None, unrolled=False
+):
     # Parameters travel in `args`, not in the vector field's closure: adjoints
     # with a custom VJP (BacksolveAdjoint) differentiate only explicit inputs.
+    solver = straight_line(integrator.solver) if unrolled else integrator.solver
     return diffrax.diffeqsolve(
         diffrax.ODETerm(vector_field),
-        integrator.solver,
+        solver,
         t0=ts[0],
         t1=ts[-1],
         dt0=integrator.dt0,
@@ -52,6 +58,68 @@ def _diffeqsolve(integrator: Integrator, vector_field, y0, ts, norm, args=None):
         max_steps=integrator.max_steps,
         throw=False,
     )
+
+
+def _trajectories(
+    model,
+    names: tuple[str, ...],
+    params: Float[Array, "batch dim"],
+    ts: Float[Array, " times"],
+    integrator: Integrator,
+    y0: Float[Array, "batch states"] | None = None,
+) -> tuple[Float[Array, "batch times states"], Bool[Array, " batch"], dict]:
+    """Every member's trajectory, whether its solve succeeded, and diffrax's step
+    statistics (per member for `vmap`, shared for `stacked`). The solve starts
+    at `ts[0]`, from `y0` if given, else from each member's `initial_state()`."""
+    if y0 is None:
+        y0 = jax.vmap(lambda p: substitute(model, names, p).initial_state())(params)
+    if integrator.stages == "auto":
+        member = substitute(model, names, params[0])
+        unrolled = is_small(member.vector_field, ts[0], y0[0])
+    else:
+        unrolled = integrator.stages == "unrolled"
+
+    if integrator.layout == "stacked":
+        # With unrolled stages the stacked state is `(states, batch)`: each state
+        # component of all members is one contiguous row, which XLA's loops
+        # vectorise (1.3x faster on the quarter car than `(batch, states)`,
+        # which does better with diffrax's stage loop on large vector fields).
+        axis = 1 if unrolled else 0  # the members' axis of the stacked state
+
+        def vector_field(t, y, args):
+            base, ps = args
+            return jax.vmap(
+                lambda yi, pi: substitute(base, names, pi).vector_field(t, yi),
+                in_axes=(axis, 0),
+                out_axes=axis,
+            )(y, ps)
+
+        sol = _diffeqsolve(
+            integrator,
+            vector_field,
+            jnp.moveaxis(y0, 0, axis),
+            ts,
+            functools.partial(_member_norms, axis=1 - axis),
+            (model, params),
+            unrolled,
+        )
+        ys = jnp.moveaxis(sol.ys, axis + 1, 0)
+        solved = jnp.broadcast_to(diffrax.is_successful(sol.result), ys.shape[:1])
+        return ys, solved, sol.stats
+
+    def one(p, y0i):
+        sol = _diffeqsolve(
+            integrator,
+            lambda t, y, args: args.vector_field(t, y),
+            y0i,
+            ts,
+            optx.rms_norm,
+            substitute(model, names, p),
+            unrolled,
+        )
+        return sol.ys, diffrax.is_successful(sol.result), sol.stats
+
+    return jax.vmap(one)(params, y0)
 
 
 @eqx.filter_jit
@@ -66,44 +134,9 @@ def _solve_batch(
     y0: Float[Array, "batch states"] | None = None,
 ) -> tuple[PyTree, Bool[Array, " batch"]]:
     """Trajectories of every member (or `reduce(ys, reduce_args)` of them, in
-    the same compiled function) and whether each member was solved. The solve
-    starts at `ts[0]`, from `y0` if given, else from each member's
-    `initial_state()`."""
-
-    def member(p):
-        return substitute(model, names, p)
-
-    if y0 is None:
-        y0 = jax.vmap(lambda p: member(p).initial_state())(params)
-
-    if integrator.layout == "stacked":
-
-        def vector_field(t, y, args):
-            base, ps = args
-            return jax.vmap(
-                lambda yi, pi: substitute(base, names, pi).vector_field(t, yi)
-            )(y, ps)
-
-        sol = _diffeqsolve(
-            integrator, vector_field, y0, ts, _batch_norm, (model, params)
-        )
-        ys = jnp.swapaxes(sol.ys, 0, 1)
-        solved = jnp.broadcast_to(diffrax.is_successful(sol.result), ys.shape[:1])
-    else:
-
-        def one(p, y0i):
-            m = member(p)
-            sol = _diffeqsolve(
-                integrator,
-                lambda t, y, args: args.vector_field(t, y),
-                y0i,
-                ts,
-                optx.rms_norm,
-                m,
-            )
-            return sol.ys, diffrax.is_successful(sol.result)
-
-        ys, solved = jax.vmap(one)(params, y0)
+    the same compiled function) and whether each member was solved: failed, or
+    not finite."""
+    ys, solved, _ = _trajectories(model, names, params, ts, integrator, y0)
     finite = jnp.all(jnp.isfinite(ys), axis=tuple(range(1, ys.ndim)))
     out = ys if reduce is None else reduce(ys, reduce_args)
     return out, solved & finite
@@ -115,14 +148,32 @@ def _solve_batch(
 _MIN_PER_DEVICE = 256
 
 
-def _shard(params: Float[Array, "batch dim"]) -> Float[Array, "batch dim"]:
-    """Spread the members over all local devices along a one-axis mesh.
+def _shard(
+    params: Float[Array, "batch dim"], *, across_processes: bool = False
+) -> Float[Array, "batch dim"]:
+    """Spread the members over the devices along a one-axis mesh.
 
-    With one device (the default on a CPU; `JAX_NUM_CPU_DEVICES=2` gives two),
-    under a JAX transformation, for fewer than `_MIN_PER_DEVICE` members per
-    device, or when the batch does not divide evenly, the parameters are left
-    where they are.
+    By default the mesh is this process's devices. With one device (the default
+    on a CPU; `JAX_NUM_CPU_DEVICES=2` gives two), under a JAX transformation,
+    for fewer than `_MIN_PER_DEVICE` members per device, or when the batch does
+    not divide evenly, the parameters are left where they are.
+
+    `across_processes=True` (after `jax.distributed.initialize`) builds the
+    global mesh of every process's devices instead, from the same `params` on
+    every process; the batch must divide over `jax.device_count()` devices.
     """
+    if across_processes:
+        devices = jax.devices()
+        if params.shape[0] % len(devices):
+            raise ValueError(
+                f"a batch of {params.shape[0]} members does not divide over the "
+                f"{len(devices)} devices of the global mesh"
+            )
+        host = np.asarray(params)
+        mesh = jax.sharding.Mesh(np.asarray(devices), ("batch",))
+        spec = jax.sharding.PartitionSpec("batch", *([None] * (host.ndim - 1)))
+        sharding = jax.sharding.NamedSharding(mesh, spec)
+        return jax.make_array_from_callback(host.shape, sharding, host.__getitem__)
     devices = jax.local_devices()
     if (
         len(devices) == 1
@@ -220,6 +271,7 @@ def solve_ensemble(
     reduce_args=None,
     y0: Float[Array, "batch states"] | None = None,
     ts: Float[Array, " times"] | None = None,
+    across_processes: bool = False,
 ) -> Float[Array, "batch times states"] | PyTree:
     """Solve `problem.model` for every row of physical parameter values `params`.
 
@@ -239,6 +291,11 @@ def solve_ensemble(
       `ts[0]`. They must be non-decreasing (a repeated final time pads a window
       to a fixed length without recompiling).
 
+    - `across_processes`: after `jax.distributed.initialize`, shard the batch
+      over the global mesh of all processes' devices (every process passes the
+      same `params`); `reduce` should then return what every process needs
+      whole (e.g. moments: XLA's collectives sum over the processes).
+
     **Returns:** trajectories of shape `(batch, len(ts), n_states)`, or what
     `reduce` returns.
 
@@ -254,7 +311,8 @@ def solve_ensemble(
     if isinstance(problem.model, AbstractHostModel):
         kwargs = dict(labels=labels, reduce=reduce, reduce_args=reduce_args)
         return _solve_host(problem, params, **kwargs, y0=y0, ts=ts)
-    params = _shard(jnp.asarray(params))
+    host_params = params = jnp.asarray(params)
+    params = _shard(params, across_processes=across_processes)
     integrator = problem.integrator
     ts = problem.ts if ts is None else jnp.asarray(ts)
     if y0 is not None:
@@ -264,13 +322,21 @@ def solve_ensemble(
                 f"`y0` must have shape (batch, n_states) with batch = "
                 f"{params.shape[0]}, got {y0.shape}"
             )
-        y0 = _shard(y0)
+        y0 = _shard(y0, across_processes=across_processes)
     args = (problem.model, problem.names, params, ts)
-    ys, ok = _solve_batch(*args, integrator, reduce, reduce_args, y0)
+
+    def solve(integrator):
+        out, ok = _solve_batch(*args, integrator, reduce, reduce_args, y0)
+        if across_processes and not isinstance(ok, jax.core.Tracer):
+            from jax.experimental import multihost_utils
+
+            ok = multihost_utils.process_allgather(ok, tiled=True)
+        return out, ok
+
+    ys, ok = solve(integrator)
     if integrator.layout == "stacked" and not isinstance(ok, jax.core.Tracer):
         if not np.asarray(ok).all():
-            per_member = dataclasses.replace(integrator, layout="vmap")
-            ys, ok = _solve_batch(*args, per_member, reduce, reduce_args, y0)
+            ys, ok = solve(dataclasses.replace(integrator, layout="vmap"))
             if np.asarray(ok).all():
                 warnings.warn(
                     "the stacked ensemble solve failed but every member solved "
@@ -278,4 +344,4 @@ def solve_ensemble(
                     RuntimeWarning,
                     stacklevel=2,
                 )
-    return _check_solved(problem, params, ok, ys, labels=labels)
+    return _check_solved(problem, host_params, ok, ys, labels=labels)

@@ -130,6 +130,12 @@ def gpc_design(
     )
 
 
+def _project(ys, projection):
+    """The trajectories and their gPC coefficients (projection onto the basis),
+    in the compiled solve."""
+    return ys, jnp.tensordot(projection, ys, axes=1)
+
+
 def gpc(
     problem: Problem,
     order: int,
@@ -160,8 +166,13 @@ def gpc(
     xi = jnp.asarray(des.nodes)
     params = problem.from_standard(xi)
     labels = [f"collocation node {k}" for k in range(xi.shape[0])]
-    ys = solve_ensemble(problem, params, labels=labels)
-    coefficients = jnp.tensordot(jnp.asarray(des.projection), ys, axes=1)
+    ys, coefficients = solve_ensemble(
+        problem,
+        params,
+        labels=labels,
+        reduce=_project,
+        reduce_args=jnp.asarray(des.projection),
+    )
     return GPCResult(
         coefficients=coefficients,
         basis=basis,

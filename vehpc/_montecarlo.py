@@ -131,6 +131,7 @@ def monte_carlo(
     keep_trajectories: bool | int = False,
     histogram: tuple | None = None,
     progress: bool = False,
+    across_processes: str = "chunks",
 ) -> MonteCarloResult:
     """Monte Carlo estimate of the trajectories' mean and variance.
 
@@ -157,15 +158,26 @@ def monte_carlo(
       the states) or `(states, bins + 1)`; values outside count in an underflow
       and an overflow bin.
     - `progress`: show a progress bar of the solved samples on stderr.
+    - `across_processes`: how a run spans several processes (after
+      `jax.distributed.initialize(...)`; ignored in one process), `"chunks"` or
+      `"mesh"`, below.
 
     **Returns:** a `MonteCarloResult`.
 
-    **Several processes.** After `jax.distributed.initialize(...)`, every
-    process draws the same samples (same `key`), solves the chunks `i` with
-    `i % jax.process_count() == jax.process_index()` (each process sharding its
-    chunks over its own devices), and the moments and histograms of all
-    processes are gathered and merged in process order: every process returns
-    the same result, equal to a one-process run to rounding.
+    **Several processes.** Every process draws the same samples (same `key`)
+    and returns the same result, equal to a one-process run to rounding.
+
+    - `"chunks"` (default): process `r` solves the chunks `i` with
+      `i % jax.process_count() == r`, sharding each over its own devices, and
+      the moments and histograms of all processes are gathered and merged in
+      process order. The processes communicate once, at the end.
+    - `"mesh"`: every chunk is one global array sharded over the global mesh of
+      all processes' devices (`chunk_size` must divide over
+      `jax.device_count()`), and XLA's collectives sum the moments across
+      processes. The stacked layout's shared step then needs one reduction
+      over all devices per step: with two CPU processes over gloo a chunk of
+      512 took ~1 s against ~20 ms in one process, so `"mesh"` is for devices
+      with a fast interconnect (GPUs), `"chunks"` for CPU hosts.
     """
     if not isinstance(problem, Problem):
         raise TypeError(f"`problem` must be a vehpc.Problem, got {type(problem)}")
@@ -173,6 +185,10 @@ def monte_carlo(
     if chunk_size is None:
         chunk_size = 512 if jax.local_device_count() == 1 else 4096
     chunk_size = check_int("chunk_size", chunk_size, 1)
+    if across_processes not in ("chunks", "mesh"):
+        raise ValueError(
+            f"`across_processes` must be 'chunks' or 'mesh', got {across_processes!r}"
+        )
     if isinstance(keep_trajectories, bool):
         keep = n if keep_trajectories else 0
     else:
@@ -184,7 +200,13 @@ def monte_carlo(
     params = problem.from_standard(problem.standard_icdf(u))
     chunk = min(chunk_size, n)
     processes, rank = jax.process_count(), jax.process_index()
-    if processes > 1 and -(-n // chunk) < processes:
+    mesh = processes > 1 and across_processes == "mesh"
+    if mesh and chunk % jax.device_count():
+        raise ValueError(
+            f"with across_processes='mesh' the chunk size ({chunk}) must divide "
+            f"over the {jax.device_count()} devices of all processes"
+        )
+    if processes > 1 and not mesh and -(-n // chunk) < processes:
         raise ValueError(
             f"n = {n} in chunks of {chunk} gives fewer chunks than the "
             f"{processes} processes; lower `chunk_size`"
@@ -198,7 +220,7 @@ def monte_carlo(
     bar = ProgressBar("monte_carlo", n, progress)
     for index, start in enumerate(range(0, n, chunk)):
         stop = min(start + chunk, n)
-        if index % processes != rank:
+        if not mesh and index % processes != rank:
             continue  # another process's chunk
         block = params[start:stop]
         pad = chunk - (stop - start)
@@ -218,12 +240,13 @@ def monte_carlo(
                 labels=labels,
                 reduce=_statistics,
                 reduce_args=(weights, hist),
+                across_processes=mesh,
             )
         moments = m if moments is None else moments.merge(m)
         counts = h if counts is None else counts.merge(h)
         bar.update(stop, f"{stop}/{n} samples")
     bar.close()
-    if processes > 1:
+    if processes > 1 and not mesh:
         moments, counts = _merge_processes(moments, counts, hist is not None)
     return MonteCarloResult(
         mean=moments.mean,

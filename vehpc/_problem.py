@@ -14,6 +14,7 @@ from ._distributions import AbstractDistribution
 from ._model import AbstractHostModel, AbstractModel
 
 LAYOUTS = ("stacked", "vmap")
+STAGES = ("auto", "unrolled", "loop")
 
 
 class Integrator(eqx.Module):
@@ -29,10 +30,20 @@ class Integrator(eqx.Module):
       stacks the members, with one shared step size and an error norm that is the
       maximum over members of each member's RMS norm, so every member meets the
       tolerances. `"vmap"` vmaps `diffeqsolve` so each member keeps its own steps.
-      Stacked is 2.5-5x faster on the quarter car on a CPU (see
+      Stacked is 4-5x faster on the quarter car on a CPU (see
       `benchmarks/bench_monte_carlo.py`): the batched while-loop of `vmap` pays for
       control flow per member. Per-member steps win when members differ so much
       that one stiff or fast member would force small steps on all of them.
+    - `stages`: how an explicit Runge-Kutta solver (`Tsit5`, `Dopri5`,
+      `Dopri8`, `Bosh3`, ...) evaluates its stages. `"unrolled"` writes them
+      out as straight-line code (`vehpc._solver.StraightLineERK`), and the
+      stacked layout then stores the batch as `(states, batch)`; `"loop"` runs
+      diffrax's generic stage loop. Both are the same method with the same
+      dense output, equal to rounding. `"auto"` (default) unrolls vector fields
+      of at most 64 primitive operations: on the quarter car (26) unrolled is
+      1.3-1.5x faster (Monte Carlo and gPC, warm); on the roll-yaw vehicle over
+      the rolling terrain (230) it is 2.3x slower and compiles 2-3 s longer.
+      Other solvers always run as given.
     - `adjoint`: diffrax adjoint for gradients. The default
       `RecursiveCheckpointAdjoint()` differentiates the discrete solve in
       reverse mode (`jax.grad`, `jax.jacrev`); for `jax.jacfwd` use
@@ -47,11 +58,14 @@ class Integrator(eqx.Module):
     dt0: float | None = None
     max_steps: int = eqx.field(default=100_000, static=True)
     layout: str = eqx.field(default="stacked", static=True)
+    stages: str = eqx.field(default="auto", static=True)
     adjoint: diffrax.AbstractAdjoint = diffrax.RecursiveCheckpointAdjoint()
 
     def __check_init__(self):
         if self.layout not in LAYOUTS:
             raise ValueError(f"`layout` must be one of {LAYOUTS}, got {self.layout!r}")
+        if self.stages not in STAGES:
+            raise ValueError(f"`stages` must be one of {STAGES}, got {self.stages!r}")
         for name in ("rtol", "atol"):
             value = getattr(self, name)
             if not (isinstance(value, (int, float)) and 0 < value < np.inf):
@@ -162,6 +176,15 @@ def _check_finite_leaves(model: AbstractModel) -> None:
             )
 
 
+@eqx.filter_jit
+def _per_column(method: str, distributions, x: Float[Array, "n dim"]):
+    """`distributions[i].<method>` applied to column `i` of `x` (compiled once
+    per shape: eager, the per-column operations cost ~2 ms a call)."""
+    return jnp.stack(
+        [getattr(d, method)(x[..., i]) for i, d in enumerate(distributions)], axis=-1
+    )
+
+
 class Problem(eqx.Module):
     """An uncertainty-propagation problem: model, uncertain inputs, output times.
 
@@ -237,19 +260,11 @@ class Problem(eqx.Module):
 
     def from_standard(self, xi: Float[ArrayLike, "n dim"]) -> Float[Array, "n dim"]:
         """Physical parameter values at standard points (paper eq 9, per column)."""
-        xi = jnp.asarray(xi)
-        return jnp.stack(
-            [d.from_standard(xi[..., i]) for i, d in enumerate(self.distributions)],
-            axis=-1,
-        )
+        return _per_column("from_standard", self.distributions, jnp.asarray(xi))
 
     def standard_icdf(self, u: Float[ArrayLike, "n dim"]) -> Float[Array, "n dim"]:
         """Standard points from points of the unit cube (inverse CDF per column)."""
-        u = jnp.asarray(u)
-        return jnp.stack(
-            [d.standard_icdf(u[..., i]) for i, d in enumerate(self.distributions)],
-            axis=-1,
-        )
+        return _per_column("standard_icdf", self.distributions, jnp.asarray(u))
 
     def polynomials(self):
         """The Askey family of each random dimension."""
