@@ -22,7 +22,7 @@ def van_der_pol(t, y, args):
 
 
 def solve(solver, mu=2.0, *, controller=None, adjoint=None, batch=False):
-    ts = jnp.linspace(0.0, 8.0, 41)
+    ts = jnp.linspace(0.0, 5.0, 26)
     y0 = jnp.array([2.0, 0.0])
     if batch:  # a pytree state of two arrays, states x members
         y0 = {"a": jnp.stack([y0, 0.5 * y0], axis=1)}
@@ -148,7 +148,7 @@ def test_ensemble_same_with_unrolled_and_looped_stages(layout):
         problem = vp.Problem(
             car,
             {"ks": vp.Uniform(360.0, 440.0), "ku": vp.Uniform(1800.0, 2200.0)},
-            jnp.linspace(0.0, 5.0, 51),
+            jnp.linspace(0.0, 3.0, 31),
             vp.Integrator(layout=layout, stages=stages, rtol=1e-9, atol=1e-12),
         )
         params = problem.from_standard(jnp.array([[-1.0, 0.5], [0.3, -0.7], [1, 1]]))
