@@ -176,8 +176,9 @@ def monte_carlo(
       `jax.device_count()`), and XLA's collectives sum the moments across
       processes. The stacked layout's shared step then needs one reduction
       over all devices per step: with two CPU processes over gloo a chunk of
-      512 took ~1 s against ~20 ms in one process, so `"mesh"` is for devices
-      with a fast interconnect (GPUs), `"chunks"` for CPU hosts.
+      512 quarter cars took 0.4 s (~1.3 ms per step) against 18 ms in one
+      process, so `"mesh"` is for devices with a fast interconnect (GPUs),
+      `"chunks"` for CPU hosts.
     """
     if not isinstance(problem, Problem):
         raise TypeError(f"`problem` must be a vehpc.Problem, got {type(problem)}")
