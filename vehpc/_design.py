@@ -26,7 +26,7 @@ from ._gpc import gpc
 from ._model import AbstractModel
 from ._montecarlo import monte_carlo
 from ._problem import Problem, get_path
-from ._reproduce import log, start_study
+from ._reproduce import log, pyplot, save_figure, start_study
 from .models import QuarterCar, StepRoad
 
 
@@ -309,12 +309,8 @@ def design_quarter_car(
 
 
 def _figure(grid, det, mean, rob, det_path, rob_path, lam, out) -> str | None:
-    try:
-        import matplotlib
-
-        matplotlib.use("Agg")
-        import matplotlib.pyplot as plt
-    except ImportError:
+    plt = pyplot()
+    if plt is None:
         return None
     fig, ax = plt.subplots(figsize=(7, 4))
     ax.plot(grid, det, color="C0", label="J, inputs at their means")
@@ -329,7 +325,4 @@ def _figure(grid, det, mean, rob, det_path, rob_path, lam, out) -> str | None:
     ax.set_ylabel("ride cost")
     ax.set_title("Quarter car: deterministic vs robust damping (Adam paths)")
     ax.legend()
-    fig.tight_layout()
-    fig.savefig(out / "design.png", dpi=120)
-    plt.close(fig)
-    return "design.png"
+    return save_figure(fig, out / "design.png", 120)

@@ -236,6 +236,16 @@ def pyplot():
     return plt
 
 
+def save_figure(fig, path: pathlib.Path, dpi: int) -> str:
+    """Lay out, write and close a figure of the reports; its file name."""
+    import matplotlib.pyplot as plt
+
+    fig.tight_layout()
+    fig.savefig(path, dpi=dpi)
+    plt.close(fig)
+    return path.name
+
+
 def _figures(results: list[dict], out: pathlib.Path) -> list[str]:
     plt = pyplot()
     if plt is None:
@@ -251,11 +261,7 @@ def _figures(results: list[dict], out: pathlib.Path) -> list[str]:
             ax.set_xlabel("t [s]")
             ax.set_ylabel("x1 [m]")
             ax.set_title(f"{r['road']} road: x1 for {FAN_SAMPLES} sampled (ks, ku)")
-        fig.tight_layout()
-        name = f"{variant}_fan_x1.png"
-        fig.savefig(out / name, dpi=110)
-        plt.close(fig)
-        names.append(name)
+        names.append(save_figure(fig, out / f"{variant}_fan_x1.png", 110))
         # Figs 3-7: std(x1) against time, and the MEgPC element count.
         for r in rows:
             fig, (ax, bx) = plt.subplots(
@@ -271,11 +277,13 @@ def _figures(results: list[dict], out: pathlib.Path) -> list[str]:
             bx.step(r["ts"], r["n_elements"], where="post", color="C2")
             bx.set_ylabel("elements")
             bx.set_xlabel("t [s]")
-            fig.tight_layout()
-            name = f"{variant}_std_x1_{r['road']}_{r['distribution']}.png"
-            fig.savefig(out / name, dpi=110)
-            plt.close(fig)
-            names.append(name)
+            names.append(
+                save_figure(
+                    fig,
+                    out / f"{variant}_std_x1_{r['road']}_{r['distribution']}.png",
+                    110,
+                )
+            )
         # First-order Sobol indices over time.
         roads = list(dict.fromkeys(r["road"] for r in rows))
         fig, axes = plt.subplots(1, len(roads), figsize=(6 * len(roads), 3.2))
@@ -288,11 +296,7 @@ def _figures(results: list[dict], out: pathlib.Path) -> list[str]:
             ax.set_xlabel("t [s]")
             ax.set_title(f"{variant}: first-order Sobol indices of x1, {road}")
             ax.legend(fontsize=8)
-        fig.tight_layout()
-        name = f"{variant}_sobol.png"
-        fig.savefig(out / name, dpi=110)
-        plt.close(fig)
-        names.append(name)
+        names.append(save_figure(fig, out / f"{variant}_sobol.png", 110))
     return names
 
 

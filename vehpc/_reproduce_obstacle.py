@@ -16,7 +16,7 @@ import numpy as np
 
 from ._gpc import gpc, gpc_design
 from ._montecarlo import monte_carlo
-from ._reproduce import log, pyplot, start_study
+from ._reproduce import log, pyplot, save_figure, start_study
 
 OUTPUTS = ("roll [deg]", "x [m]", "y [m]")
 
@@ -161,11 +161,7 @@ def _figures(results: list[dict], out: pathlib.Path) -> list[str]:
         ax.set_ylabel("roll [deg]")
         ax.set_title(f"Scenario {r['scenario']}: roll angle, V = 0.4 m/s (mean ± std)")
         ax.legend(fontsize=8)
-        fig.tight_layout()
-        name = f"roll_scenario{r['scenario']}.png"
-        fig.savefig(out / name, dpi=120)
-        plt.close(fig)
-        names.append(name)
+        names.append(save_figure(fig, out / f"roll_scenario{r['scenario']}.png", 120))
 
         fig, ax = plt.subplots(figsize=(7, 3.8))
         for rule, c, ls, label in [("mc", "C0", "-", f"MC ({r['n_mc']} runs)")] + [
@@ -183,11 +179,7 @@ def _figures(results: list[dict], out: pathlib.Path) -> list[str]:
         ax.set_ylabel("y [m]")
         ax.set_title(f"Scenario {r['scenario']}: path (mean ± std of y)")
         ax.legend(fontsize=8)
-        fig.tight_layout()
-        name = f"path_scenario{r['scenario']}.png"
-        fig.savefig(out / name, dpi=120)
-        plt.close(fig)
-        names.append(name)
+        names.append(save_figure(fig, out / f"path_scenario{r['scenario']}.png", 120))
     return names
 
 

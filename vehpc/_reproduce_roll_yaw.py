@@ -21,7 +21,7 @@ from ._gpc import gpc
 from ._megpc import megpc
 from ._montecarlo import monte_carlo
 from ._problem import Problem
-from ._reproduce import _timed, log, pyplot, start_study
+from ._reproduce import _timed, log, pyplot, save_figure, start_study
 from .models import RollYawVehicle
 
 # Table 7 of the paper: simulation time relative to gPC.
@@ -179,9 +179,7 @@ def _figures(results: list[dict], out: pathlib.Path) -> list[str]:
     ax2.set_xlabel("x [m] along the mean path")
     ax2.set_ylabel("std(y) [mm]")
     ax2.legend()
-    fig.tight_layout()
-    fig.savefig(out / "fig9_terrain_path.png", dpi=120)
-    plt.close(fig)
+    save_figure(fig, out / "fig9_terrain_path.png", 120)
     names.append("fig9_terrain_path.png")
     for stat, label, fname in (
         (0, "mean", "fig10_mean_roll"),
@@ -202,9 +200,7 @@ def _figures(results: list[dict], out: pathlib.Path) -> list[str]:
             ax.set_ylabel(f"{label}(phi) [deg]")
             ax.set_title(f"Roll angle, {r['distribution']} kf, kr")
             ax.legend(fontsize=8)
-        fig.tight_layout()
-        fig.savefig(out / f"{fname}.png", dpi=120)
-        plt.close(fig)
+        save_figure(fig, out / f"{fname}.png", 120)
         names.append(f"{fname}.png")
     return names
 
