@@ -34,7 +34,7 @@ def output_times() -> np.ndarray:
     return np.linspace(T0, T1, N_TIMES)
 
 
-def quarter_car_rhs(road: str) -> Callable:
+def quarter_car_rhs(road: str, c: float = C) -> Callable:
     """The quarter car's vector field `f(t, y, ks, ku)` in plain Python floats.
 
     Scalar `math` is the fastest way to write a 4-state right-hand side for
@@ -57,7 +57,7 @@ def quarter_car_rhs(road: str) -> Callable:
     def rhs(t, y, ks, ku):
         x1, v1, x2, v2 = y
         spring = ks * (x1 - x2) ** 3
-        damper = C * (v1 - v2)
+        damper = c * (v1 - v2)
         tyre = ku * (z(t) - x2)
         return [v1, -(spring + damper) / MS, v2, (spring + damper + tyre) / MU]
 
@@ -72,12 +72,14 @@ def solve_scipy(
     method: str = "RK45",
     rtol: float = RTOL,
     atol: float = ATOL,
+    c: float = C,
 ) -> tuple[np.ndarray, np.ndarray]:
-    """`solve_ivp` once per row `(ks, ku)` of `params`, saved at `ts`.
+    """`solve_ivp` once per row `(ks, ku)` of `params`, saved at `ts`, with
+    damping `c` (Table 2's by default).
 
     Returns the trajectories `(n, len(ts), 4)` and the RHS evaluations per solve.
     """
-    rhs = quarter_car_rhs(road)
+    rhs = quarter_car_rhs(road, c)
     ys, nfev = [], []
     for ks, ku in np.asarray(params, dtype=float):
         sol = solve_ivp(

@@ -36,8 +36,7 @@ jax.config.update("jax_enable_x64", True)
 import diffrax  # noqa: E402
 import jax.numpy as jnp  # noqa: E402
 import numpy as np  # noqa: E402
-from _common import KS_BOUNDS, MS, MU, STEP_HEIGHT, best_of, table  # noqa: E402
-from scipy.integrate import solve_ivp  # noqa: E402
+from _common import KS_BOUNDS, STEP_HEIGHT, best_of, solve_scipy, table  # noqa: E402
 
 import vehpc as vp  # noqa: E402
 
@@ -124,14 +123,6 @@ def cost_table(repeats: int) -> tuple[str, dict]:
 # --- chaospy + scipy pipeline with finite differences ----------------------
 
 
-def scipy_rhs(t, y, ks, ku, c):
-    x1, v1, x2, v2 = y
-    spring = ks * (x1 - x2) ** 3
-    damper = c * (v1 - v2)
-    tyre = ku * (STEP_HEIGHT - x2)
-    return [v1, -(spring + damper) / MS, v2, (spring + damper + tyre) / MU]
-
-
 def chaospy_stat(theta, xi, rtol, atol) -> float:
     """The statistic by chaospy on the ECM nodes `xi` (standard, in [-1, 1]^2)."""
     import chaospy
@@ -149,21 +140,7 @@ def chaospy_stat(theta, xi, rtol, atol) -> float:
         ],
         axis=1,
     )
-    ts = np.asarray(TS)
-    evals = []
-    for ks, ku in nodes:
-        sol = solve_ivp(
-            scipy_rhs,
-            (ts[0], ts[-1]),
-            np.zeros(4),
-            t_eval=ts,
-            rtol=rtol,
-            atol=atol,
-            args=(float(ks), float(ku), c),
-        )
-        assert sol.success, sol.message
-        evals.append(sol.y.T)
-    evals = np.stack(evals)
+    evals, _ = solve_scipy("step", nodes, np.asarray(TS), rtol=rtol, atol=atol, c=c)
     expansion = chaospy.generate_expansion(3, joint, normed=True)
     model = chaospy.fit_regression(expansion, nodes.T, evals)
     mean = np.asarray(chaospy.E(model, joint))
