@@ -12,8 +12,10 @@ gradient with respect to the damping `c` and the mean of `ku`.
 Tables:
 
 1. value-and-gradient time over value time, for gPC (P = 3, ECM, 10 solves) and
-   Monte Carlo (2000 LHS samples), per adjoint: `RecursiveCheckpointAdjoint`
-   with diffrax's default checkpoints (log2 of max_steps) and with 1024,
+   Monte Carlo (2000 LHS samples), each called eagerly and under `jax.jit`
+   (the ratio takes the faster of the two on each side), per adjoint:
+   `RecursiveCheckpointAdjoint` with diffrax's default checkpoints (log2 of
+   max_steps) and with 1024,
    `DirectAdjoint` (reverse), and `ForwardMode` (`jax.jacfwd`). `BacksolveAdjoint`
    is reported if it fails.
 2. against finite differences through chaospy + scipy: the same gPC on the same
@@ -27,6 +29,7 @@ Tables:
 """
 
 import argparse
+import functools
 import time
 
 import jax
@@ -99,24 +102,46 @@ def value_and_grad(fun, adjoint):
     return jax.value_and_grad(lambda t: fun(t, integrator))
 
 
+def timed(fn, theta, repeats: int) -> tuple[float, float]:
+    """Warm best-of-`repeats` seconds of `fn(theta)` called as it is (eager:
+    `monte_carlo`'s chunk loop in Python around compiled solves) and under
+    `jax.jit` (one program), as a design loop would call it."""
+    jitted = jax.jit(fn)
+    jax.block_until_ready(jitted(theta))  # compile
+    eager = best_of(lambda: jax.block_until_ready(fn(theta)), repeats)
+    return eager, best_of(lambda: jax.block_until_ready(jitted(theta)), repeats)
+
+
 def cost_table(repeats: int) -> tuple[str, dict]:
+    """Ratios compare the faster of eager and jitted calls on each side."""
     theta = jnp.asarray(THETA)
     rows, grads = [], {}
     for label, fun in (("gPC P=3 (10 solves)", gpc_stat), ("MC 2000 LHS", mc_stat)):
         base = vp.Integrator()
-        value_s = best_of(lambda: jax.block_until_ready(fun(theta, base)), repeats)  # noqa: B023
-        rows.append([label, "value only", value_s, 1.0, "-"])
+        value = functools.partial(fun, integrator=base)
+        value(theta)
+        eager, jitted = timed(value, theta, repeats)
+        value_s = min(eager, jitted)
+        rows.append([label, "value only", eager, jitted, 1.0, "-"])
         for name, adjoint in ADJOINTS.items():
             try:
                 vg = value_and_grad(fun, adjoint)
-                s = best_of(lambda: jax.block_until_ready(vg(theta)), repeats)  # noqa: B023
+                g = np.asarray(vg(theta)[1])
+                eager, jitted = timed(vg, theta, repeats)
             except Exception as e:  # report, do not hide
-                rows.append([label, name, "failed", "-", f"{type(e).__name__}"])
+                rows.append([label, name, "failed", "-", "-", f"{type(e).__name__}"])
                 continue
-            g = np.asarray(vg(theta)[1])
             grads[(label, name)] = g
-            rows.append([label, name, s, s / value_s, f"{g[0]:.6g}, {g[1]:.6g}"])
-    headers = ["method", "gradient", "seconds", "ratio to value", "dS/dc, dS/dku_mean"]
+            ratio = min(eager, jitted) / value_s
+            rows.append([label, name, eager, jitted, ratio, f"{g[0]:.6g}, {g[1]:.6g}"])
+    headers = [
+        "method",
+        "gradient",
+        "eager s",
+        "jit s",
+        "ratio to value",
+        "dS/dc, dS/dku_mean",
+    ]
     return table(headers, rows), grads
 
 
@@ -177,8 +202,8 @@ def fd_table(grads, quick: bool) -> str:
     for name, how in vehpc_rows:
         adjoint = ADJOINTS[name]
         vg = value_and_grad(gpc_stat, adjoint)
-        s = best_of(lambda: jax.block_until_ready(vg(theta)), 3)  # noqa: B023
         g = np.asarray(vg(theta)[1])
+        s = min(timed(vg, theta, 3))
         rows.append([f"vehpc {how} ({name})", "1e-6", "-", s, rel(g)])
     target = min(r[-1] for r in rows)
     tolerances = (

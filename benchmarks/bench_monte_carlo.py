@@ -95,7 +95,8 @@ def run_mc(problem: vp.Problem, keep: bool = False) -> vp.MonteCarloResult:
 def solve_with_stats(model, params, ts, integrator):
     """vehpc's own solve (`_ensemble._trajectories`, either layout), as
     `monte_carlo` runs it, returning diffrax's step statistics too."""
-    ys, _, stats = _ensemble._trajectories(model, ("ks", "ku"), params, ts, integrator)
+    columns = (params[:, 0], params[:, 1])
+    ys, _, stats = _ensemble._trajectories(model, ("ks", "ku"), columns, ts, integrator)
     return ys, stats
 
 

@@ -60,21 +60,56 @@ def _diffeqsolve(
     )
 
 
+# The ensemble's parameters inside the solve: one `(batch,)` array per uncertain
+# parameter, so that under `jax.jvp` each keeps its own (possibly symbolic zero)
+# tangent.
+Columns = tuple[Float[Array, " batch"], ...]
+
+
+def _as_columns(params, dim: int) -> Columns:
+    """`params` (`(batch, dim)` or `dim` arrays `(batch,)`) as columns, with a
+    clear error for any other shape."""
+    if isinstance(params, (tuple, list)):
+        columns = tuple(jnp.asarray(c) for c in params)
+        shapes = [c.shape for c in columns]
+        if len(columns) != dim or any(
+            len(shape) != 1 or shape != shapes[0] for shape in shapes
+        ):
+            raise ValueError(
+                f"`params` as columns must be {dim} arrays of one shape (batch,), "
+                f"got shapes {shapes}"
+            )
+        return columns
+    params = jnp.asarray(params)
+    if params.ndim != 2 or params.shape[1] != dim:
+        raise ValueError(
+            f"`params` must have shape (batch, {dim}) (one column per uncertain "
+            f"parameter), got {params.shape}"
+        )
+    return tuple(params[:, i] for i in range(dim))
+
+
 def _trajectories(
     model,
     names: tuple[str, ...],
-    params: Float[Array, "batch dim"],
+    params: Columns,
     ts: Float[Array, " times"],
     integrator: Integrator,
     y0: Float[Array, "batch states"] | None = None,
+    members_last: bool = False,
 ) -> tuple[Float[Array, "batch times states"], Bool[Array, " batch"], dict]:
     """Every member's trajectory, whether its solve succeeded, and diffrax's step
     statistics (per member for `vmap`, shared for `stacked`). The solve starts
-    at `ts[0]`, from `y0` if given, else from each member's `initial_state()`."""
+    at `ts[0]`, from `y0` if given, else from each member's `initial_state()`.
+
+    The trajectories are `(batch, times, states)`, or `(times, states, batch)`
+    with `members_last`: the layout the stacked solve with unrolled stages
+    stores, so a reduction over the members reads contiguous rows instead of
+    transposing the whole output first."""
     if y0 is None:
         y0 = jax.vmap(lambda p: substitute(model, names, p).initial_state())(params)
     if integrator.stages == "auto":
-        member = substitute(model, names, params[0])
+        member = substitute(model, names, [c[0] for c in params])
         unrolled = is_small(member.vector_field, ts[0], y0[0])
     else:
         unrolled = integrator.stages == "unrolled"
@@ -103,8 +138,9 @@ def _trajectories(
             (model, params),
             unrolled,
         )
-        ys = jnp.moveaxis(sol.ys, axis + 1, 0)
-        solved = jnp.broadcast_to(diffrax.is_successful(sol.result), ys.shape[:1])
+        # sol.ys is (times, states, batch) unrolled, (times, batch, states) not.
+        ys = jnp.moveaxis(sol.ys, axis + 1, -1 if members_last else 0)
+        solved = jnp.broadcast_to(diffrax.is_successful(sol.result), y0.shape[:1])
         return ys, solved, sol.stats
 
     def one(p, y0i):
@@ -119,25 +155,28 @@ def _trajectories(
         )
         return sol.ys, diffrax.is_successful(sol.result), sol.stats
 
-    return jax.vmap(one)(params, y0)
+    ys, solved, stats = jax.vmap(one)(params, y0)
+    return (jnp.moveaxis(ys, 0, -1) if members_last else ys), solved, stats
 
 
 @eqx.filter_jit
 def _solve_batch(
     model,
     names: tuple[str, ...],
-    params: Float[Array, "batch dim"],
+    params: Columns,
     ts,
     integrator,
     reduce=None,
     reduce_args=None,
     y0: Float[Array, "batch states"] | None = None,
 ) -> tuple[PyTree, Bool[Array, " batch"]]:
-    """Trajectories of every member (or `reduce(ys, reduce_args)` of them, in
-    the same compiled function) and whether each member was solved: failed, or
-    not finite."""
-    ys, solved, _ = _trajectories(model, names, params, ts, integrator, y0)
-    finite = jnp.all(jnp.isfinite(ys), axis=tuple(range(1, ys.ndim)))
+    """Trajectories of every member `(batch, times, states)` (or `reduce(ys,
+    reduce_args)` of them `(times, states, batch)`, in the same compiled
+    function) and whether each member was solved: failed, or not finite."""
+    last = reduce is not None
+    ys, solved, _ = _trajectories(model, names, params, ts, integrator, y0, last)
+    other = tuple(range(ys.ndim - 1)) if last else tuple(range(1, ys.ndim))
+    finite = jnp.all(jnp.isfinite(ys), axis=other)
     out = ys if reduce is None else reduce(ys, reduce_args)
     return out, solved & finite
 
@@ -148,9 +187,7 @@ def _solve_batch(
 _MIN_PER_DEVICE = 256
 
 
-def _shard(
-    params: Float[Array, "batch dim"], *, across_processes: bool = False
-) -> Float[Array, "batch dim"]:
+def _shard(params: Array, *, across_processes: bool = False) -> Array:
     """Spread the members over the devices along a one-axis mesh.
 
     By default the mesh is this process's devices. With one device (the default
@@ -183,28 +220,32 @@ def _shard(
     ):
         return params
     mesh = jax.sharding.Mesh(np.asarray(devices), ("batch",))
-    spec = jax.sharding.PartitionSpec("batch", None)
+    spec = jax.sharding.PartitionSpec("batch", *([None] * (params.ndim - 1)))
     return jax.device_put(params, jax.sharding.NamedSharding(mesh, spec))
 
 
-def _describe(names, params, index, labels) -> str:
+def _stack(columns: Columns) -> Float[Array, "batch dim"]:
+    return jnp.stack(columns, axis=-1)
+
+
+def _describe(names, columns: Columns, index, labels) -> str:
     values = ", ".join(
-        f"{n}={float(v):.6g}"
-        for n, v in zip(names, np.asarray(params[index]), strict=True)
+        f"{n}={float(c[index]):.6g}" for n, c in zip(names, columns, strict=True)
     )
     label = f"member {index}" if labels is None else labels[index]
     return f"{label} ({values})"
 
 
-def _failed(problem: Problem, params, ok: np.ndarray, labels) -> str:
+def _failed(problem: Problem, columns: Columns, ok: np.ndarray, labels) -> str:
     """`"k of n members: <the first five, named, with their values>"`."""
     bad = np.flatnonzero(~ok)
-    shown = "; ".join(_describe(problem.names, params, i, labels) for i in bad[:5])
+    columns = [np.asarray(c) for c in columns]
+    shown = "; ".join(_describe(problem.names, columns, i, labels) for i in bad[:5])
     more = f" and {len(bad) - 5} more" if len(bad) > 5 else ""
     return f"{len(bad)} of {len(ok)} members: {shown}{more}"
 
 
-def _check_solved(problem: Problem, params, ok, ys, *, labels=None):
+def _check_solved(problem: Problem, columns: Columns, ok, ys, *, labels=None):
     """Raise `SolveError` naming each failed member; return `ys` unchanged.
 
     Under a JAX transformation, where the flags are not concrete, the check is
@@ -221,7 +262,7 @@ def _check_solved(problem: Problem, params, ok, ys, *, labels=None):
     if not ok.all():
         raise SolveError(
             f"ODE solve failed (step budget exhausted, step size collapsed, or a "
-            f"non-finite state) for {_failed(problem, params, ok, labels)}. "
+            f"non-finite state) for {_failed(problem, columns, ok, labels)}. "
             f"Check the parameter ranges, or raise Integrator.max_steps."
         )
     return ys
@@ -229,7 +270,8 @@ def _check_solved(problem: Problem, params, ok, ys, *, labels=None):
 
 def _solve_host(problem: Problem, params, *, labels, reduce, reduce_args, y0, ts):
     """`solve_ensemble` for an `AbstractHostModel`: simulate on the host, check
-    every member's outputs are finite, then apply `reduce` to the result."""
+    every member's outputs are finite, then apply `reduce` to the result (members
+    last, as for the other models)."""
     if y0 is not None:
         raise TypeError(
             f"{type(problem.model).__name__} is a host model (vehpc."
@@ -256,15 +298,15 @@ def _solve_host(problem: Problem, params, *, labels, reduce, reduce_args, y0, ts
     if not ok.all():
         raise SolveError(
             f"{type(problem.model).__name__} simulation gave non-finite outputs for "
-            f"{_failed(problem, params, ok, labels)}."
+            f"{_failed(problem, params.T, ok, labels)}."
         )
     ys = jnp.asarray(ys)
-    return ys if reduce is None else reduce(ys, reduce_args)
+    return ys if reduce is None else reduce(jnp.moveaxis(ys, 0, -1), reduce_args)
 
 
 def solve_ensemble(
     problem: Problem,
-    params: Float[Array, "batch dim"],
+    params: Float[Array, "batch dim"] | Columns,
     *,
     labels=None,
     reduce=None,
@@ -278,12 +320,22 @@ def solve_ensemble(
     **Arguments:**
 
     - `problem`: the `Problem`; its `names` say which field each column sets.
-    - `params`: physical values, shape `(batch, problem.dim)`.
+    - `params`: physical values, shape `(batch, problem.dim)`, or a tuple of
+      `problem.dim` columns of shape `(batch,)`. Columns are what the solve
+      uses: under `jax.jvp` / `jax.jacfwd` each keeps its own tangent, so a
+      parameter that does not depend on the differentiated inputs adds no
+      work (in a stacked array its zero tangent would be carried through
+      every step; 20% of a forward-mode Monte Carlo gradient on the quarter
+      car).
     - `labels`: optional name of each member for error messages (e.g.
       `"collocation node 3"`); `"member i"` by default.
     - `reduce`: optional `reduce(ys, reduce_args)` applied to the trajectories
       inside the compiled solve (a module-level function, so it caches), e.g.
-      the moments of a Monte Carlo chunk; `reduce_args` are traced.
+      the moments of a Monte Carlo chunk; `reduce_args` are traced. It gets
+      `ys` members last, `(times, states, batch)`: the stacked solve's own
+      layout, so that reducing over the members does not first transpose the
+      whole output (on the quarter car that transpose cost 10-20% of a Monte
+      Carlo chunk, and more of its forward-mode derivative).
     - `y0`: optional state of every member at the first output time, shape
       `(batch, n_states)`; by default each member's `initial_state()`. MEgPC
       restarts the children of a split element from their projected states.
@@ -308,19 +360,20 @@ def solve_ensemble(
 
     For an `AbstractHostModel` the batch goes to its `simulate` on the host.
     """
+    columns = _as_columns(params, problem.dim)
     if isinstance(problem.model, AbstractHostModel):
         kwargs = dict(labels=labels, reduce=reduce, reduce_args=reduce_args)
-        return _solve_host(problem, params, **kwargs, y0=y0, ts=ts)
-    host_params = params = jnp.asarray(params)
-    params = _shard(params, across_processes=across_processes)
+        return _solve_host(problem, _stack(columns), **kwargs, y0=y0, ts=ts)
+    batch = columns[0].shape[0]
+    params = tuple(_shard(c, across_processes=across_processes) for c in columns)
     integrator = problem.integrator
     ts = problem.ts if ts is None else jnp.asarray(ts)
     if y0 is not None:
         y0 = jnp.asarray(y0)
-        if y0.ndim != 2 or y0.shape[0] != params.shape[0]:
+        if y0.ndim != 2 or y0.shape[0] != batch:
             raise ValueError(
                 f"`y0` must have shape (batch, n_states) with batch = "
-                f"{params.shape[0]}, got {y0.shape}"
+                f"{batch}, got {y0.shape}"
             )
         y0 = _shard(y0, across_processes=across_processes)
     args = (problem.model, problem.names, params, ts)
@@ -344,4 +397,4 @@ def solve_ensemble(
                     RuntimeWarning,
                     stacklevel=2,
                 )
-    return _check_solved(problem, host_params, ok, ys, labels=labels)
+    return _check_solved(problem, columns, ok, ys, labels=labels)

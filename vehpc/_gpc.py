@@ -130,10 +130,10 @@ def gpc_design(
     )
 
 
-def _project(ys, projection):
-    """The trajectories and their gPC coefficients (projection onto the basis),
-    in the compiled solve."""
-    return ys, jnp.tensordot(projection, ys, axes=1)
+def _project(ys: Float[Array, "times states nodes"], projection):
+    """The trajectories `(nodes, times, states)` and their gPC coefficients
+    (projection onto the basis), in the compiled solve."""
+    return jnp.moveaxis(ys, -1, 0), jnp.einsum("kn,tsn->kts", projection, ys)
 
 
 def gpc(
@@ -164,11 +164,10 @@ def gpc(
         problem, order, nodes, key=key, oversampling=oversampling, sampler=sampler
     )
     xi = jnp.asarray(des.nodes)
-    params = problem.from_standard(xi)
     labels = [f"collocation node {k}" for k in range(xi.shape[0])]
     ys, coefficients = solve_ensemble(
         problem,
-        params,
+        problem._from_standard_columns(xi),
         labels=labels,
         reduce=_project,
         reduce_args=jnp.asarray(des.projection),

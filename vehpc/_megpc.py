@@ -472,8 +472,9 @@ def _local(problem: Problem, order: int, low, high, rule: str) -> _Local:
     )
 
 
-def _to_params(problem: Problem, local: _Local) -> Array:
-    return problem.from_standard(jnp.asarray(local.standard()))
+def _to_params(problem: Problem, local: _Local) -> tuple[Array, ...]:
+    """The physical parameters of the elements' nodes, one column each."""
+    return problem._from_standard_columns(jnp.asarray(local.standard()))
 
 
 @eqx.filter_jit

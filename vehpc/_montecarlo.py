@@ -47,18 +47,22 @@ class MonteCarloResult(eqx.Module):
         return self.std / np.sqrt(self.n)
 
 
-def _statistics(ys, args):
-    """Moments of a chunk, and its histogram at the chosen times if asked for."""
+def _statistics(ys: Float[Array, "times states batch"], args):
+    """Moments of a chunk (members last, as `solve_ensemble`'s `reduce` gets
+    them), and its histogram at the chosen times if asked for."""
     weights, hist = args
-    moments = Moments.of(ys, weights)
+    moments = Moments.of(ys, weights, axis=-1)
     if hist is None:
         return moments, None
     index, times, edges = hist
-    edges = jnp.broadcast_to(edges, (ys.shape[-1], edges.shape[-1]))
-    return moments, Histogram.of(ys[:, index], weights, times, edges)
+    edges = jnp.broadcast_to(edges, (ys.shape[1], edges.shape[-1]))
+    at = jnp.moveaxis(ys[index], -1, 0)  # (batch, H, states): only H times
+    return moments, Histogram.of(at, weights, times, edges)
 
 
-_statistics_jit = eqx.filter_jit(_statistics)
+@eqx.filter_jit
+def _statistics_jit(ys: Float[Array, "batch times states"], args):
+    return _statistics(jnp.moveaxis(ys, 0, -1), args)
 
 
 def _merge_processes(moments, counts, histogram: bool):
@@ -198,7 +202,7 @@ def monte_carlo(
     check_sampler(sampler)
     check_key(key)
     u = sample_unit(key, n, problem.dim, sampler)
-    params = problem.from_standard(problem.standard_icdf(u))
+    columns = problem._from_standard_columns(problem.standard_icdf(u))
     chunk = min(chunk_size, n)
     processes, rank = jax.process_count(), jax.process_index()
     mesh = processes > 1 and across_processes == "mesh"
@@ -223,11 +227,11 @@ def monte_carlo(
         stop = min(start + chunk, n)
         if not mesh and index % processes != rank:
             continue  # another process's chunk
-        block = params[start:stop]
+        block = tuple(c[start:stop] for c in columns)
         pad = chunk - (stop - start)
         weights = jnp.ones(chunk)
         if pad:
-            block = jnp.concatenate([block, jnp.repeat(block[-1:], pad, axis=0)])
+            block = tuple(jnp.pad(c, (0, pad), mode="edge") for c in block)
             weights = weights.at[chunk - pad :].set(0.0)
         labels = [f"sample {start + k}" for k in range(chunk)]
         if start < keep:
@@ -252,7 +256,7 @@ def monte_carlo(
     return MonteCarloResult(
         mean=moments.mean,
         var=moments.var,
-        samples=params,
+        samples=jnp.stack(columns, axis=-1),
         trajectories=jnp.concatenate(kept) if keep else None,
         histogram=counts,
         ts=problem.ts,

@@ -104,8 +104,9 @@ def get_path(model: eqx.Module, path: str):
     return node
 
 
-def substitute(model: AbstractModel, names: tuple[str, ...], values: Array):
-    """`model` with the fields `names` replaced by the entries of `values`."""
+def substitute(model: AbstractModel, names: tuple[str, ...], values):
+    """`model` with the fields `names` replaced by the entries of `values` (an
+    array or a tuple, one entry per name)."""
     return eqx.tree_at(
         lambda m: [get_path(m, name) for name in names],
         model,
@@ -177,12 +178,13 @@ def _check_finite_leaves(model: AbstractModel) -> None:
 
 
 @eqx.filter_jit
-def _per_column(method: str, distributions, x: Float[Array, "n dim"]):
-    """`distributions[i].<method>` applied to column `i` of `x` (compiled once
-    per shape: eager, the per-column operations cost ~2 ms a call)."""
-    return jnp.stack(
-        [getattr(d, method)(x[..., i]) for i, d in enumerate(distributions)], axis=-1
-    )
+def _per_column(
+    method: str, distributions, x: Float[Array, "n dim"]
+) -> tuple[Float[Array, " n"], ...]:
+    """`distributions[i].<method>` applied to column `i` of `x`, one array per
+    column (compiled once per shape: eager, the per-column operations cost ~2
+    ms a call)."""
+    return tuple(getattr(d, method)(x[..., i]) for i, d in enumerate(distributions))
 
 
 class Problem(eqx.Module):
@@ -260,11 +262,22 @@ class Problem(eqx.Module):
 
     def from_standard(self, xi: Float[ArrayLike, "n dim"]) -> Float[Array, "n dim"]:
         """Physical parameter values at standard points (paper eq 9, per column)."""
+        return jnp.stack(self._from_standard_columns(xi), axis=-1)
+
+    def _from_standard_columns(
+        self, xi: Float[ArrayLike, "n dim"]
+    ) -> tuple[Float[Array, " n"], ...]:
+        """`from_standard` as one array per column, the form the ensemble solve
+        takes: under forward-mode differentiation each column keeps its own
+        tangent, so a column whose distribution does not depend on the
+        differentiated inputs costs nothing (a stacked array would carry zeros
+        for it through every step)."""
         return _per_column("from_standard", self.distributions, jnp.asarray(xi))
 
     def standard_icdf(self, u: Float[ArrayLike, "n dim"]) -> Float[Array, "n dim"]:
         """Standard points from points of the unit cube (inverse CDF per column)."""
-        return _per_column("standard_icdf", self.distributions, jnp.asarray(u))
+        columns = _per_column("standard_icdf", self.distributions, jnp.asarray(u))
+        return jnp.stack(columns, axis=-1)
 
     def polynomials(self):
         """The Askey family of each random dimension."""

@@ -23,15 +23,17 @@ class Moments(eqx.Module):
     m2: Float[Array, "*shape"]
 
     @classmethod
-    def of(cls, x: Float[Array, " n *shape"], weights=None) -> "Moments":
-        """Moments of the rows of `x`; `weights` of 0 drop rows (padding)."""
+    def of(cls, x: Float[Array, "..."], weights=None, axis: int = 0) -> "Moments":
+        """Moments of the samples of `x` along `axis` (the rows by default);
+        `weights` of 0 drop samples (padding)."""
+        axis = axis % x.ndim
         if weights is None:
-            weights = jnp.ones(x.shape[0], dtype=x.dtype)
-        w = weights.reshape((-1,) + (1,) * (x.ndim - 1))
+            weights = jnp.ones(x.shape[axis], dtype=x.dtype)
+        w = jnp.expand_dims(weights, tuple(d for d in range(x.ndim) if d != axis))
         count = jnp.sum(weights)
-        mean = jnp.sum(w * x, axis=0) / count
-        m2 = jnp.sum(w * (x - mean) ** 2, axis=0)
-        return cls(count, mean, m2)
+        mean = jnp.sum(w * x, axis=axis, keepdims=True) / count
+        m2 = jnp.sum(w * (x - mean) ** 2, axis=axis)
+        return cls(count, jnp.squeeze(mean, axis), m2)
 
     def merge(self, other: "Moments") -> "Moments":
         count = self.count + other.count
