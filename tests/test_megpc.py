@@ -88,7 +88,11 @@ def test_variance_converges_with_elements(order, nodes, rate):
     one = _uniform_run(order, nodes, 1)
     np.testing.assert_allclose(one.coefficients[0], pc.coefficients, atol=1e-13)
     np.testing.assert_allclose(one.mean, pc.mean, rtol=1e-13)
-    np.testing.assert_allclose(one.var, pc.var, rtol=1e-12)
+    # The variance is ~1e-30 at t = 0 (no spread yet): rounding there is
+    # relative to the largest variance, not to itself.
+    np.testing.assert_allclose(
+        one.var, pc.var, rtol=1e-12, atol=1e-12 * float(np.max(pc.var))
+    )
 
 
 def test_result_shapes_and_elements():

@@ -39,11 +39,19 @@ def _controller(integrator: Integrator, norm=optx.rms_norm):
 
 
 def _diffeqsolve(
-    integrator: Integrator, vector_field, y0, ts, norm, args=None, unrolled=False
+    integrator: Integrator,
+    vector_field,
+    y0,
+    ts,
+    norm,
+    args=None,
+    unrolled=False,
+    save=None,
 ):
     # Parameters travel in `args`, not in the vector field's closure: adjoints
     # with a custom VJP (BacksolveAdjoint) differentiate only explicit inputs.
     solver = straight_line(integrator.solver) if unrolled else integrator.solver
+    saveat = diffrax.SaveAt(ts=ts) if save is None else diffrax.SaveAt(ts=ts, fn=save)
     return diffrax.diffeqsolve(
         diffrax.ODETerm(vector_field),
         solver,
@@ -52,7 +60,7 @@ def _diffeqsolve(
         dt0=integrator.dt0,
         y0=y0,
         args=args,
-        saveat=diffrax.SaveAt(ts=ts),
+        saveat=saveat,
         stepsize_controller=_controller(integrator, norm),
         adjoint=integrator.adjoint,
         max_steps=integrator.max_steps,
@@ -96,16 +104,17 @@ def _trajectories(
     ts: Float[Array, " times"],
     integrator: Integrator,
     y0: Float[Array, "batch states"] | None = None,
-    members_last: bool = False,
-) -> tuple[Float[Array, "batch times states"], Bool[Array, " batch"], dict]:
+    save=None,
+) -> tuple[Float[Array, "batch times states"] | PyTree, Bool[Array, " batch"], dict]:
     """Every member's trajectory, whether its solve succeeded, and diffrax's step
     statistics (per member for `vmap`, shared for `stacked`). The solve starts
     at `ts[0]`, from `y0` if given, else from each member's `initial_state()`.
 
-    The trajectories are `(batch, times, states)`, or `(times, states, batch)`
-    with `members_last`: the layout the stacked solve with unrolled stages
-    stores, so a reduction over the members reads contiguous rows instead of
-    transposing the whole output first."""
+    The trajectories are `(batch, times, states)`; with `save`, what
+    `save(t, y)` returns from the states `y` `(states, batch)` of all members
+    at each output time `t` instead, stacked along a leading times axis. The
+    stacked solve calls it as it saves (diffrax's `SaveAt(fn=...)`), so a
+    reduction over the members never stores the trajectories."""
     if y0 is None:
         y0 = jax.vmap(lambda p: substitute(model, names, p).initial_state())(params)
     if integrator.stages == "auto":
@@ -129,6 +138,11 @@ def _trajectories(
                 out_axes=axis,
             )(y, ps)
 
+        fn = (
+            None
+            if save is None
+            else (lambda t, y, args: save(t, jnp.moveaxis(y, axis, -1)))
+        )
         sol = _diffeqsolve(
             integrator,
             vector_field,
@@ -137,9 +151,9 @@ def _trajectories(
             functools.partial(_member_norms, axis=1 - axis),
             (model, params),
             unrolled,
+            fn,
         )
-        # sol.ys is (times, states, batch) unrolled, (times, batch, states) not.
-        ys = jnp.moveaxis(sol.ys, axis + 1, -1 if members_last else 0)
+        ys = sol.ys if save is not None else jnp.moveaxis(sol.ys, axis + 1, 0)
         solved = jnp.broadcast_to(diffrax.is_successful(sol.result), y0.shape[:1])
         return ys, solved, sol.stats
 
@@ -156,7 +170,14 @@ def _trajectories(
         return sol.ys, diffrax.is_successful(sol.result), sol.stats
 
     ys, solved, stats = jax.vmap(one)(params, y0)
-    return (jnp.moveaxis(ys, 0, -1) if members_last else ys), solved, stats
+    return (ys if save is None else save_each(save, ts, ys)), solved, stats
+
+
+def save_each(save, ts: Float[Array, " times"], ys: Float[Array, "batch times states"]):
+    """`save(t, y)` at every output time of trajectories `ys`, stacked along a
+    leading times axis (as the stacked solve returns it). A `lax.map`, not a
+    `vmap`, so a `lax.cond` on `t` inside `save` stays a branch."""
+    return jax.lax.map(lambda ty: save(*ty), (ts, jnp.moveaxis(ys, 1, 0).mT))
 
 
 @eqx.filter_jit
@@ -170,15 +191,20 @@ def _solve_batch(
     reduce_args=None,
     y0: Float[Array, "batch states"] | None = None,
 ) -> tuple[PyTree, Bool[Array, " batch"]]:
-    """Trajectories of every member `(batch, times, states)` (or `reduce(ys,
-    reduce_args)` of them `(times, states, batch)`, in the same compiled
-    function) and whether each member was solved: failed, or not finite."""
-    last = reduce is not None
-    ys, solved, _ = _trajectories(model, names, params, ts, integrator, y0, last)
-    other = tuple(range(ys.ndim - 1)) if last else tuple(range(1, ys.ndim))
-    finite = jnp.all(jnp.isfinite(ys), axis=other)
-    out = ys if reduce is None else reduce(ys, reduce_args)
-    return out, solved & finite
+    """Trajectories of every member `(batch, times, states)`, or `reduce(t, y,
+    reduce_args)` at each output time stacked along a leading times axis, and
+    whether each member was solved: failed, or not finite."""
+    if reduce is None:
+        ys, solved, _ = _trajectories(model, names, params, ts, integrator, y0)
+        return ys, solved & jnp.all(jnp.isfinite(ys), axis=(1, 2))
+
+    def save(t, y):
+        return reduce(t, y, reduce_args), jnp.all(jnp.isfinite(y), axis=0)
+
+    (out, finite), solved, _ = _trajectories(
+        model, names, params, ts, integrator, y0, save
+    )
+    return out, solved & jnp.all(finite, axis=0)
 
 
 # Smaller batches are dominated by per-step overhead, which a cross-device
@@ -270,8 +296,8 @@ def _check_solved(problem: Problem, columns: Columns, ok, ys, *, labels=None):
 
 def _solve_host(problem: Problem, params, *, labels, reduce, reduce_args, y0, ts):
     """`solve_ensemble` for an `AbstractHostModel`: simulate on the host, check
-    every member's outputs are finite, then apply `reduce` to the result (members
-    last, as for the other models)."""
+    every member's outputs are finite, then apply `reduce` at each output time,
+    as for the other models."""
     if y0 is not None:
         raise TypeError(
             f"{type(problem.model).__name__} is a host model (vehpc."
@@ -301,7 +327,13 @@ def _solve_host(problem: Problem, params, *, labels, reduce, reduce_args, y0, ts
             f"{_failed(problem, params.T, ok, labels)}."
         )
     ys = jnp.asarray(ys)
-    return ys if reduce is None else reduce(jnp.moveaxis(ys, 0, -1), reduce_args)
+    if reduce is None:
+        return ys
+    return save_each(functools.partial(_reduce_at, reduce, reduce_args), ts, ys)
+
+
+def _reduce_at(reduce, reduce_args, t, y):
+    return reduce(t, y, reduce_args)
 
 
 def solve_ensemble(
@@ -329,13 +361,13 @@ def solve_ensemble(
       car).
     - `labels`: optional name of each member for error messages (e.g.
       `"collocation node 3"`); `"member i"` by default.
-    - `reduce`: optional `reduce(ys, reduce_args)` applied to the trajectories
-      inside the compiled solve (a module-level function, so it caches), e.g.
-      the moments of a Monte Carlo chunk; `reduce_args` are traced. It gets
-      `ys` members last, `(times, states, batch)`: the stacked solve's own
-      layout, so that reducing over the members does not first transpose the
-      whole output (on the quarter car that transpose cost 10-20% of a Monte
-      Carlo chunk, and more of its forward-mode derivative).
+    - `reduce`: optional `reduce(t, y, reduce_args)`, called at each output
+      time `t` with the states `y` of all members, `(n_states, batch)`, inside
+      the compiled solve (a module-level function, so it caches); e.g. the
+      moments of a Monte Carlo chunk. `reduce_args` are traced. The stacked
+      solve calls it as it saves, so the trajectories are never stored: on the
+      quarter car this made a Monte Carlo chunk's forward-mode derivative 25%
+      cheaper than reducing stored trajectories.
     - `y0`: optional state of every member at the first output time, shape
       `(batch, n_states)`; by default each member's `initial_state()`. MEgPC
       restarts the children of a split element from their projected states.
@@ -349,7 +381,7 @@ def solve_ensemble(
       whole (e.g. moments: XLA's collectives sum over the processes).
 
     **Returns:** trajectories of shape `(batch, len(ts), n_states)`, or what
-    `reduce` returns.
+    `reduce` returns, stacked along a leading axis of `len(ts)`.
 
     With several local devices the members are sharded over them (one-axis
     mesh, `NamedSharding`); results equal the single-device run to rounding.

@@ -130,10 +130,10 @@ def gpc_design(
     )
 
 
-def _project(ys: Float[Array, "times states nodes"], projection):
-    """The trajectories `(nodes, times, states)` and their gPC coefficients
-    (projection onto the basis), in the compiled solve."""
-    return jnp.moveaxis(ys, -1, 0), jnp.einsum("kn,tsn->kts", projection, ys)
+def _project(t, y: Float[Array, "states nodes"], projection):
+    """The states at time `t` and their gPC coefficients (projection onto the
+    basis), as the compiled solve saves them."""
+    return y.T, projection @ y.T
 
 
 def gpc(
@@ -171,7 +171,8 @@ def gpc(
         labels=labels,
         reduce=_project,
         reduce_args=jnp.asarray(des.projection),
-    )
+    )  # (times, nodes, states), (times, terms, states)
+    ys, coefficients = jnp.moveaxis(ys, 0, 1), jnp.moveaxis(coefficients, 0, 1)
     return GPCResult(
         coefficients=coefficients,
         basis=basis,

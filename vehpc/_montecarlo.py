@@ -6,7 +6,7 @@ import jax.numpy as jnp
 import numpy as np
 from jaxtyping import Array, Float, PRNGKeyArray
 
-from ._ensemble import solve_ensemble
+from ._ensemble import save_each, solve_ensemble
 from ._model import AbstractModel
 from ._problem import Problem, check_int
 from ._progress import ProgressBar
@@ -47,22 +47,41 @@ class MonteCarloResult(eqx.Module):
         return self.std / np.sqrt(self.n)
 
 
-def _statistics(ys: Float[Array, "times states batch"], args):
-    """Moments of a chunk (members last, as `solve_ensemble`'s `reduce` gets
-    them), and its histogram at the chosen times if asked for."""
+def _statistics(t, y: Float[Array, "states batch"], args):
+    """Moments of a chunk's states `y` at output time `t` (as `solve_ensemble`
+    calls a `reduce`), and their histogram if `t` is a histogram time (zeros
+    at the other times)."""
     weights, hist = args
-    moments = Moments.of(ys, weights, axis=-1)
+    moments = Moments.of(y, weights, axis=-1)
     if hist is None:
         return moments, None
-    index, times, edges = hist
-    edges = jnp.broadcast_to(edges, (ys.shape[1], edges.shape[-1]))
-    at = jnp.moveaxis(ys[index], -1, 0)  # (batch, H, states): only H times
-    return moments, Histogram.of(at, weights, times, edges)
+    _, times, edges = hist
+    edges = jnp.broadcast_to(edges, (y.shape[0], edges.shape[-1]))
+    counts = jax.lax.cond(
+        jnp.any(times == t),
+        lambda: Histogram.of(y.T[:, None], weights, t[None], edges).counts[0],
+        lambda: jnp.zeros((y.shape[0], edges.shape[-1] + 1), y.dtype),
+    )
+    return moments, counts
 
 
 @eqx.filter_jit
-def _statistics_jit(ys: Float[Array, "batch times states"], args):
-    return _statistics(jnp.moveaxis(ys, 0, -1), args)
+def _chunk(stacked, hist):
+    """The `Moments` and `Histogram` of a chunk from `_statistics` stacked over
+    the output times."""
+    moments, counts = stacked
+    moments = Moments(moments.count[0], moments.mean, moments.m2)
+    if hist is None:
+        return moments, None
+    index, times, edges = hist
+    edges = jnp.broadcast_to(edges, (moments.mean.shape[-1], edges.shape[-1]))
+    return moments, Histogram(times, edges, counts[index])
+
+
+@eqx.filter_jit
+def _statistics_of(ts, ys: Float[Array, "batch times states"], args):
+    """`_statistics` of kept trajectories."""
+    return _chunk(save_each(lambda t, y: _statistics(t, y, args), ts, ys), args[1])
 
 
 def _merge_processes(moments, counts, histogram: bool):
@@ -236,10 +255,10 @@ def monte_carlo(
         labels = [f"sample {start + k}" for k in range(chunk)]
         if start < keep:
             ys = solve_ensemble(problem, block, labels=labels)
-            m, h = _statistics_jit(ys, (weights, hist))
+            m, h = _statistics_of(problem.ts, ys, (weights, hist))
             kept.append(ys[: min(stop, keep) - start])
         else:
-            m, h = solve_ensemble(
+            stacked = solve_ensemble(
                 problem,
                 block,
                 labels=labels,
@@ -247,6 +266,7 @@ def monte_carlo(
                 reduce_args=(weights, hist),
                 across_processes=mesh,
             )
+            m, h = _chunk(stacked, hist)
         moments = m if moments is None else moments.merge(m)
         counts = h if counts is None else counts.merge(h)
         bar.update(stop, f"{stop}/{n} samples")
