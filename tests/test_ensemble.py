@@ -31,6 +31,39 @@ def test_layouts_match_scipy(layout):
         np.testing.assert_allclose(y, ref, rtol=1e-5, atol=1e-6)
 
 
+def _time_and_weighted_sum(t, y, weights):
+    """A `reduce`: the time it is called at, and a weighted sum over members."""
+    return t, y @ weights
+
+
+@pytest.mark.parametrize("layout", ["stacked", "vmap"])
+def test_params_as_columns_and_reduce_at_each_time(layout):
+    problem = _quarter_car(layout)
+    params = jnp.array([[360.0, 1800.0], [400.0, 2000.0], [440.0, 2200.0]])
+    ys = np.asarray(vp.solve_ensemble(problem, params))
+    columns = (params[:, 0], params[:, 1])
+    np.testing.assert_allclose(vp.solve_ensemble(problem, columns), ys, rtol=1e-13)
+    weights = jnp.array([0.5, -1.0, 2.0])
+    t, total = vp.solve_ensemble(
+        problem, columns, reduce=_time_and_weighted_sum, reduce_args=weights
+    )
+    np.testing.assert_array_equal(t, problem.ts)
+    expected = np.einsum("b,bts->ts", np.asarray(weights), ys)
+    np.testing.assert_allclose(total, expected, rtol=1e-12, atol=1e-15)
+
+
+def test_params_of_the_wrong_shape_are_refused():
+    problem = _quarter_car()
+    with pytest.raises(ValueError, match=r"shape \(batch, 2\)"):
+        vp.solve_ensemble(problem, jnp.ones((3, 3)))
+    with pytest.raises(ValueError, match=r"shape \(batch, 2\)"):
+        vp.solve_ensemble(problem, jnp.ones(3))
+    with pytest.raises(ValueError, match="as columns"):
+        vp.solve_ensemble(problem, (jnp.ones(3), jnp.ones(4)))
+    with pytest.raises(ValueError, match="as columns"):
+        vp.solve_ensemble(problem, (jnp.ones(3),))
+
+
 class Blowup(vp.AbstractModel):
     """dy/dt = a y^2, y(0) = 1: finite-time blow-up at t = 1/a."""
 

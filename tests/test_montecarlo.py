@@ -94,9 +94,17 @@ def test_keep_a_subset_of_trajectories():
         vp.monte_carlo(problem, n=40, key=key, keep_trajectories=-1)
 
 
-def test_streamed_histogram_and_quantiles():
+# The moments and histogram are taken as the stacked solve saves each output
+# time (unrolled stages: states-by-members layout; stage loop: members-by-
+# states), and after the solve for per-member (vmap) solves.
+LAYOUTS = [("stacked", "unrolled"), ("stacked", "loop"), ("vmap", "auto")]
+
+
+@pytest.mark.parametrize("layout, stages", LAYOUTS)
+def test_streamed_histogram_and_quantiles(layout, stages):
     ts = jnp.linspace(0, 2, 9)
-    problem = vp.Problem(Decay(), {"k": vp.Uniform(0.5, 1.5)}, ts)
+    integrator = vp.Integrator(layout=layout, stages=stages)
+    problem = vp.Problem(Decay(), {"k": vp.Uniform(0.5, 1.5)}, ts, integrator)
     key = jax.random.key(4)
     edges = np.linspace(0.0, 0.8, 17)  # bins of 0.05; y in (0.05, 0.78)
     mc = vp.monte_carlo(
