@@ -327,13 +327,14 @@ def _solve_host(problem: Problem, params, *, labels, reduce, reduce_args, y0, ts
             f"{_failed(problem, params.T, ok, labels)}."
         )
     ys = jnp.asarray(ys)
-    if reduce is None:
-        return ys
-    return save_each(functools.partial(_reduce_at, reduce, reduce_args), ts, ys)
+    return ys if reduce is None else _reduce_each(reduce, reduce_args, ts, ys)
 
 
-def _reduce_at(reduce, reduce_args, t, y):
-    return reduce(t, y, reduce_args)
+@eqx.filter_jit
+def _reduce_each(reduce, reduce_args, ts, ys: Float[Array, "batch times states"]):
+    """`reduce` at every output time of stored trajectories, compiled once per
+    `reduce` and shape."""
+    return save_each(lambda t, y: reduce(t, y, reduce_args), ts, ys)
 
 
 def solve_ensemble(
@@ -357,7 +358,7 @@ def solve_ensemble(
       uses: under `jax.jvp` / `jax.jacfwd` each keeps its own tangent, so a
       parameter that does not depend on the differentiated inputs adds no
       work (in a stacked array its zero tangent would be carried through
-      every step; 20% of a forward-mode Monte Carlo gradient on the quarter
+      every step: 12-15% of a forward-mode Monte Carlo chunk on the quarter
       car).
     - `labels`: optional name of each member for error messages (e.g.
       `"collocation node 3"`); `"member i"` by default.
