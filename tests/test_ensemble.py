@@ -36,6 +36,10 @@ def _time_and_weighted_sum(t, y, weights):
     return t, y @ weights
 
 
+def _weighted_sum_of_trajectories(ys, weights):
+    return jnp.einsum("b,bts->ts", weights, ys)
+
+
 @pytest.mark.parametrize("layout", ["stacked", "vmap"])
 def test_params_as_columns_and_reduce_at_each_time(layout):
     problem = _quarter_car(layout)
@@ -50,6 +54,15 @@ def test_params_as_columns_and_reduce_at_each_time(layout):
     np.testing.assert_array_equal(t, problem.ts)
     expected = np.einsum("b,bts->ts", np.asarray(weights), ys)
     np.testing.assert_allclose(total, expected, rtol=1e-12, atol=1e-15)
+    # Or once, on the stored trajectories.
+    once = vp.solve_ensemble(
+        problem,
+        params,
+        reduce=_weighted_sum_of_trajectories,
+        reduce_args=weights,
+        reduce_at_times=False,
+    )
+    np.testing.assert_allclose(once, expected, rtol=1e-12, atol=1e-15)
 
 
 def test_params_of_the_wrong_shape_are_refused():

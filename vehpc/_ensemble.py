@@ -190,13 +190,16 @@ def _solve_batch(
     reduce=None,
     reduce_args=None,
     y0: Float[Array, "batch states"] | None = None,
+    at_times: bool = True,
 ) -> tuple[PyTree, Bool[Array, " batch"]]:
     """Trajectories of every member `(batch, times, states)`, or `reduce(t, y,
-    reduce_args)` at each output time stacked along a leading times axis, and
+    reduce_args)` at each output time stacked along a leading times axis
+    (`reduce(ys, reduce_args)` of the trajectories if not `at_times`), and
     whether each member was solved: failed, or not finite."""
-    if reduce is None:
+    if reduce is None or not at_times:
         ys, solved, _ = _trajectories(model, names, params, ts, integrator, y0)
-        return ys, solved & jnp.all(jnp.isfinite(ys), axis=(1, 2))
+        solved = solved & jnp.all(jnp.isfinite(ys), axis=(1, 2))
+        return (ys if reduce is None else reduce(ys, reduce_args)), solved
 
     def save(t, y):
         return reduce(t, y, reduce_args), jnp.all(jnp.isfinite(y), axis=0)
@@ -294,10 +297,12 @@ def _check_solved(problem: Problem, columns: Columns, ok, ys, *, labels=None):
     return ys
 
 
-def _solve_host(problem: Problem, params, *, labels, reduce, reduce_args, y0, ts):
+def _solve_host(
+    problem: Problem, params, *, labels, reduce, reduce_args, at_times, y0, ts
+):
     """`solve_ensemble` for an `AbstractHostModel`: simulate on the host, check
-    every member's outputs are finite, then apply `reduce` at each output time,
-    as for the other models."""
+    every member's outputs are finite, then apply `reduce` (at each output time
+    if `at_times`), as for the other models."""
     if y0 is not None:
         raise TypeError(
             f"{type(problem.model).__name__} is a host model (vehpc."
@@ -327,7 +332,11 @@ def _solve_host(problem: Problem, params, *, labels, reduce, reduce_args, y0, ts
             f"{_failed(problem, params.T, ok, labels)}."
         )
     ys = jnp.asarray(ys)
-    return ys if reduce is None else _reduce_each(reduce, reduce_args, ts, ys)
+    if reduce is None:
+        return ys
+    if not at_times:
+        return reduce(ys, reduce_args)
+    return _reduce_each(reduce, reduce_args, ts, ys)
 
 
 @eqx.filter_jit
@@ -344,6 +353,7 @@ def solve_ensemble(
     labels=None,
     reduce=None,
     reduce_args=None,
+    reduce_at_times: bool = True,
     y0: Float[Array, "batch states"] | None = None,
     ts: Float[Array, " times"] | None = None,
     across_processes: bool = False,
@@ -369,6 +379,10 @@ def solve_ensemble(
       solve calls it as it saves, so the trajectories are never stored: on the
       quarter car this made a Monte Carlo chunk's forward-mode derivative 25%
       cheaper than reducing stored trajectories.
+    - `reduce_at_times`: `False` calls `reduce(ys, reduce_args)` once on the
+      stored trajectories `(batch, times, n_states)` instead, still inside the
+      compiled solve: cheaper for a handful of members (gPC's ~10 nodes, whose
+      per-save work cost 1 ms of a 3.7 ms call).
     - `y0`: optional state of every member at the first output time, shape
       `(batch, n_states)`; by default each member's `initial_state()`. MEgPC
       restarts the children of a split element from their projected states.
@@ -382,7 +396,8 @@ def solve_ensemble(
       whole (e.g. moments: XLA's collectives sum over the processes).
 
     **Returns:** trajectories of shape `(batch, len(ts), n_states)`, or what
-    `reduce` returns, stacked along a leading axis of `len(ts)`.
+    `reduce` returns (stacked along a leading axis of `len(ts)` when
+    `reduce_at_times`).
 
     With several local devices the members are sharded over them (one-axis
     mesh, `NamedSharding`); results equal the single-device run to rounding.
@@ -395,7 +410,12 @@ def solve_ensemble(
     """
     columns = _as_columns(params, problem.dim)
     if isinstance(problem.model, AbstractHostModel):
-        kwargs = dict(labels=labels, reduce=reduce, reduce_args=reduce_args)
+        kwargs = dict(
+            labels=labels,
+            reduce=reduce,
+            reduce_args=reduce_args,
+            at_times=reduce_at_times,
+        )
         return _solve_host(problem, _stack(columns), **kwargs, y0=y0, ts=ts)
     batch = columns[0].shape[0]
     params = tuple(_shard(c, across_processes=across_processes) for c in columns)
@@ -412,7 +432,9 @@ def solve_ensemble(
     args = (problem.model, problem.names, params, ts)
 
     def solve(integrator):
-        out, ok = _solve_batch(*args, integrator, reduce, reduce_args, y0)
+        out, ok = _solve_batch(
+            *args, integrator, reduce, reduce_args, y0, reduce_at_times
+        )
         if across_processes and not isinstance(ok, jax.core.Tracer):
             from jax.experimental import multihost_utils
 

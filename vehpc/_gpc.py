@@ -130,10 +130,11 @@ def gpc_design(
     )
 
 
-def _project(t, y: Float[Array, "states nodes"], projection):
-    """The states at time `t` and their gPC coefficients (projection onto the
-    basis), as the compiled solve saves them."""
-    return y.T, projection @ y.T
+def _project(ys: Float[Array, "nodes times states"], projection):
+    """The trajectories and their gPC coefficients (projection onto the basis),
+    in the compiled solve. On the stored trajectories, not at each saved time:
+    with ~10 nodes the per-save work cost 1 ms of a 3.7 ms call."""
+    return ys, jnp.tensordot(projection, ys, axes=1)
 
 
 def gpc(
@@ -171,8 +172,8 @@ def gpc(
         labels=labels,
         reduce=_project,
         reduce_args=jnp.asarray(des.projection),
-    )  # (times, nodes, states), (times, terms, states)
-    ys, coefficients = jnp.moveaxis(ys, 0, 1), jnp.moveaxis(coefficients, 0, 1)
+        reduce_at_times=False,
+    )
     return GPCResult(
         coefficients=coefficients,
         basis=basis,
