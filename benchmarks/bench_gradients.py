@@ -13,7 +13,9 @@ Tables:
 
 1. value-and-gradient time over value time, for gPC (P = 3, ECM, 10 solves) and
    Monte Carlo (2000 LHS samples), each called eagerly and under `jax.jit`
-   (the ratio takes the faster of the two on each side), per adjoint:
+   (the ratio takes the faster of the two on each side; each value-and-gradient
+   is timed in turns with the value, so the machine's drift cancels), per
+   adjoint:
    `RecursiveCheckpointAdjoint` with diffrax's default checkpoints (log2 of
    max_steps) and with 1024,
    `DirectAdjoint` (reverse), and `ForwardMode` (`jax.jacfwd`). `BacksolveAdjoint`
@@ -102,43 +104,70 @@ def value_and_grad(fun, adjoint):
     return jax.value_and_grad(lambda t: fun(t, integrator))
 
 
-def timed(fn, theta, repeats: int) -> tuple[float, float]:
-    """Warm best-of-`repeats` seconds of `fn(theta)` called as it is (eager:
-    `monte_carlo`'s chunk loop in Python around compiled solves) and under
-    `jax.jit` (one program), as a design loop would call it."""
+def calls(fn, theta) -> dict:
+    """`fn(theta)` called as it is (eager: `monte_carlo`'s chunk loop in Python
+    around compiled solves) and under `jax.jit` (one program, as a design loop
+    would call it), each warm and blocking."""
     jitted = jax.jit(fn)
+    jax.block_until_ready(fn(theta))
     jax.block_until_ready(jitted(theta))  # compile
-    eager = best_of(lambda: jax.block_until_ready(fn(theta)), repeats)
-    return eager, best_of(lambda: jax.block_until_ready(jitted(theta)), repeats)
+    return {
+        "eager": lambda: jax.block_until_ready(fn(theta)),
+        "jit": lambda: jax.block_until_ready(jitted(theta)),
+    }
+
+
+def interleaved(named: dict, repeats: int) -> dict:
+    """Best wall time of each call in `named`, timed in turns (one call of each
+    per round), so a drift of this shared machine's speed affects all alike."""
+    best = dict.fromkeys(named, float("inf"))
+    for _ in range(max(1, repeats)):
+        for key, fn in named.items():
+            best[key] = min(best[key], best_of(fn, 1, warmup=False))
+    return best
+
+
+def timed(fn, theta, repeats: int) -> tuple[float, float]:
+    """Best eager and jitted wall time of `fn(theta)`."""
+    best = interleaved(calls(fn, theta), repeats)
+    return best["eager"], best["jit"]
 
 
 def cost_table(repeats: int) -> tuple[str, dict]:
-    """Ratios compare the faster of eager and jitted calls on each side."""
+    """Each value-and-gradient is timed in turns with the value (eager and
+    jitted), and its ratio compares the faster call on each side; the value
+    row gives the best of all turns."""
     theta = jnp.asarray(THETA)
     rows, grads = [], {}
     for label, fun in (("gPC P=3 (10 solves)", gpc_stat), ("MC 2000 LHS", mc_stat)):
-        base = vp.Integrator()
-        value = functools.partial(fun, integrator=base)
-        value(theta)
-        eager, jitted = timed(value, theta, repeats)
-        value_s = min(eager, jitted)
-        rows.append([label, "value only", eager, jitted, 1.0, "-"])
+        value = calls(functools.partial(fun, integrator=vp.Integrator()), theta)
+        value_rows = len(rows)
+        rows.append([label, "value only", float("inf"), float("inf"), "-", 1.0, "-"])
         for name, adjoint in ADJOINTS.items():
             try:
                 vg = value_and_grad(fun, adjoint)
                 g = np.asarray(vg(theta)[1])
-                eager, jitted = timed(vg, theta, repeats)
+                both = {("value", k): f for k, f in value.items()}
+                both.update({("vg", k): f for k, f in calls(vg, theta).items()})
+                best = interleaved(both, repeats)
             except Exception as e:  # report, do not hide
-                rows.append([label, name, "failed", "-", "-", f"{type(e).__name__}"])
+                failed = ["failed", "-", "-", "-", f"{type(e).__name__}"]
+                rows.append([label, name, *failed])
                 continue
             grads[(label, name)] = g
+            eager, jitted = best["vg", "eager"], best["vg", "jit"]
+            value_s = min(best["value", "eager"], best["value", "jit"])
+            for i, key in ((2, "eager"), (3, "jit")):
+                rows[value_rows][i] = min(rows[value_rows][i], best["value", key])
             ratio = min(eager, jitted) / value_s
-            rows.append([label, name, eager, jitted, ratio, f"{g[0]:.6g}, {g[1]:.6g}"])
+            gradient = f"{g[0]:.6g}, {g[1]:.6g}"
+            rows.append([label, name, eager, jitted, value_s, ratio, gradient])
     headers = [
         "method",
         "gradient",
         "eager s",
         "jit s",
+        "value s, same turns",
         "ratio to value",
         "dS/dc, dS/dku_mean",
     ]
@@ -260,7 +289,7 @@ def main():
     parser = argparse.ArgumentParser()
     parser.add_argument("--quick", action="store_true")
     args = parser.parse_args()
-    repeats = 2 if args.quick else 5
+    repeats = 2 if args.quick else 7
     print(
         f"jax {jax.__version__}, diffrax {diffrax.__version__}, devices {jax.devices()}"
     )

@@ -48,8 +48,8 @@ class Integrator(eqx.Module):
       `RecursiveCheckpointAdjoint()` differentiates the discrete solve in
       reverse mode (`jax.grad`, `jax.jacrev`); for `jax.jacfwd` use
       `diffrax.ForwardMode()`, which is also the cheaper choice for a few
-      parameters: value and gradient of 2 parameters cost 2.3-2.5x the value
-      on gPC and 3.7-4.4x on 2000-sample Monte Carlo, against 6.5-8.5x in
+      parameters: value and gradient of 2 parameters cost 2.2-2.4x the value
+      on gPC and ~4x (3.75-4.03x) on 2000-sample Monte Carlo, against 6-9x in
       reverse mode (`benchmarks/bench_gradients.py`). `BacksolveAdjoint` needs
       `layout="vmap"`.
     """
