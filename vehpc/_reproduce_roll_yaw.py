@@ -179,8 +179,7 @@ def _figures(results: list[dict], out: pathlib.Path) -> list[str]:
     ax2.set_xlabel("x [m] along the mean path")
     ax2.set_ylabel("std(y) [mm]")
     ax2.legend()
-    save_figure(fig, out / "fig9_terrain_path.png", 120)
-    names.append("fig9_terrain_path.png")
+    names.append(save_figure(fig, out / "fig9_terrain_path.png", 120))
     for stat, label, fname in (
         (0, "mean", "fig10_mean_roll"),
         (1, "std", "fig11_std_roll"),
@@ -200,8 +199,7 @@ def _figures(results: list[dict], out: pathlib.Path) -> list[str]:
             ax.set_ylabel(f"{label}(phi) [deg]")
             ax.set_title(f"Roll angle, {r['distribution']} kf, kr")
             ax.legend(fontsize=8)
-        save_figure(fig, out / f"{fname}.png", 120)
-        names.append(f"{fname}.png")
+        names.append(save_figure(fig, out / f"{fname}.png", 120))
     return names
 
 
