@@ -16,6 +16,7 @@ shape parameters fix the polynomial family).
 """
 
 import abc
+import functools
 
 import equinox as eqx
 import jax
@@ -41,6 +42,19 @@ def _check(condition_fn, value, message: str) -> None:
             raise ValueError(f"{message}; got {v!r}")
 
 
+# Shape parameters of Gamma and Beta: outside this range JAX's regularised
+# incomplete gamma and beta functions lose the accuracy the inverse CDF needs
+# (relative 1e-10; at Gamma shape 1e6 they are off by 1e-9 to 4e-2).
+SHAPE_RANGE = (1e-2, 1e5)
+
+
+def _check_shape(name: str, value) -> None:
+    lo, hi = SHAPE_RANGE
+    _check(
+        lambda v: (v >= lo) & (v <= hi), value, f"{name} must lie in [{lo:g}, {hi:g}]"
+    )
+
+
 def _scalar(name: str, value) -> Array:
     if isinstance(value, bool) or not isinstance(
         value, (int, float, np.ndarray, np.generic, jax.Array)
@@ -51,33 +65,318 @@ def _scalar(name: str, value) -> Array:
     return jnp.asarray(value, dtype=float)
 
 
-def _bisect_then_newton(cdf, pdf, u, lo, hi, iters: int = 80):
-    """Solve `cdf(x) = u` for `x` in `[lo, hi]`.
+# Inverse CDFs of the Gamma and Beta laws.
+#
+# Each is solved on the tail nearer the point, in a variable where the law is
+# log-concave: `y = log x` for Gamma(k) (density of y: exp(k y - e^y) / Gamma(k))
+# and `y = logit(z)` for Beta(a, b) (density: e^(a y) / (1 + e^y)^(a + b) / B).
+# A log-concave density has a log-concave CDF and survival function, so
+# `h(y) = log(tail(y)) - log(v)` is concave and monotone and Newton's method
+# converges from any start. Two stages:
+#
+# 1. a table of `y` at `_TABLE` tail probabilities, solved to full precision by
+#    Halley's method from asymptotic or normal starting points;
+# 2. for each requested `u`, a cubic Hermite interpolant of that table (slopes
+#    `dy/dr` from the same solve) and one Halley step, whose cubic convergence
+#    takes the interpolant's ~1e-6 error to rounding. One evaluation of the
+#    regularised incomplete function per point.
+#
+# The tail probability `v = min(u, 1 - u)` is tabulated in `r = sqrt(-log 2v)`,
+# in which the quantile of a near-normal law is near linear. Where the leading
+# term of the tail expansion is below `_DEEP` (relative error of that term), the
+# term itself is the answer; the solve never sees underflowing arguments.
 
-    Bisection (no gradient) followed by one Newton step in differentiable form, so
-    that derivatives of the root with respect to `u` and to parameters inside
-    `cdf`/`pdf` are those of the implicit function theorem.
-    """
+_TABLE = 96
+# Down to v = 1e-300: below it the incomplete functions' results are subnormal,
+# which XLA flushes to zero. Smaller `u` are extrapolated linearly in `r`.
+_R_MAX = float(np.sqrt(-np.log(2e-300)))
+_DEEP = -460.0  # log(1e-200)
+_HALLEY_ITERS = 40
+_MAX_STEP = 30.0
+
+
+def _halley_table(tail, asymptote, guess, direction, log_v, r):
+    """`y` and `dy/dr` at the table's nodes (a full-precision solve).
+
+    `tail(y)` returns `(h, h', h'')` of `h(y) = log(tail probability) - log v`
+    at the nodes' `log v`, which increases in `direction * y`; `asymptote(log_v)`
+    is the leading term's root and `guess` the starting points. Halley's or
+    Newton's step (`_halley_step`) inside a bracket of the root, bisected when
+    a step leaves it or the tail probability underflowed."""
+    y_deep = asymptote(log_v)
+    deep = y_deep < _DEEP
+    t0 = direction * jnp.where(deep, y_deep, guess)
+    inf = jnp.full_like(t0, jnp.inf)
+
+    def cond(state):
+        i, *_, done = state
+        return (i < _HALLEY_ITERS) & ~jnp.all(done)
+
+    def body(state):
+        i, t, lo, hi, done = state
+        h, dh, d2h = tail(direction * t)
+        below = h < 0
+        lo = jnp.where(below, t, lo)
+        hi = jnp.where(below, hi, t)
+        step = _halley_step(h, dh, d2h)
+        new = t + direction * step
+        bisect = jnp.where(
+            jnp.isfinite(lo) & jnp.isfinite(hi),
+            0.5 * (lo + hi),
+            jnp.where(jnp.isfinite(lo), t + 1.0, t - 1.0),
+        )
+        tol = 4 * jnp.finfo(float).eps * jnp.maximum(1.0, jnp.abs(t))
+        converged = jnp.isfinite(h) & ((jnp.abs(step) <= tol) | (h == 0))
+        inside = jnp.isfinite(h) & (new > lo) & (new < hi)
+        new = jnp.where(done, t, jnp.where(inside | converged, new, bisect))
+        return i + 1, new, lo, hi, done | converged
+
+    _, t, *_ = jax.lax.while_loop(cond, body, (0, t0, -inf, inf, deep))
+    y = direction * t
+    # dy/dr = (dy / d log v) (d log v / dr), with d log v / dr = -2 r.
+    _, dh, _ = tail(y)
+    _, deep_slope = jax.jvp(asymptote, (log_v,), (jnp.ones_like(log_v),))
+    dydlogv = jnp.where(deep, deep_slope, 1.0 / dh)
+    return y, -2.0 * r * dydlogv
+
+
+def _halley_step(h, dh, d2h):
+    """Halley's step for `h(y) = 0` from `h`, `h'`, `h''`, where it is at most
+    twice Newton's (near the root); Newton's step elsewhere, which on a concave
+    monotone `h` never overshoots by more than its first step. Bounded, and a
+    step to the right where the tail probability underflowed (h = -inf)."""
+    denom = 2.0 * dh**2 - h * d2h
+    halley = -2.0 * h * dh / jnp.where(denom != 0, denom, 1.0)
+    newton = -h / jnp.where(dh != 0, dh, 1.0)
+    step = jnp.where(denom >= dh**2, halley, newton)
+    step = jnp.nan_to_num(step, nan=0.0, posinf=_MAX_STEP, neginf=-_MAX_STEP)
+    return jnp.clip(step, -_MAX_STEP, _MAX_STEP)
+
+
+def _hermite(r, nodes, y, dydr):
+    """Cubic Hermite interpolation of `(nodes, y, dy/dr)` (uniform `nodes`) at `r`."""
+    h = nodes[1] - nodes[0]
+    j = jnp.clip(jnp.floor(r / h).astype(int), 0, nodes.shape[0] - 2)
+    t = (r - nodes[j]) / h
+    t2, t3 = t * t, t * t * t
+    return (
+        (2 * t3 - 3 * t2 + 1) * y[j]
+        + (t3 - 2 * t2 + t) * h * dydr[j]
+        + (-2 * t3 + 3 * t2) * y[j + 1]
+        + (t3 - t2) * h * dydr[j + 1]
+    )
+
+
+def _tail_coordinates(u):
+    """`(upper, log v, r)`: which tail, the log of its probability `v <= 1/2`,
+    and the table coordinate `r = sqrt(-log 2v)`."""
+    upper = u > 0.5
+    v = jnp.where(upper, 1.0 - u, u)
+    log_v = jnp.log(jnp.maximum(v, jnp.finfo(float).tiny))
+    r = jnp.sqrt(jnp.maximum(-log_v - np.log(2.0), 0.0))
+    return upper, log_v, r
+
+
+def _solve_tail(tail_fn, asymptote_fn, guess_fn, direction_fn, u):
+    """`y` solving `log(tail_upper(y)) = log v`, by table and one Halley step.
+
+    `tail_fn(upper, log_v, y) -> (h, h', h'')`, `asymptote_fn(upper, log_v)` and
+    `guess_fn(upper, log_v)` are vectorised over their arguments;
+    `direction_fn(upper)` is +1 where the tail probability increases with `y`,
+    -1 where it decreases."""
+    nodes = jnp.linspace(0.0, _R_MAX, _TABLE)
+    table_log_v = -(nodes**2) - np.log(2.0)
+    ys = []
+    slopes = []
+    for upper_side in (False, True):
+        side = jnp.full(nodes.shape, upper_side)
+        y, dydr = _halley_table(
+            lambda y, side=side: tail_fn(side, table_log_v, y),
+            lambda log_v, side=side: asymptote_fn(side, log_v),
+            guess_fn(side, table_log_v),
+            direction_fn(side),
+            table_log_v,
+            nodes,
+        )
+        ys.append(y)
+        slopes.append(dydr)
+    upper, log_v, r = _tail_coordinates(u)
+    y0 = jnp.where(
+        upper,
+        _hermite(r, nodes, ys[1], slopes[1]),
+        _hermite(r, nodes, ys[0], slopes[0]),
+    )
+    asymptote = asymptote_fn(upper, log_v)
+    deep = asymptote < _DEEP
+    beyond = r > _R_MAX
+    end = jnp.where(upper, ys[1][-1], ys[0][-1])
+    end_slope = jnp.where(upper, slopes[1][-1], slopes[0][-1])
+    y0 = jnp.where(beyond, end + end_slope * (r - _R_MAX), y0)
+    y0 = jnp.where(deep, asymptote, y0)
+    step = _halley_step(*tail_fn(upper, log_v, y0))
+    return upper, y0 + jnp.where(deep | beyond, 0.0, step)
+
+
+@functools.partial(jax.custom_jvp, nondiff_argnums=(0, 1))
+def _implicit(cdf, pdf, x, u, params):
+    """`x`, differentiated as the implicit function `cdf(x, params) = u`:
+    `dx = (du - d cdf / d params . dparams) / pdf(x, params)`. `x` itself
+    carries no derivative (it comes from a stopped solve). The incomplete
+    function is called only when differentiating, and only for the parameters
+    that have a tangent (symbolic zeros are skipped: JAX's `betainc` has no
+    derivative in its shape parameters)."""
+    return x
+
+
+def _implicit_jvp(cdf, pdf, primals, tangents):
+    x, u, params = primals
+    _, du, dparams = tangents
+    zero = jax.custom_derivatives.SymbolicZero
+    leaves, tree = jax.tree.flatten(params)
+    dleaves = jax.tree.leaves(dparams, is_leaf=lambda t: isinstance(t, zero))
+    live = [i for i, t in enumerate(dleaves) if not isinstance(t, zero)]
+    dx = jnp.zeros_like(x) if isinstance(du, zero) else jnp.broadcast_to(du, x.shape)
+    if live:
+
+        def at(*values):
+            full = list(leaves)
+            for i, v in zip(live, values, strict=True):
+                full[i] = v
+            return cdf(x, jax.tree.unflatten(tree, full))
+
+        _, dcdf = jax.jvp(
+            at, tuple(leaves[i] for i in live), tuple(dleaves[i] for i in live)
+        )
+        dx = dx - dcdf
+    density = pdf(x, params)
+    safe = jnp.where(density > 0, density, 1.0)
+    return x, jnp.where(density > 0, dx / safe, 0.0)
+
+
+_implicit.defjvp(_implicit_jvp, symbolic_zeros=True)
+
+
+def _gamma_cdf(x, k):
+    return jsp.gammainc(k, jnp.maximum(x, 0.0))
+
+
+def _gamma_pdf(x, k):
+    safe = jnp.where(x > 0, x, 1.0)
+    log_pdf = (k - 1.0) * jnp.log(safe) - safe - jsp.gammaln(k)
+    return jnp.where(x > 0, jnp.exp(log_pdf), 0.0)
+
+
+def _beta_cdf(s, ab):
+    return jsp.betainc(ab[0], ab[1], jnp.clip(s, 0.0, 1.0))
+
+
+def _beta_pdf(s, ab):
+    a, b = ab
+    inside = (s > 0) & (s < 1)
+    safe = jnp.where(inside, s, 0.5)
+    log_pdf = (a - 1.0) * jnp.log(safe) + (b - 1.0) * jnp.log1p(-safe)
+    return jnp.where(inside, jnp.exp(log_pdf - jsp.betaln(a, b)), 0.0)
+
+
+def _gamma_icdf(k, u):
+    """Standard Gamma(k, 1) quantile of `u` (see the notes above), with its
+    implicit derivative in `u` and `k`."""
+    lgk = jsp.gammaln(k)
+
+    def tail_fn(upper, log_v, y):
+        x = jnp.exp(y)
+        p = jnp.where(upper, jsp.gammaincc(k, x), jsp.gammainc(k, x))
+        log_p = jnp.log(p)
+        sign = jnp.where(upper, -1.0, 1.0)
+        # d log p / dy = sign * x f(x) / p, log(x f(x)) = k y - x - lgamma(k).
+        g = sign * jnp.exp(k * y - x - lgk - log_p)
+        return log_p - log_v, g, g * ((k - x) - g)
+
+    def asymptote_fn(upper, log_v):
+        # Lower tail: P(k, x) ~ x^k / Gamma(k + 1) (a lower bound of the root);
+        # upper: Q(k, x) ~ x^(k - 1) e^-x / Gamma(k).
+        lower = (log_v + jsp.gammaln(k + 1.0)) / k
+        x1 = jnp.maximum(-log_v - lgk, 1.0)
+        x1 = jnp.maximum(x1 + (k - 1.0) * jnp.log(x1), 1e-3)
+        return jnp.where(upper, jnp.log(x1), lower)
+
+    def guess_fn(upper, log_v):
+        # Wilson-Hilferty where it is positive, else the asymptote; in the lower
+        # tail never below the asymptote's bound.
+        z = jsp.ndtri(jnp.exp(log_v))
+        z = jnp.where(upper, -z, z)
+        c = 1.0 / (9.0 * k)
+        wh = k * (1.0 - c + z * jnp.sqrt(c)) ** 3
+        log_wh = jnp.log(jnp.where(wh > 0, wh, 1.0))
+        asym = asymptote_fn(upper, log_v)
+        out = jnp.where(wh > 0, log_wh, asym)
+        return jnp.where(upper, out, jnp.maximum(out, asym))
+
+    u = jnp.asarray(u, dtype=float)
     u_ = jax.lax.stop_gradient(u)
 
-    def body(_, bracket):
-        a, b = bracket
-        m = 0.5 * (a + b)
-        below = jax.lax.stop_gradient(cdf(m)) < u_
-        return jnp.where(below, m, a), jnp.where(below, b, m)
+    def direction_fn(upper):
+        return jnp.where(upper, -1.0, 1.0)
 
-    lo = jnp.broadcast_to(lo, jnp.shape(u)).astype(float)
-    hi = jnp.broadcast_to(hi, jnp.shape(u)).astype(float)
-    a, b = jax.lax.fori_loop(0, iters, body, (lo, hi))
-    x0 = jax.lax.stop_gradient(0.5 * (a + b))
-    density = pdf(x0)
-    safe = jnp.where(density > 0, density, 1.0)
-    return jnp.where(density > 0, x0 - (cdf(x0) - u) / safe, x0)
+    _, y = _solve_tail(tail_fn, asymptote_fn, guess_fn, direction_fn, u_)
+    x = jnp.where(u_ >= 1.0, jnp.inf, jnp.where(u_ <= 0.0, 0.0, jnp.exp(y)))
+    return _implicit(_gamma_cdf, _gamma_pdf, x, u, k)
 
 
-# Compiled once per distribution type and shape of `u`: run eagerly, the
-# `fori_loop` over a fresh closure would be retraced and recompiled on every call.
-_compiled_standard_icdf = eqx.filter_jit(lambda dist, u: dist._standard_icdf(u))
+def _beta_quantile(a, b, u):
+    """`(upper, z, s)` of the Beta(a, b) quantile `s` of `u` on [0, 1]: `s = z`
+    in the lower tail and `s = 1 - z` in the upper, where `z` is the lower tail
+    of Beta(b, a) at `1 - u`, so neither end loses digits. `s` carries the
+    implicit derivative in `u`, `a`, `b`; `z` none."""
+    u = jnp.asarray(u, dtype=float)
+    u_ = jax.lax.stop_gradient(u)
+    lb = jsp.betaln(a, b)
+
+    def swap(upper):
+        return jnp.where(upper, b, a), jnp.where(upper, a, b)
+
+    def tail_fn(upper, log_v, y):
+        p, q = swap(upper)
+        z = jax.nn.sigmoid(y)
+        log_i = jnp.log(jsp.betainc(p, q, z))
+        log_z, log_1mz = -jax.nn.softplus(-y), -jax.nn.softplus(y)
+        # d log I / dy = z (1 - z) f(z) / I, log(z (1 - z) f) = p log z + q
+        # log(1 - z) - log B.
+        g = jnp.exp(p * log_z + q * log_1mz - lb - log_i)
+        return log_i - log_v, g, g * ((p * (1.0 - z) - q * z) - g)
+
+    def asymptote_fn(upper, log_v):
+        # I_z(p, q) ~ z^p / (p B(p, q)); as a logit.
+        p, _ = swap(upper)
+        log_z = jnp.minimum((log_v + jnp.log(p) + lb) / p, -1e-3)
+        return log_z - jnp.log1p(-jnp.exp(log_z))
+
+    def guess_fn(upper, log_v):
+        # The leading term or a normal approximation of the logit variable
+        # (mean digamma(p) - digamma(q), variance trigamma(p) + trigamma(q)),
+        # whichever is further out.
+        p, q = swap(upper)
+        mean = jsp.digamma(p) - jsp.digamma(q)
+        std = jnp.sqrt(jsp.polygamma(1, p) + jsp.polygamma(1, q))
+        return jnp.maximum(
+            asymptote_fn(upper, log_v), mean + jsp.ndtri(jnp.exp(log_v)) * std
+        )
+
+    def direction_fn(upper):
+        return jnp.ones(upper.shape)
+
+    upper, y = _solve_tail(tail_fn, asymptote_fn, guess_fn, direction_fn, u_)
+    z = jax.nn.sigmoid(y)
+    z = jnp.where(u_ <= 0.0, jnp.where(upper, 1.0, 0.0), z)
+    z = jnp.where(u_ >= 1.0, 0.0, z)
+    s = jnp.where(upper, 1.0 - z, z)
+    s = _implicit(_beta_cdf, _beta_pdf, s, u, (a, b))
+    return upper, z, s
+
+
+# Compiled once per distribution type and shape of `u`: run eagerly, the loops
+# over fresh closures would be traced and compiled again on every call.
+_compiled = eqx.filter_jit(lambda method, dist, u: getattr(dist, method)(u))
 
 
 class AbstractDistribution(eqx.Module):
@@ -133,6 +432,18 @@ class AbstractDistribution(eqx.Module):
         """Independent random draws of `X` (inverse-CDF sampling)."""
         u = jax.random.uniform(key, shape, minval=1e-300, maxval=1.0)
         return self.icdf(u)
+
+    def __check_init__(self):
+        # What float64 cannot represent is refused here, not at first use.
+        if not all(_is_concrete(leaf) for leaf in jax.tree.leaves(self)):
+            return
+        mean, std = float(self.mean), float(self.std)
+        if not (np.isfinite(mean) and np.isfinite(std) and std > 0):
+            raise ValueError(
+                f"{type(self).__name__} with these parameters has mean {mean!r} and "
+                f"std {std!r}, which float{np.finfo(float).bits} cannot represent "
+                "(overflow or underflow); rescale the input"
+            )
 
     @property
     def mean(self) -> Array:
@@ -231,7 +542,7 @@ class Gamma(AbstractDistribution):
     def __init__(self, shape: float, scale: float):
         self.shape = _scalar("shape", shape)
         self.theta = _scalar("scale", scale)
-        _check(lambda v: v > 0, self.shape, "Gamma `shape` must be positive")
+        _check_shape("Gamma `shape`", self.shape)
         _check(lambda v: v > 0, self.theta, "Gamma `scale` must be positive")
 
     def polynomials(self) -> AbstractPolynomials:
@@ -246,25 +557,16 @@ class Gamma(AbstractDistribution):
         return self.theta
 
     def standard_icdf(self, u):
-        return _compiled_standard_icdf(self, jnp.asarray(u))
+        return _compiled("_standard_icdf", self, jnp.asarray(u))
 
     def _standard_icdf(self, u):
-        k = self.shape
-        hi = k + 40.0 * jnp.sqrt(k) + 40.0
-        return _bisect_then_newton(
-            lambda x: jsp.gammainc(k, x), self.standard_pdf, u, 0.0, hi
-        )
+        return _gamma_icdf(self.shape, u)
 
     def standard_pdf(self, xi):
-        xi = jnp.asarray(xi)
-        k = self.shape
-        safe = jnp.where(xi > 0, xi, 1.0)
-        log_pdf = (k - 1.0) * jnp.log(safe) - safe - jsp.gammaln(k)
-        return jnp.where(xi > 0, jnp.exp(log_pdf), 0.0)
+        return _gamma_pdf(jnp.asarray(xi), self.shape)
 
     def standard_cdf(self, xi):
-        xi = jnp.asarray(xi)
-        return jsp.gammainc(self.shape, jnp.maximum(xi, 0.0))
+        return _gamma_cdf(jnp.asarray(xi), self.shape)
 
 
 class Beta(AbstractDistribution):
@@ -284,8 +586,8 @@ class Beta(AbstractDistribution):
         self.b = _scalar("b", b)
         self.low = _scalar("low", low)
         self.high = _scalar("high", high)
-        _check(lambda v: v > 0, self.a, "Beta `a` must be positive")
-        _check(lambda v: v > 0, self.b, "Beta `b` must be positive")
+        _check_shape("Beta `a`", self.a)
+        _check_shape("Beta `b`", self.b)
         _check(lambda v: True, self.low, "Beta `low` must be finite")
         _check(lambda v: True, self.high, "Beta `high` must be finite")
         if _is_concrete(self.low) and _is_concrete(self.high):
@@ -307,26 +609,31 @@ class Beta(AbstractDistribution):
         return 0.5 * (self.high - self.low)
 
     def standard_icdf(self, u):
-        return _compiled_standard_icdf(self, jnp.asarray(u))
+        return _compiled("_standard_icdf", self, jnp.asarray(u))
+
+    def icdf(self, u):
+        # From the nearer end of [low, high], so neither end loses digits.
+        return _compiled("_icdf", self, jnp.asarray(u))
 
     def _standard_icdf(self, u):
-        return _bisect_then_newton(self.standard_cdf, self.standard_pdf, u, -1.0, 1.0)
+        upper, z, s = _beta_quantile(self.a, self.b, u)
+        z = jax.lax.stop_gradient(z)
+        return jnp.where(upper, 1.0 - 2.0 * z, 2.0 * z - 1.0) + 2.0 * (
+            s - jax.lax.stop_gradient(s)
+        )
+
+    def _icdf(self, u):
+        upper, z, s = _beta_quantile(self.a, self.b, u)
+        z = jax.lax.stop_gradient(z)
+        width = self.high - self.low
+        near = jnp.where(upper, self.high - width * z, self.low + width * z)
+        return near + width * (s - jax.lax.stop_gradient(s))
 
     def standard_pdf(self, xi):
-        xi = jnp.asarray(xi)
-        s = 0.5 * (xi + 1.0)
-        inside = (s > 0) & (s < 1)
-        s_safe = jnp.where(inside, s, 0.5)
-        log_pdf = (
-            (self.a - 1.0) * jnp.log(s_safe)
-            + (self.b - 1.0) * jnp.log1p(-s_safe)
-            - jsp.betaln(self.a, self.b)
-        )
-        return jnp.where(inside, 0.5 * jnp.exp(log_pdf), 0.0)
+        return 0.5 * _beta_pdf(0.5 * (jnp.asarray(xi) + 1.0), (self.a, self.b))
 
     def standard_cdf(self, xi):
-        s = jnp.clip(0.5 * (jnp.asarray(xi) + 1.0), 0.0, 1.0)
-        return jsp.betainc(self.a, self.b, s)
+        return _beta_cdf(0.5 * (jnp.asarray(xi) + 1.0), (self.a, self.b))
 
 
 def from_sigma_u(

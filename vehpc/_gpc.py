@@ -1,6 +1,7 @@
 """Generalised polynomial chaos by collocation (paper section 3.1)."""
 
 import equinox as eqx
+import jax
 import jax.numpy as jnp
 import numpy as np
 from jaxtyping import Array, ArrayLike, Float, PRNGKeyArray
@@ -117,17 +118,21 @@ def gpc_design(
         raise TypeError(f"`problem` must be a vehpc.Problem, got {type(problem)}")
     if nodes not in _collocation.RULES:
         raise ValueError(f"`nodes` must be one of {_collocation.RULES}, got {nodes!r}")
-    basis = PolynomialBasis(problem.polynomials(), order)
-    if nodes == "ecm":
-        return basis, _collocation.ecm(basis)
-    if nodes == "gauss":
-        return basis, _collocation.gauss(basis)
-    if key is None:
-        raise ValueError("nodes='regression' needs a `key` to draw its points")
-    check_key(key)
-    return basis, _collocation.regression(
-        basis, problem.standard_icdf, key, oversampling, sampler
-    )
+    if nodes == "regression":
+        if key is None:
+            raise ValueError("nodes='regression' needs a `key` to draw its points")
+        check_key(key)
+    # Setup arithmetic on the families' concrete parameters: evaluated now even
+    # under an outer `jax.jit`, where JAX operations would otherwise be staged.
+    with jax.ensure_compile_time_eval():
+        basis = PolynomialBasis(problem.polynomials(), order)
+        if nodes == "ecm":
+            return basis, _collocation.ecm(basis)
+        if nodes == "gauss":
+            return basis, _collocation.gauss(basis)
+        return basis, _collocation.regression(
+            basis, problem.standard_icdf, key, oversampling, sampler
+        )
 
 
 def _project(ys: Float[Array, "nodes times states"], projection):

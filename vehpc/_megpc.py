@@ -205,7 +205,7 @@ class MEgPCResult(eqx.Module):
     local_scale: Float[Array, "elements dim"]
     distributions: tuple
     ts: Float[Array, " times"]
-    born: Float[np.ndarray, " elements"]
+    born: Float[ArrayLike, " elements"]
     n_elements: Int[np.ndarray, " times"]
     split_times: Float[np.ndarray, " splits"]
     names: tuple[str, ...] = eqx.field(static=True)
@@ -459,9 +459,13 @@ def _conditional_families(problem: Problem, order: int, low, high):
 
 
 def _local(problem: Problem, order: int, low, high, rule: str) -> _Local:
-    a, b, shift, scale = _conditional_families(problem, order, low, high)
-    build = _collocation.ecm if rule == "ecm" else _collocation.gauss
-    designs = [build(_element_basis(a[k], b[k], order)) for k in range(low.shape[0])]
+    # Host setup on concrete values, evaluated now even under an outer `jax.jit`.
+    with jax.ensure_compile_time_eval():
+        a, b, shift, scale = _conditional_families(problem, order, low, high)
+        build = _collocation.ecm if rule == "ecm" else _collocation.gauss
+        designs = [
+            build(_element_basis(a[k], b[k], order)) for k in range(low.shape[0])
+        ]
     return _Local(
         a=a,
         b=b,
@@ -812,7 +816,7 @@ def megpc(
         ys = solve_ensemble(problem, _to_params(problem, local), labels=labels)
         ys = ys.reshape((n_elements, n_nodes) + ys.shape[1:])
         coefficients = jnp.einsum("kjn,knts->kjts", jnp.asarray(local.projection), ys)
-        born = np.full(n_elements, float(problem.ts[0]))
+        born = jnp.full(n_elements, problem.ts[0])
         n_active = np.full(n_times, n_elements)
         split_times = np.zeros(0)
     return MEgPCResult(
