@@ -1,6 +1,7 @@
 """ECM, tensor Gauss and regression designs; exact recovery of polynomials."""
 
 import math
+import warnings
 
 import jax
 import jax.numpy as jnp
@@ -15,12 +16,15 @@ from vehpc import _collocation
 FAMILIES = {"legendre": vp.Legendre(), "hermite": vp.Hermite()}
 
 
-def _candidates(name, order):
+def _roots_and_anchor(name, order):
+    """The degree order+1 roots (numpy's Gauss rules) and the root of largest
+    weight, the lower one on ties."""
     if name == "legendre":
-        roots = np.polynomial.legendre.leggauss(order + 1)[0]
+        roots, weights = np.polynomial.legendre.leggauss(order + 1)
     else:
-        roots = np.polynomial.hermite_e.hermegauss(order + 1)[0]
-    return np.append(roots, 0.0)
+        roots, weights = np.polynomial.hermite_e.hermegauss(order + 1)
+    top = np.flatnonzero(np.isclose(weights, weights.max(), rtol=1e-10))
+    return roots, roots[top].min()
 
 
 @pytest.mark.parametrize("name", list(FAMILIES))
@@ -31,26 +35,63 @@ def test_ecm_design(name, dim, order):
     nodes = design.nodes
     assert nodes.shape == (math.comb(dim + order, order), dim)
     assert len({tuple(p) for p in np.round(nodes, 12)}) == len(nodes)
-    # Every coordinate is a root of the degree order+1 polynomial, or 0.
-    cand = _candidates(name, order)
-    assert np.all(np.min(np.abs(nodes[..., None] - cand), axis=-1) < 1e-12)
-    np.testing.assert_array_equal(nodes[0], np.zeros(dim))
+    # Every coordinate is a root of the degree order+1 polynomial (a point of
+    # the tensor Gauss grid); the first node is the anchor in every dimension.
+    roots, anchor = _roots_and_anchor(name, order)
+    assert np.all(np.min(np.abs(nodes[..., None] - roots), axis=-1) < 1e-12)
+    np.testing.assert_allclose(nodes[0], np.full(dim, anchor), atol=1e-12)
     # The square design is invertible and the projection is its inverse.
     psi = np.asarray(basis(nodes))
     assert np.linalg.cond(psi) < 1e6
     np.testing.assert_allclose(design.projection @ psi, np.eye(len(nodes)), atol=1e-9)
 
 
-def test_ecm_one_dimension_is_nearest_roots():
-    # 1-D, order p: the origin, then the roots of P_{p+1} nearest to it, the
-    # negative one first on ties. P_5 has a root at 0 itself, which duplicates
-    # the origin and is skipped (it would make the design singular).
-    order = 4
-    nodes = _collocation.ecm(vp.PolynomialBasis([vp.Legendre()], order)).nodes[:, 0]
-    roots = np.polynomial.legendre.leggauss(order + 1)[0]
-    nonzero = roots[np.abs(roots) > 1e-12]
-    expect = np.append(0.0, nonzero[np.lexsort((nonzero, np.abs(nonzero).round(10)))])
-    np.testing.assert_allclose(nodes, expect, atol=1e-13)
+@pytest.mark.parametrize("name", list(FAMILIES))
+@pytest.mark.parametrize("order", [1, 2, 3, 4, 5])
+def test_ecm_one_dimension_is_gauss(name, order):
+    # 1-D, order p: the p + 1 Gauss points, the anchor first, then the others
+    # nearest it (the lower on ties), so ECM's projection is Gauss's.
+    basis = vp.PolynomialBasis([FAMILIES[name]], order)
+    nodes = _collocation.ecm(basis).nodes[:, 0]
+    roots, anchor = _roots_and_anchor(name, order)
+    expect = roots[np.lexsort((roots, np.abs(roots - anchor).round(10)))]
+    np.testing.assert_allclose(nodes, expect, atol=1e-12)
+
+
+@pytest.mark.parametrize(
+    "law",
+    [
+        vp.Gamma(2.5, 1.0),
+        vp.Gamma(0.5, 1.0),
+        vp.Beta(2.0, 5.0),
+        vp.Beta(0.5, 0.5),
+        vp.Normal(1.0, 0.5),
+    ],
+)
+def test_ecm_one_dimension_equals_gauss_projection(law):
+    # For a skewed law the centre is not a candidate (it sat next to a root and
+    # cost the outermost one): ECM's coefficients of exp(-x) are Gauss's.
+    basis = vp.PolynomialBasis([law.polynomials()], 4)
+    ecm, gauss = _collocation.ecm(basis), _collocation.gauss(basis)
+    f = lambda d: np.exp(-np.asarray(law.from_standard(d.nodes[:, 0])))  # noqa: E731
+    np.testing.assert_allclose(
+        ecm.projection @ f(ecm), gauss.projection @ f(gauss), rtol=1e-9, atol=1e-12
+    )
+
+
+def test_ecm_large_designs_are_complete():
+    # 231 terms (2-D, order 20) and 165 (3-D, order 8): with the incremental
+    # rank test they build in well under a second (timed in
+    # benchmarks/bench_ecm.py; the previous per-candidate SVD took minutes).
+    for families, order in [([vp.Legendre()] * 2, 20), ([vp.Hermite()] * 3, 8)]:
+        basis = vp.PolynomialBasis(families, order)
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore", RuntimeWarning)  # condition number
+            design = _collocation.ecm.__wrapped__(basis)
+        assert design.nodes.shape == (basis.n_terms, len(families))
+        psi = np.asarray(basis(design.nodes))
+        eye = np.eye(basis.n_terms)
+        np.testing.assert_allclose(design.projection @ psi, eye, atol=1e-5)
 
 
 def test_ecm_is_deterministic():

@@ -492,10 +492,10 @@ def test_kraichnan_orszag_long_time_variance():
     me = vp.megpc(problem, 3, 1e-3, 0.5)
     pc_err = np.abs(np.asarray(pc.var) - var)
     me_err = np.abs(np.asarray(me.var) - var)
-    # The variances are 0.1-0.5 at t = 30. Single-element gPC follows them
-    # only at first (measured error 0.02 at t = 5), then diverges (20, 0.5 and
-    # 79 by t = 30): the response steepens near the bifurcation at xi = 0.
-    assert pc_err[-1].max() > 1.0
+    # The variances are 0.1-0.5 at t = 30. Single-element gPC (P = 3, the four
+    # Gauss points) loses them as the response steepens near the bifurcation
+    # at xi = 0: measured error 0.1-0.2 at t = 30.
+    assert pc_err[-1].max() > 0.1
     # MEgPC refines towards xi = 0 (measured 74 elements) and keeps the
     # variance: measured 1.2e-3 at most over [0, 30], with the reference good
     # to 3e-4.

@@ -107,91 +107,111 @@ def _cached(build):
     return wrapper
 
 
+# A candidate whose row keeps less than this fraction of its norm once projected
+# off the rows already chosen would make the square design near singular.
+_INDEPENDENT = 1e-8
+
+
 @_cached
 def ecm(basis: PolynomialBasis) -> Design:
-    """Nodes of the efficient collocation method.
+    """Nodes of the efficient collocation method (Isukapalli et al. 1998).
 
-    Per dimension the candidates are the roots of the degree `order + 1`
-    orthonormal polynomial and the centre of the measure (0 for Hermite and
-    Legendre; the mean `a_0` in general). For each basis term in graded order,
-    the candidates whose non-central coordinates are exactly the term's support
-    are tried nearest the centre first (distance in units of each standard
-    variable's standard deviation; ties broken by the lexicographic order of the
-    root indices), and the first unused one that keeps the design matrix of full
-    row rank is taken. When no such candidate exists, any unused point of the
-    full candidate grid is tried in the same order. Deterministic.
+    Candidates are points of the tensor grid of the roots of each dimension's
+    degree `order + 1` orthonormal polynomial (its Gauss points). Each
+    dimension has an *anchor*, its root of largest Gauss weight (the most
+    probable; for an odd number of roots of a symmetric law, the centre, as in
+    Isukapalli's rule for the standard normal), which a node takes in every
+    dimension its term does not depend on. For each basis term in graded
+    order, the candidates that take the anchor in every dimension outside the
+    term's support are tried nearest the anchor point first (distance in units of
+    each standard variable's standard deviation; ties broken by the
+    lexicographic order of the root indices), and the first that keeps the
+    rows linearly independent is taken. When none does, any unused point of
+    the grid is tried in the same order. Deterministic; the rank test is an
+    incremental projection, so a few hundred terms take well under a second.
+
+    Unlike Isukapalli's rule, the centre of the measure is not added as a
+    candidate of its own: for a skewed law it lies next to a root, and taking
+    both costs the outermost root. In one dimension the nodes are then the
+    Gauss points and ECM equals Gauss projection.
     """
     order, dim = basis.order, basis.dim
     index = basis.multiindex
-    coords, axes, tables = [], [], []
+    n_terms = basis.n_terms
+    coords, scaled, tables = [], [], []
     for family in basis.families:
-        roots = np.asarray(family.gauss(order + 1)[0], dtype=np.float64)
+        roots, weights = (np.asarray(v, np.float64) for v in family.gauss(order + 1))
         centre = float(family.center)
         spread = float(np.sqrt(family.recurrence(2)[1][1]))
-        # Nearest the centre first; equal distances (symmetric roots, up to
-        # rounding) are taken in ascending order of the root.
+        # The anchor: largest weight, then nearest the centre, then lowest.
+        anchor = np.lexsort(
+            (roots, np.round(np.abs(roots - centre) / spread, 10), -weights.round(12))
+        )[0]
+        # Roots nearest the anchor first (index 0 is the anchor itself).
         roots = roots[
-            np.lexsort((roots, np.round(np.abs(roots - centre) / spread, 10)))
+            np.lexsort((roots, np.round(np.abs(roots - roots[anchor]) / spread, 10)))
         ]
-        # Candidate coordinates of this dimension: roots nearest the centre
-        # first, then the centre itself (candidate number `order + 1`).
-        axis = np.append(roots, centre)
-        coords.append(axis)
-        axes.append((axis - centre) / spread)
-        tables.append(np.asarray(_evaluate(family, axis, order), dtype=np.float64))
-    centre_id = order + 1
+        coords.append(roots)
+        scaled.append((roots - roots[0]) / spread)
+        tables.append(np.asarray(_evaluate(family, roots, order), dtype=np.float64))
 
-    def row(c: tuple[int, ...]) -> np.ndarray:
-        return np.prod([tables[i][c[i], index[:, i]] for i in range(dim)], axis=0)
+    def rows(points: np.ndarray) -> np.ndarray:
+        out = np.ones((points.shape[0], n_terms))
+        for i in range(dim):
+            out *= tables[i][points[:, i]][:, index[:, i]]
+        return out
 
-    def distance(c: tuple[int, ...]) -> float:
-        return round(float(np.sqrt(sum(axes[i][c[i]] ** 2 for i in range(dim)))), 10)
-
-    def candidates(support: tuple[int, ...]) -> list[tuple[int, ...]]:
-        out = []
-        for combo in itertools.product(range(order + 1), repeat=len(support)):
-            c = [centre_id] * dim
-            for i, k in zip(support, combo, strict=True):
-                c[i] = k
-            out.append(tuple(c))
-        return sorted(out, key=distance)
+    def by_distance(points: np.ndarray) -> np.ndarray:
+        d2 = sum(scaled[i][points[:, i]] ** 2 for i in range(dim))
+        keys = [points[:, i] for i in reversed(range(dim))] + [np.round(d2, 10)]
+        return points[np.lexsort(keys)]
 
     chosen: list[tuple[int, ...]] = []
-    rows: list[np.ndarray] = []
+    basis_rows = np.zeros((0, n_terms))  # orthonormal basis of the chosen rows
 
-    def try_add(points: list[tuple[int, ...]]) -> bool:
-        for c in points:
-            if c in chosen:
+    def try_add(points: np.ndarray) -> bool:
+        nonlocal basis_rows
+        if points.shape[0] == 0:
+            return False
+        cand = rows(points)
+        resid = cand - (cand @ basis_rows.T) @ basis_rows
+        resid = resid - (resid @ basis_rows.T) @ basis_rows  # re-orthogonalise
+        norms = np.linalg.norm(resid, axis=1)
+        ok = norms > _INDEPENDENT * np.linalg.norm(cand, axis=1)
+        taken = {tuple(c) for c in chosen}
+        for k in np.flatnonzero(ok):
+            point = tuple(int(v) for v in points[k])
+            if point in taken:
                 continue
-            trial = np.vstack(rows + [row(c)])
-            tol = 1e-10 * np.abs(trial).max()
-            if np.linalg.matrix_rank(trial, tol=tol) == len(rows) + 1:
-                rows.append(trial[-1])
-                chosen.append(c)
-                return True
+            chosen.append(point)
+            basis_rows = np.vstack([basis_rows, resid[k] / norms[k]])
+            return True
         return False
 
     fallback = None
     for alpha in index:
-        support = tuple(int(i) for i in np.flatnonzero(alpha))
-        if try_add(candidates(support)):
+        support = np.flatnonzero(alpha)
+        combos = list(itertools.product(range(order + 1), repeat=len(support)))
+        points = np.zeros((len(combos), dim), dtype=int)
+        points[:, support] = np.asarray(combos, dtype=int).reshape(len(combos), -1)
+        if try_add(by_distance(points)):
             continue
         if fallback is None:
-            if (order + 2) ** dim > 2_000_000:
+            if (order + 1) ** dim > 2_000_000:
                 raise ValueError(
                     f"ECM ran out of candidates for term {tuple(alpha)} and the full "
-                    f"candidate grid ({order + 2}^{dim} points) is too large"
+                    f"candidate grid ({order + 1}^{dim} points) is too large"
                 )
-            grid = itertools.product(range(order + 2), repeat=dim)
-            fallback = sorted(grid, key=distance)
+            grid = np.asarray(list(itertools.product(range(order + 1), repeat=dim)))
+            fallback = by_distance(grid.reshape(-1, dim))
         if not try_add(fallback):
             raise np.linalg.LinAlgError(
                 f"ECM found no candidate keeping the design full rank for term "
                 f"{tuple(alpha)}"
             )
-    chosen = [[coords[i][c[i]] for i in range(dim)] for c in chosen]
-    nodes = np.asarray(chosen, dtype=np.float64)
-    matrix = np.vstack(rows)
+    points = np.asarray(chosen, dtype=int).reshape(-1, dim)
+    nodes = np.stack([coords[i][points[:, i]] for i in range(dim)], axis=-1)
+    matrix = rows(points)
     cond = _check_condition(matrix, "ecm")
     return Design(nodes, np.linalg.inv(matrix), "ecm", cond)
 

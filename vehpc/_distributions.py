@@ -44,8 +44,9 @@ def _check(condition_fn, value, message: str) -> None:
 
 # Shape parameters of Gamma and Beta: outside this range JAX's regularised
 # incomplete gamma and beta functions lose the accuracy the inverse CDF needs
-# (relative 1e-10; at Gamma shape 1e6 they are off by 1e-9 to 4e-2).
-SHAPE_RANGE = (1e-2, 1e5)
+# (relative 1e-10: at Beta(1, 1e5) they are off by 2e-10, at Gamma shape 1e6
+# by 1e-9 to 4e-2).
+SHAPE_RANGE = (1e-2, 1e4)
 
 
 def _check_shape(name: str, value) -> None:
@@ -256,6 +257,11 @@ def _implicit_jvp(cdf, pdf, primals, tangents):
 _implicit.defjvp(_implicit_jvp, symbolic_zeros=True)
 
 
+def _betaln(a, b):
+    # Not `jax.scipy.special.betaln`: at (1, 10) it is off by 4e-7.
+    return jsp.gammaln(a) + jsp.gammaln(b) - jsp.gammaln(a + b)
+
+
 def _gamma_cdf(x, k):
     return jsp.gammainc(k, jnp.maximum(x, 0.0))
 
@@ -275,7 +281,7 @@ def _beta_pdf(s, ab):
     inside = (s > 0) & (s < 1)
     safe = jnp.where(inside, s, 0.5)
     log_pdf = (a - 1.0) * jnp.log(safe) + (b - 1.0) * jnp.log1p(-safe)
-    return jnp.where(inside, jnp.exp(log_pdf - jsp.betaln(a, b)), 0.0)
+    return jnp.where(inside, jnp.exp(log_pdf - _betaln(a, b)), 0.0)
 
 
 def _gamma_icdf(k, u):
@@ -330,7 +336,7 @@ def _beta_quantile(a, b, u):
     implicit derivative in `u`, `a`, `b`; `z` none."""
     u = jnp.asarray(u, dtype=float)
     u_ = jax.lax.stop_gradient(u)
-    lb = jsp.betaln(a, b)
+    lb = _betaln(a, b)
 
     def swap(upper):
         return jnp.where(upper, b, a), jnp.where(upper, a, b)
@@ -628,6 +634,16 @@ class Beta(AbstractDistribution):
         width = self.high - self.low
         near = jnp.where(upper, self.high - width * z, self.low + width * z)
         return near + width * (s - jax.lax.stop_gradient(s))
+
+    def cdf(self, x):
+        # From `low` directly: through the standard variable 2s - 1 a point
+        # next to `low` would lose its digits.
+        s = (jnp.asarray(x) - self.low) / (self.high - self.low)
+        return _beta_cdf(s, (self.a, self.b))
+
+    def pdf(self, x):
+        s = (jnp.asarray(x) - self.low) / (self.high - self.low)
+        return _beta_pdf(s, (self.a, self.b)) / (self.high - self.low)
 
     def standard_pdf(self, xi):
         return 0.5 * _beta_pdf(0.5 * (jnp.asarray(xi) + 1.0), (self.a, self.b))

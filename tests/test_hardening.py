@@ -1,0 +1,222 @@
+"""Wrong results found by scripted bad and edge-case inputs, each pinned.
+
+Inverse CDFs in the tails (property tests against scipy), ECM against Gauss
+projection on every family, a vector field of the wrong shape, laws float64
+cannot represent, and `jax.jit` of every method in a fresh process.
+"""
+
+import math
+import os
+import subprocess
+import sys
+import textwrap
+
+import hypothesis
+import hypothesis.strategies as hst
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+import scipy.integrate as si
+import scipy.stats as st
+
+import vehpc as vp
+from vehpc import _collocation
+from vehpc._distributions import SHAPE_RANGE
+
+# Tail probabilities from 1e-300 to 1 - 1e-16, log-spaced on both sides.
+U = np.concatenate(
+    [np.logspace(-300, np.log10(0.5), 60), 1.0 - np.logspace(-16, np.log10(0.5), 40)]
+)
+SHAPE = hst.floats(np.log10(SHAPE_RANGE[0]), np.log10(SHAPE_RANGE[1])).map(
+    lambda e: float(10.0**e)
+)
+SETTINGS = hypothesis.settings(max_examples=25, deadline=None, derandomize=True)
+
+
+def _consistent(ref, u, cdf, sf):
+    """Where scipy's own ppf is trustworthy: its cdf (lower half) or survival
+    function (upper half) gives `u` back to 1e-12, away from subnormals."""
+    back = np.where(u <= 0.5, cdf(ref) / u, sf(ref) / (1.0 - u))
+    return (np.abs(back - 1.0) < 1e-12) & (ref > 1e-300) & np.isfinite(ref)
+
+
+@SETTINGS
+@hypothesis.given(k=SHAPE, scale=hst.sampled_from([1e-3, 1.0, 250.0]))
+def test_gamma_icdf_against_scipy(k, scale):
+    law, ref_law = vp.Gamma(k, scale), st.gamma(k, scale=scale)
+    x = np.asarray(law.icdf(U))
+    assert np.all(x >= 0.0) and not np.any(np.isnan(x))
+    ref = ref_law.ppf(U)
+    ok = _consistent(ref, U, ref_law.cdf, ref_law.sf)
+    np.testing.assert_allclose(x[ok], ref[ok], rtol=1e-10)
+    # icdf(cdf(x)) = x where the cdf is well conditioned (not within 1e-3 of 1).
+    inner = ok & (U < 0.999)
+    np.testing.assert_allclose(law.icdf(law.cdf(ref[inner])), ref[inner], rtol=1e-10)
+
+
+@SETTINGS
+@hypothesis.given(a=SHAPE, b=SHAPE)
+def test_beta_icdf_against_scipy(a, b):
+    law, ref_law = vp.Beta(a, b, 0.0, 1.0), st.beta(a, b)
+    xi = np.asarray(law.standard_icdf(U))
+    assert np.all((xi >= -1.0) & (xi <= 1.0))
+    x = np.asarray(law.icdf(U))
+    assert np.all((x >= 0.0) & (x <= 1.0))
+    ref = ref_law.ppf(U)
+    ok = _consistent(ref, U, ref_law.cdf, ref_law.sf)
+    np.testing.assert_allclose(x[ok], ref[ok], rtol=1e-10)
+    inner = ok & (U < 0.999)
+    np.testing.assert_allclose(law.icdf(law.cdf(ref[inner])), ref[inner], rtol=1e-10)
+
+
+def test_reported_tail_values():
+    # The reported cases: a negative Gamma quantile and a Beta one past 1.
+    np.testing.assert_allclose(
+        vp.Gamma(0.1, 1.0).icdf(1e-4), st.gamma(0.1).ppf(1e-4), rtol=1e-10
+    )
+    assert float(vp.Beta(0.5, 0.5).standard_icdf(1 - 1e-12)) <= 1.0
+    draws = vp.Gamma(0.1, 1.0).sample(jax.random.key(0), (200_000,))
+    assert float(jnp.min(draws)) >= 0.0
+
+
+@pytest.mark.parametrize(
+    "make, match",
+    [
+        (lambda: vp.Gamma(1e-300, 1.0), "`shape` must lie in"),
+        (lambda: vp.Gamma(1e300, 1.0), "`shape` must lie in"),
+        (lambda: vp.Beta(2.0, 1e-6), "`b` must lie in"),
+        (lambda: vp.Gamma(1.0, 1e-300), "cannot represent"),
+        (lambda: vp.Uniform(-1e308, 1e308), "cannot represent"),
+        (lambda: vp.Normal(0.0, 1e-320), "cannot represent"),
+    ],
+)
+def test_unrepresentable_laws_are_refused(make, match):
+    with pytest.raises(ValueError, match=match):
+        make()
+
+
+# ECM against Gauss projection of exp(-k t) (one input k), against scipy quadrature.
+LAWS = [
+    vp.Uniform(0.5, 1.5),
+    vp.Normal(1.0, 0.25),
+    vp.Gamma(0.5, 1.0),
+    vp.Gamma(2.5, 0.4),
+    vp.Gamma(10.0, 0.1),
+    vp.Beta(2.0, 5.0, 0.5, 1.5),
+    vp.Beta(0.5, 0.5, 0.5, 1.5),
+]
+T_CHECK = np.array([0.25, 1.0, 2.0])
+
+
+def _scipy_law(law):
+    if isinstance(law, vp.Uniform):
+        return st.uniform(float(law.low), float(law.high - law.low))
+    if isinstance(law, vp.Normal):
+        return st.norm(float(law.mu), float(law.sigma))
+    if isinstance(law, vp.Gamma):
+        return st.gamma(float(law.shape), scale=float(law.theta))
+    return st.beta(
+        float(law.a), float(law.b), float(law.low), float(law.high - law.low)
+    )
+
+
+def _moments_by_quad(law):
+    ref = _scipy_law(law)
+    lo, hi = ref.ppf(1e-15), ref.isf(1e-15)
+
+    def expect(g):
+        return si.quad(lambda k: g(k) * ref.pdf(k), lo, hi, limit=200, epsabs=1e-14)[0]
+
+    mean = np.array([expect(lambda k, t=t: np.exp(-k * t)) for t in T_CHECK])
+    second = np.array([expect(lambda k, t=t: np.exp(-2 * k * t)) for t in T_CHECK])
+    return mean, np.sqrt(second - mean**2)
+
+
+@pytest.mark.parametrize("law", LAWS, ids=lambda d: type(d).__name__)
+def test_ecm_error_within_3x_gauss(law):
+    ref_mean, ref_std = _moments_by_quad(law)
+    for order in range(2, 7):
+        basis = vp.PolynomialBasis([law.polynomials()], order)
+        errs = []
+        for design in (_collocation.ecm(basis), _collocation.gauss(basis)):
+            k = np.asarray(law.from_standard(design.nodes[:, 0]))
+            c = design.projection @ np.exp(-np.outer(k, T_CHECK))
+            std = np.sqrt(np.sum(c[1:] ** 2, axis=0))
+            errs.append(max(np.abs(c[0] - ref_mean).max(), np.abs(std - ref_std).max()))
+        # Gauss's error floor is the quadrature's (~1e-13 of these moments).
+        assert errs[0] <= 3.0 * errs[1] + 1e-12, (order, errs)
+
+
+class _ShortField(vp.AbstractModel):
+    k: float = 1.0
+
+    def vector_field(self, t, y):
+        return -self.k * y[:1]
+
+    def initial_state(self):
+        return jnp.ones(2)
+
+
+@pytest.mark.parametrize("layout", ["stacked", "vmap"])
+@pytest.mark.parametrize("jit", [False, True])
+def test_vector_field_of_wrong_shape_is_refused(layout, jit):
+    problem = vp.Problem(
+        _ShortField(),
+        {"k": vp.Uniform(0.5, 1.5)},
+        jnp.linspace(0.0, 1.0, 5),
+        vp.Integrator(layout=layout),
+    )
+    run = (
+        (lambda: vp.gpc(problem, 2).std)
+        if not jit
+        else jax.jit(lambda: vp.gpc(problem, 2).std)
+    )
+    with pytest.raises(ValueError, match=r"vector_field must return the state's shape"):
+        run()
+
+
+FRESH = textwrap.dedent(
+    """
+    import jax, jax.numpy as jnp, numpy as np
+    jax.config.update("jax_enable_x64", True)
+    import vehpc as vp
+
+    car = vp.models.QuarterCar(road=vp.models.StepRoad(height=0.2))
+    P = vp.Problem(
+        car,
+        {"ks": vp.Uniform(360.0, 440.0), "ku": vp.Uniform(1800.0, 2200.0)},
+        jnp.linspace(0.0, 2.0, 41),
+    )
+    key = jax.random.key(0)
+    methods = {
+        "gpc": lambda c: vp.gpc(vp.with_design(P, {"c": c}), 3).std,
+        "mc": lambda c: vp.monte_carlo(
+            vp.with_design(P, {"c": c}), n=64, key=key).std,
+        "megpc": lambda c: vp.megpc(vp.with_design(P, {"c": c}), 3, grid=2).std,
+    }
+    for name, f in methods.items():
+        jitted = np.asarray(jax.jit(f)(600.0))   # before any eager call
+        eager = np.asarray(f(600.0))
+        again = np.asarray(jax.jit(f)(550.0))    # after one
+        np.testing.assert_allclose(jitted, eager, rtol=1e-12, atol=1e-15)
+        np.testing.assert_allclose(again, np.asarray(f(550.0)), rtol=1e-12, atol=1e-15)
+        assert np.all(np.isfinite(jitted)) and jitted.max() > 0
+        print(name, "ok")
+    """
+)
+
+
+@pytest.mark.slow
+def test_jit_of_every_method_in_a_fresh_process():
+    env = dict(os.environ, JAX_PLATFORMS="cpu")
+    proc = subprocess.run(
+        [sys.executable, "-c", FRESH],
+        capture_output=True,
+        text=True,
+        env=env,
+        timeout=600,
+    )
+    assert proc.returncode == 0, proc.stderr[-3000:]
+    assert proc.stdout.split() == ["gpc", "ok", "mc", "ok", "megpc", "ok"]
+    assert math.isfinite(len(proc.stdout))
