@@ -220,3 +220,31 @@ def test_jit_of_every_method_in_a_fresh_process():
     assert proc.returncode == 0, proc.stderr[-3000:]
     assert proc.stdout.split() == ["gpc", "ok", "mc", "ok", "megpc", "ok"]
     assert math.isfinite(len(proc.stdout))
+
+
+class _BlowUp(vp.AbstractModel):
+    """dy/dt = k y^2, y(0) = 1: y = 1 / (1 - k t), infinite at t = 1/k."""
+
+    k: float = 0.5
+
+    def vector_field(self, t, y):
+        return self.k * y**2
+
+    def initial_state(self):
+        return jnp.ones(1)
+
+
+def test_chunked_monte_carlo_failure_says_where_it_stopped():
+    # k > 1 blows up before t = 1: about 2 in 7 of the samples fail.
+    problem = vp.Problem(
+        _BlowUp(),
+        {"k": vp.Uniform(0.1, 1.5)},
+        jnp.linspace(0.0, 1.0, 3),
+        vp.Integrator(max_steps=2000),
+    )
+    with pytest.raises(vp.SolveError) as info:
+        vp.monte_carlo(problem, n=64, chunk_size=16, key=jax.random.key(0))
+    message = str(info.value)
+    assert "stopped at the first chunk" in message
+    assert "samples 0 to 15 of 64" in message
+    assert "sample " in message and "k=" in message

@@ -4,7 +4,8 @@ Three rules, each a `Design`: standard nodes `xi_k` and a linear map `L` with
 `coefficients = L @ y(xi_k)`:
 
 - `"ecm"`: the efficient collocation method (Isukapalli et al. 1998), one node
-  per basis term; `L` is the inverse of the square design matrix (paper eq 11).
+  per basis term from the tensor Gauss grid; `L` is the inverse of the square
+  design matrix (paper eq 11).
 - `"gauss"`: tensor Gauss rule with `order + 1` points per dimension; `L` is the
   discrete projection `Psi^T W`.
 - `"regression"`: least squares on `oversampling * n_terms` sampled points;

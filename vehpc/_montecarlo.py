@@ -6,7 +6,7 @@ import jax.numpy as jnp
 import numpy as np
 from jaxtyping import Array, Float, PRNGKeyArray
 
-from ._ensemble import save_each, solve_ensemble
+from ._ensemble import SolveError, save_each, solve_ensemble
 from ._model import AbstractModel
 from ._problem import Problem, check_int
 from ._progress import ProgressBar
@@ -252,21 +252,28 @@ def monte_carlo(
         if pad:
             block = tuple(jnp.pad(c, (0, pad), mode="edge") for c in block)
             weights = weights.at[chunk - pad :].set(0.0)
-        labels = [f"sample {start + k}" for k in range(chunk)]
-        if start < keep:
-            ys = solve_ensemble(problem, block, labels=labels)
-            m, h = _statistics_of(problem.ts, ys, (weights, hist))
-            kept.append(ys[: min(stop, keep) - start])
-        else:
-            stacked = solve_ensemble(
-                problem,
-                block,
-                labels=labels,
-                reduce=_statistics,
-                reduce_args=(weights, hist),
-                across_processes=mesh,
-            )
-            m, h = _chunk(stacked, hist)
+        labels = [f"sample {min(start + k, stop - 1)}" for k in range(chunk)]
+        try:
+            if start < keep:
+                ys = solve_ensemble(problem, block, labels=labels)
+                m, h = _statistics_of(problem.ts, ys, (weights, hist))
+                kept.append(ys[: min(stop, keep) - start])
+            else:
+                stacked = solve_ensemble(
+                    problem,
+                    block,
+                    labels=labels,
+                    reduce=_statistics,
+                    reduce_args=(weights, hist),
+                    across_processes=mesh,
+                )
+                m, h = _chunk(stacked, hist)
+        except SolveError as err:
+            raise SolveError(
+                f"monte_carlo stopped at the first chunk with a failed solve "
+                f"(samples {start} to {stop - 1} of {n}; later chunks were not "
+                f"solved, so other samples may fail too): {err}"
+            ) from None
         moments = m if moments is None else moments.merge(m)
         counts = h if counts is None else counts.merge(h)
         bar.update(stop, f"{stop}/{n} samples")
