@@ -97,6 +97,23 @@ def _as_columns(params, dim: int) -> Columns:
     return tuple(params[:, i] for i in range(dim))
 
 
+def _check_vector_field(member, t0, y0) -> None:
+    """Refuse a model whose state is not 1-D or whose `vector_field` does not
+    return the state's shape (it would be broadcast silently). Shapes only, at
+    trace time: before anything is compiled, once per compilation."""
+    if y0.ndim != 2:
+        raise ValueError(
+            f"{type(member).__name__}.initial_state() must return a 1-D state, got "
+            f"shape {y0.shape[1:]}"
+        )
+    slope = jax.eval_shape(member.vector_field, t0, y0[0])
+    if slope.shape != y0.shape[1:]:
+        raise ValueError(
+            f"{type(member).__name__}.vector_field must return the state's shape "
+            f"{y0.shape[1:]}, got {slope.shape}"
+        )
+
+
 def _trajectories(
     model,
     names: tuple[str, ...],
@@ -117,8 +134,9 @@ def _trajectories(
     reduction over the members never stores the trajectories."""
     if y0 is None:
         y0 = jax.vmap(lambda p: substitute(model, names, p).initial_state())(params)
+    member = substitute(model, names, [c[0] for c in params])
+    _check_vector_field(member, ts[0], y0)
     if integrator.stages == "auto":
-        member = substitute(model, names, [c[0] for c in params])
         unrolled = is_small(member.vector_field, ts[0], y0[0])
     else:
         unrolled = integrator.stages == "unrolled"
@@ -346,30 +364,6 @@ def _reduce_each(reduce, reduce_args, ts, ys: Float[Array, "batch times states"]
     return save_each(lambda t, y: reduce(t, y, reduce_args), ts, ys)
 
 
-def _check_vector_field(problem: Problem, columns: Columns, y0) -> None:
-    """Refuse a model whose `vector_field` does not return the state's shape and
-    dtype kind (it would be broadcast silently), by shapes only: nothing runs."""
-    model, names = problem.model, problem.names
-
-    def one(p, y):
-        member = substitute(model, names, p)
-        y = member.initial_state() if y is None else y
-        return y, member.vector_field(problem.ts[0], y)
-
-    first = [c[0] for c in columns]
-    state, slope = jax.eval_shape(one, first, None if y0 is None else y0[0])
-    if state.ndim != 1:
-        raise ValueError(
-            f"{type(model).__name__}.initial_state() must return a 1-D state, got "
-            f"shape {state.shape}"
-        )
-    if slope.shape != state.shape:
-        raise ValueError(
-            f"{type(model).__name__}.vector_field must return the state's shape "
-            f"{state.shape}, got {slope.shape}"
-        )
-
-
 def solve_ensemble(
     problem: Problem,
     params: Float[Array, "batch dim"] | Columns,
@@ -442,7 +436,6 @@ def solve_ensemble(
         )
         return _solve_host(problem, _stack(columns), **kwargs, y0=y0, ts=ts)
     batch = columns[0].shape[0]
-    _check_vector_field(problem, columns, y0)
     params = tuple(_shard(c, across_processes=across_processes) for c in columns)
     integrator = problem.integrator
     ts = problem.ts if ts is None else jnp.asarray(ts)
