@@ -170,23 +170,25 @@ def ecm(basis: PolynomialBasis) -> Design:
     chosen: list[tuple[int, ...]] = []
     basis_rows = np.zeros((0, n_terms))  # orthonormal basis of the chosen rows
 
+    taken: set[tuple[int, ...]] = set()
+
     def try_add(points: np.ndarray) -> bool:
+        # Nearest first, in blocks: the first few candidates usually do.
         nonlocal basis_rows
-        if points.shape[0] == 0:
-            return False
-        cand = rows(points)
-        resid = cand - (cand @ basis_rows.T) @ basis_rows
-        resid = resid - (resid @ basis_rows.T) @ basis_rows  # re-orthogonalise
-        norms = np.linalg.norm(resid, axis=1)
-        ok = norms > _INDEPENDENT * np.linalg.norm(cand, axis=1)
-        taken = {tuple(c) for c in chosen}
-        for k in np.flatnonzero(ok):
-            point = tuple(int(v) for v in points[k])
-            if point in taken:
-                continue
-            chosen.append(point)
-            basis_rows = np.vstack([basis_rows, resid[k] / norms[k]])
-            return True
+        points = [p for p in map(tuple, points.tolist()) if p not in taken]
+        for start in range(0, len(points), 16):
+            block = np.asarray(points[start : start + 16], dtype=int)
+            cand = rows(block)
+            resid = cand - (cand @ basis_rows.T) @ basis_rows
+            resid = resid - (resid @ basis_rows.T) @ basis_rows  # re-orthogonalise
+            norms = np.linalg.norm(resid, axis=1)
+            ok = np.flatnonzero(norms > _INDEPENDENT * np.linalg.norm(cand, axis=1))
+            if ok.size:
+                k = ok[0]
+                chosen.append(tuple(int(v) for v in block[k]))
+                taken.add(chosen[-1])
+                basis_rows = np.vstack([basis_rows, resid[k] / norms[k]])
+                return True
         return False
 
     fallback = None
