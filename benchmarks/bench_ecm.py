@@ -122,7 +122,6 @@ def main() -> None:
         for label, families, order in cases[:1]:
             t, n = design_time(families, order, old.ecm)
             print(f"| {label} (previous rule) | {n} | {t:.3f} s |")
-    assert math.isfinite(worst)
 
 
 if __name__ == "__main__":

@@ -10,7 +10,9 @@ import os
 import subprocess
 import sys
 import textwrap
+from collections.abc import Mapping
 
+import equinox as eqx
 import hypothesis
 import hypothesis.strategies as hst
 import jax
@@ -219,7 +221,6 @@ def test_jit_of_every_method_in_a_fresh_process():
     )
     assert proc.returncode == 0, proc.stderr[-3000:]
     assert proc.stdout.split() == ["gpc", "ok", "mc", "ok", "megpc", "ok"]
-    assert math.isfinite(len(proc.stdout))
 
 
 class _BlowUp(vp.AbstractModel):
@@ -248,3 +249,232 @@ def test_chunked_monte_carlo_failure_says_where_it_stopped():
     assert "stopped at the first chunk" in message
     assert "samples 0 to 15 of 64" in message
     assert "sample " in message and "k=" in message
+
+
+# Bad input under transformations and at the edges: each case names the
+# argument (or the member) in its message. Traced checks are staged with
+# `eqx.error_if`, whose error surfaces under `jax.jit` on the CPU as a runtime
+# error carrying vehpc's message, so those cases check the message only.
+CAR = vp.models.QuarterCar()
+TS5 = jnp.linspace(0.0, 1.0, 5)
+KS_PROBLEM = vp.Problem(CAR, {"ks": vp.Uniform(360.0, 440.0)}, TS5)
+
+
+def _gpc_of(law):
+    return vp.gpc(vp.Problem(CAR, {"ks": law}, TS5), 2).std
+
+
+class _WithStatic(vp.AbstractModel):
+    k: float = 1.0
+    n: int = eqx.field(static=True, default=3)
+    m: int = 2
+
+    def vector_field(self, t, y):
+        return -self.k * y
+
+    def initial_state(self):
+        return jnp.ones(1)
+
+
+class _Twice(Mapping):
+    """A mapping whose iteration repeats a name (a user-defined Mapping can)."""
+
+    def __getitem__(self, name):
+        return vp.Uniform(0.5, 1.5)
+
+    def __iter__(self):
+        return iter(["k", "k"])
+
+    def __len__(self):
+        return 2
+
+
+BAD = {
+    "Normal std < 0 under jit": (
+        lambda: jax.jit(lambda s: _gpc_of(vp.Normal(400.0, s)))(-1.0),
+        Exception,
+        "Normal `std` must be positive",
+    ),
+    "Uniform high < low under jit": (
+        lambda: jax.jit(lambda h: _gpc_of(vp.Uniform(400.0, h)))(300.0),
+        Exception,
+        "Uniform needs `low < high`",
+    ),
+    "Normal std < 0 under vmap": (
+        lambda: jax.vmap(lambda s: _gpc_of(vp.Normal(400.0, s)))(
+            jnp.array([1.0, -1.0])
+        ),
+        Exception,
+        "Normal `std` must be positive",
+    ),
+    "gradient step to a negative std": (
+        lambda: jax.grad(lambda s: _gpc_of(vp.Normal(400.0, s - 30.0)).sum())(10.0),
+        Exception,
+        "Normal `std` must be positive",
+    ),
+    "grad of gpc in a Gamma shape": (
+        lambda: jax.grad(lambda k: _gpc_of(vp.Gamma(k, 10.0)).sum())(40.0),
+        TypeError,
+        "Gamma `shape` fixes the polynomial family",
+    ),
+    "grad of gpc in a Beta a": (
+        lambda: jax.grad(lambda a: _gpc_of(vp.Beta(a, 2.0, 300.0, 500.0)).sum())(2.0),
+        TypeError,
+        "Beta `a` fixes the polynomial family",
+    ),
+    "grad through adaptive megpc": (
+        lambda: jax.grad(
+            lambda c: vp.megpc(vp.with_design(KS_PROBLEM, {"c": c}), 2, 1e-3).std.sum()
+        )(600.0),
+        TypeError,
+        "elements=result.elements",
+    ),
+    "sobol sampler with a traced key": (
+        lambda: jax.jit(
+            lambda key: vp.monte_carlo(KS_PROBLEM, n=16, sampler="sobol", key=key).std
+        )(jax.random.key(0)),
+        TypeError,
+        "sampler='sobol'",
+    ),
+    "static field as uncertain": (
+        lambda: vp.Problem(_WithStatic(), {"n": vp.Uniform(1.0, 2.0)}, TS5),
+        ValueError,
+        "field 'n' of '_WithStatic' is static",
+    ),
+    "integer field as uncertain": (
+        lambda: vp.Problem(_WithStatic(), {"m": vp.Uniform(1.0, 2.0)}, TS5),
+        ValueError,
+        "uncertain parameter 'm' holds 2, not a floating-point",
+    ),
+    "a name twice in uncertain": (
+        lambda: vp.Problem(_ShortField(), _Twice(), TS5),
+        ValueError,
+        r"names \['k'\] more than once",
+    ),
+    "NaN design value": (
+        lambda: vp.with_design(KS_PROBLEM, {"c": float("nan")}),
+        ValueError,
+        "design value for 'c' must be finite",
+    ),
+    "dt0 < 0": (lambda: vp.Integrator(dt0=-0.1), ValueError, "`dt0` must be"),
+    "solver as a string": (
+        lambda: vp.Integrator(solver="Tsit5"),
+        TypeError,
+        "`solver` must be a diffrax solver",
+    ),
+    "adjoint as a string": (
+        lambda: vp.Integrator(adjoint="forward"),
+        TypeError,
+        "`adjoint` must be a diffrax adjoint",
+    ),
+    "oversampling inf": (
+        lambda: vp.gpc(
+            KS_PROBLEM, 2, "regression", key=jax.random.key(0), oversampling=math.inf
+        ),
+        ValueError,
+        "`oversampling` must be",
+    ),
+    "Monte Carlo larger than memory": (
+        lambda: vp.monte_carlo(KS_PROBLEM, n=10**12, key=jax.random.key(0)),
+        ValueError,
+        r"monte_carlo\(n=1000000000000.*lower `n`",
+    ),
+    "kept trajectories larger than memory": (
+        lambda: vp.monte_carlo(
+            vp.Problem(
+                CAR, {"ks": vp.Uniform(360.0, 440.0)}, jnp.linspace(0, 1, 10**5)
+            ),
+            n=10**6,
+            keep_trajectories=True,
+            key=jax.random.key(0),
+        ),
+        ValueError,
+        "keep_trajectories=m",
+    ),
+    "tensor Gauss 3-D order 30": (
+        lambda: vp.gpc(
+            vp.Problem(
+                CAR,
+                {k: vp.Uniform(1.0, 2.0) for k in ("ks", "ku", "c")},
+                TS5,
+            ),
+            30,
+            "gauss",
+        ),
+        ValueError,
+        "29791 nodes for 5456 terms",
+    ),
+    "0-d initial state": (
+        lambda: vp.gpc(vp.Problem(_ScalarState(), {"k": vp.Uniform(0.5, 1.5)}, TS5), 2),
+        ValueError,
+        r"initial_state\(\) must return a 1-D state",
+    ),
+}
+
+
+class _ScalarState(vp.AbstractModel):
+    k: float = 1.0
+
+    def vector_field(self, t, y):
+        return -self.k * y
+
+    def initial_state(self):
+        return jnp.asarray(1.0)
+
+
+@pytest.mark.parametrize("case", list(BAD))
+def test_bad_input_gets_a_clear_error(case):
+    make, kind, match = BAD[case]
+    with pytest.raises(kind, match=match):
+        make()
+
+
+FLOAT32 = textwrap.dedent(
+    """
+    import warnings
+    import jax, jax.numpy as jnp, numpy as np
+    import vehpc as vp
+
+    assert not jax.config.jax_enable_x64
+    # Widths are taken in float64 before the parameters are stored in float32.
+    std = float(vp.Uniform(1e6, 1e6 + 0.05).std)
+    assert abs(std / (0.05 / np.sqrt(12.0)) - 1.0) < 1e-6, std
+    assert float(vp.Uniform(1e6, 1e6 + 1e-3).std) > 0
+    car = vp.models.QuarterCar()
+    problem = vp.Problem(
+        car,
+        {"ks": vp.Uniform(360.0, 440.0), "ku": vp.Normal(2000.0, 100.0)},
+        jnp.linspace(0.0, 2.0, 21),
+    )
+    with warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter("always")
+        vp.gpc(problem, 3)
+        vp.gpc(problem, 3)
+    said = [w for w in caught if "float32" in str(w.message)]
+    assert len(said) == 1, [str(w.message) for w in caught]
+    me = vp.megpc(problem, 3, grid=2)  # normal input: conditional laws in float32
+    assert np.all(np.isfinite(np.asarray(me.std)))
+    try:
+        vp.gpc(vp.Problem(car, {"ks": vp.Uniform(360.0, 440.0)},
+                          jnp.linspace(0.0, 1.0, 5), vp.Integrator(rtol=1e-10)), 2)
+    except ValueError as err:
+        assert "`rtol`=1e-10 is below what float32 resolves" in str(err)
+    else:
+        raise AssertionError("rtol=1e-10 was accepted in float32")
+    print("ok")
+    """
+)
+
+
+@pytest.mark.slow
+def test_float32_mode_warns_and_keeps_narrow_laws():
+    env = dict(os.environ, JAX_PLATFORMS="cpu", JAX_ENABLE_X64="0")
+    proc = subprocess.run(
+        [sys.executable, "-c", FLOAT32],
+        capture_output=True,
+        text=True,
+        env=env,
+        timeout=600,
+    )
+    assert proc.returncode == 0, proc.stderr[-3000:]
+    assert proc.stdout.split() == ["ok"]

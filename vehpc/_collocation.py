@@ -81,6 +81,23 @@ def _check_condition(matrix: np.ndarray, rule: str) -> float:
     return cond
 
 
+# Largest design matrix (nodes x terms, float64) built: 2e7 entries, 160 MB;
+# past it the build and its condition check take minutes and gigabytes.
+MAX_DESIGN_ENTRIES = 20_000_000
+
+
+def check_size(basis: PolynomialBasis, n_nodes: int, rule: str) -> None:
+    """Refuse, before building it, a design of more than `MAX_DESIGN_ENTRIES`."""
+    if n_nodes * basis.n_terms > MAX_DESIGN_ENTRIES:
+        raise ValueError(
+            f"nodes={rule!r} at order {basis.order} in {basis.dim} dimensions needs "
+            f"{n_nodes} nodes for {basis.n_terms} terms: a {n_nodes} x "
+            f"{basis.n_terms} design, past the bound of {MAX_DESIGN_ENTRIES:.0e} "
+            "entries (and as many ODE solves); lower the order, or use "
+            "nodes='ecm' (one node per term)"
+        )
+
+
 _CACHE: dict = {}
 
 
@@ -139,6 +156,7 @@ def ecm(basis: PolynomialBasis) -> Design:
     order, dim = basis.order, basis.dim
     index = basis.multiindex
     n_terms = basis.n_terms
+    check_size(basis, n_terms, "ecm")
     coords, scaled, tables = [], [], []
     for family in basis.families:
         roots, weights = (np.asarray(v, np.float64) for v in family.gauss(order + 1))
@@ -222,6 +240,7 @@ def ecm(basis: PolynomialBasis) -> Design:
 @_cached
 def gauss(basis: PolynomialBasis) -> Design:
     """Tensor Gauss rule with `order + 1` points per dimension (projection)."""
+    check_size(basis, (basis.order + 1) ** basis.dim, "gauss")
     rules = [family.gauss(basis.order + 1) for family in basis.families]
     nodes = np.asarray(
         list(itertools.product(*[np.asarray(x) for x, _ in rules])), dtype=np.float64
@@ -246,9 +265,14 @@ def regression(
 ) -> Design:
     """Least squares on `ceil(oversampling * n_terms)` points drawn by `sampler`."""
     check_sampler(sampler)
-    if not (isinstance(oversampling, (int, float)) and oversampling >= 1.0):
+    if not (
+        isinstance(oversampling, (int, float))
+        and not isinstance(oversampling, bool)
+        and 1.0 <= oversampling < np.inf
+    ):
         raise ValueError(f"`oversampling` must be a number >= 1, got {oversampling!r}")
     n = int(np.ceil(oversampling * basis.n_terms))
+    check_size(basis, n, "regression")
     u = sample_unit(key, n, basis.dim, sampler)
     nodes = np.asarray(standard_icdf(u), dtype=np.float64)
     matrix = _basis_matrix(basis, nodes)

@@ -108,6 +108,8 @@ def with_design(
             raise ValueError(
                 f"design value for {name!r} must be a scalar, got shape {v.shape}"
             )
+        if not isinstance(v, jax.core.Tracer) and not np.isfinite(float(v)):
+            raise ValueError(f"design value for {name!r} must be finite, got {v}")
     return eqx.tree_at(
         lambda q: [get_path(q.model, name) for name in names], problem, new
     )

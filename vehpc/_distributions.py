@@ -32,14 +32,20 @@ def _is_concrete(x) -> bool:
     return not isinstance(x, jax.core.Tracer)
 
 
-def _check(condition_fn, value, message: str) -> None:
-    """Raise `ValueError(message)` when a concrete `value` fails `condition_fn`."""
+def _check(condition_fn, value, message: str):
+    """`value`, after a `ValueError(message)` if it is concrete and not finite
+    or fails `condition_fn`; a traced `value` (a law built under `jax.jit`,
+    `jax.grad` or `jax.vmap`) gets the same check staged with `eqx.error_if`,
+    which raises when the computation runs."""
     if _is_concrete(value):
         v = np.asarray(value)
         if not np.all(np.isfinite(v)):
             raise ValueError(f"{message}; got a non-finite value {v!r}")
         if not np.all(condition_fn(v)):
             raise ValueError(f"{message}; got {v!r}")
+        return value
+    bad = ~jnp.isfinite(value) | ~jnp.asarray(condition_fn(value), dtype=bool)
+    return eqx.error_if(value, bad, f"vehpc: {message} (a traced value)")
 
 
 # Shape parameters of Gamma and Beta: outside this range JAX's regularised
@@ -49,11 +55,47 @@ def _check(condition_fn, value, message: str) -> None:
 SHAPE_RANGE = (1e-2, 1e4)
 
 
-def _check_shape(name: str, value) -> None:
+def _check_shape(name: str, value):
     lo, hi = SHAPE_RANGE
-    _check(
+    return _check(
         lambda v: (v >= lo) & (v <= hi), value, f"{name} must lie in [{lo:g}, {hi:g}]"
     )
+
+
+def _check_order(name: str, low, high):
+    """`low`, with `low < high` checked when the computation runs (traced)."""
+    return eqx.error_if(
+        low, ~(low < high), f"vehpc: {name} needs `low < high` (traced values)"
+    )
+
+
+def _interval(law: str, low, high) -> tuple[Array, Array]:
+    """`(low, width)` of `[low, high]`, checked finite and ordered (staged when
+    traced). The width is taken from the given values in float64 before they
+    are stored, so that with float32 arrays (x64 off) a narrow interval far
+    from 0, e.g. `[1e6, 1e6 + 0.05]`, keeps its width and std."""
+    low_, high_ = _scalar("low", low), _scalar("high", high)
+    low_ = _check(lambda v: True, low_, f"{law} `low` must be finite")
+    high_ = _check(lambda v: True, high_, f"{law} `high` must be finite")
+    if _is_concrete(low_) and _is_concrete(high_):
+        width = np.float64(np.asarray(high, np.float64) - np.asarray(low, np.float64))
+        if not width > 0:
+            raise ValueError(
+                f"{law} needs `low < high`, got low={float(low)}, high={float(high)}"
+            )
+        return low_, jnp.asarray(width, dtype=float)
+    return _check_order(law, low_, high_), high_ - low_
+
+
+def _concrete_shape(law: str, name: str, value) -> float:
+    """A shape parameter that fixes the polynomial family, as a float."""
+    if not _is_concrete(value):
+        raise TypeError(
+            f"{law} `{name}` fixes the polynomial family of gpc and megpc, so it "
+            "cannot be traced there (jax.grad, jax.jit or jax.vmap with respect to "
+            "it); differentiate monte_carlo instead, which only samples the law"
+        )
+    return float(value)
 
 
 def _scalar(name: str, value) -> Array:
@@ -469,30 +511,25 @@ class Uniform(AbstractDistribution):
     """Uniform on `[low, high]`; standard variable U(-1, 1), Legendre chaos."""
 
     low: Array
-    high: Array
+    width: Array
 
     def __init__(self, low: float, high: float):
-        self.low = _scalar("low", low)
-        self.high = _scalar("high", high)
-        _check(lambda v: True, self.low, "Uniform `low` must be finite")
-        _check(lambda v: True, self.high, "Uniform `high` must be finite")
-        if _is_concrete(self.low) and _is_concrete(self.high):
-            if not float(self.low) < float(self.high):
-                raise ValueError(
-                    f"Uniform needs `low < high`, got low={float(self.low)}, "
-                    f"high={float(self.high)}"
-                )
+        self.low, self.width = _interval("Uniform", low, high)
+
+    @property
+    def high(self) -> Array:
+        return self.low + self.width
 
     def polynomials(self) -> AbstractPolynomials:
         return Legendre()
 
     @property
     def loc(self) -> Array:
-        return 0.5 * (self.low + self.high)
+        return self.low + 0.5 * self.width
 
     @property
     def scale(self) -> Array:
-        return 0.5 * (self.high - self.low)
+        return 0.5 * self.width
 
     def standard_icdf(self, u):
         return 2.0 * jnp.asarray(u) - 1.0
@@ -514,8 +551,10 @@ class Normal(AbstractDistribution):
     def __init__(self, mean: float, std: float):
         self.mu = _scalar("mean", mean)
         self.sigma = _scalar("std", std)
-        _check(lambda v: True, self.mu, "Normal `mean` must be finite")
-        _check(lambda v: v > 0, self.sigma, "Normal `std` must be positive")
+        self.mu = _check(lambda v: True, self.mu, "Normal `mean` must be finite")
+        self.sigma = _check(
+            lambda v: v > 0, self.sigma, "Normal `std` must be positive"
+        )
 
     def polynomials(self) -> AbstractPolynomials:
         return Hermite()
@@ -548,11 +587,13 @@ class Gamma(AbstractDistribution):
     def __init__(self, shape: float, scale: float):
         self.shape = _scalar("shape", shape)
         self.theta = _scalar("scale", scale)
-        _check_shape("Gamma `shape`", self.shape)
-        _check(lambda v: v > 0, self.theta, "Gamma `scale` must be positive")
+        self.shape = _check_shape("Gamma `shape`", self.shape)
+        self.theta = _check(
+            lambda v: v > 0, self.theta, "Gamma `scale` must be positive"
+        )
 
     def polynomials(self) -> AbstractPolynomials:
-        return Laguerre(alpha=float(self.shape) - 1.0)
+        return Laguerre(alpha=_concrete_shape("Gamma", "shape", self.shape) - 1.0)
 
     @property
     def loc(self) -> Array:
@@ -561,6 +602,16 @@ class Gamma(AbstractDistribution):
     @property
     def scale(self) -> Array:
         return self.theta
+
+    # Moments in closed form: a traced shape (Monte Carlo under jax.grad) has
+    # no polynomial family.
+    @property
+    def mean(self) -> Array:
+        return self.shape * self.theta
+
+    @property
+    def var(self) -> Array:
+        return self.shape * self.theta**2
 
     def standard_icdf(self, u):
         return _compiled("_standard_icdf", self, jnp.asarray(u))
@@ -585,34 +636,38 @@ class Beta(AbstractDistribution):
     a: Array
     b: Array
     low: Array
-    high: Array
+    width: Array
 
     def __init__(self, a: float, b: float, low: float = 0.0, high: float = 1.0):
-        self.a = _scalar("a", a)
-        self.b = _scalar("b", b)
-        self.low = _scalar("low", low)
-        self.high = _scalar("high", high)
-        _check_shape("Beta `a`", self.a)
-        _check_shape("Beta `b`", self.b)
-        _check(lambda v: True, self.low, "Beta `low` must be finite")
-        _check(lambda v: True, self.high, "Beta `high` must be finite")
-        if _is_concrete(self.low) and _is_concrete(self.high):
-            if not float(self.low) < float(self.high):
-                raise ValueError(
-                    f"Beta needs `low < high`, got low={float(self.low)}, "
-                    f"high={float(self.high)}"
-                )
+        self.a = _check_shape("Beta `a`", _scalar("a", a))
+        self.b = _check_shape("Beta `b`", _scalar("b", b))
+        self.low, self.width = _interval("Beta", low, high)
+
+    @property
+    def high(self) -> Array:
+        return self.low + self.width
 
     def polynomials(self) -> AbstractPolynomials:
-        return Jacobi(alpha=float(self.b) - 1.0, beta=float(self.a) - 1.0)
+        a = _concrete_shape("Beta", "a", self.a)
+        b = _concrete_shape("Beta", "b", self.b)
+        return Jacobi(alpha=b - 1.0, beta=a - 1.0)
 
     @property
     def loc(self) -> Array:
-        return 0.5 * (self.low + self.high)
+        return self.low + 0.5 * self.width
 
     @property
     def scale(self) -> Array:
-        return 0.5 * (self.high - self.low)
+        return 0.5 * self.width
+
+    @property
+    def mean(self) -> Array:
+        return self.low + self.width * self.a / (self.a + self.b)
+
+    @property
+    def var(self) -> Array:
+        ab = self.a + self.b
+        return self.width**2 * self.a * self.b / (ab**2 * (ab + 1.0))
 
     def standard_icdf(self, u):
         return _compiled("_standard_icdf", self, jnp.asarray(u))
@@ -631,19 +686,19 @@ class Beta(AbstractDistribution):
     def _icdf(self, u):
         upper, z, s = _beta_quantile(self.a, self.b, u)
         z = jax.lax.stop_gradient(z)
-        width = self.high - self.low
+        width = self.width
         near = jnp.where(upper, self.high - width * z, self.low + width * z)
         return near + width * (s - jax.lax.stop_gradient(s))
 
     def cdf(self, x):
         # From `low` directly: through the standard variable 2s - 1 a point
         # next to `low` would lose its digits.
-        s = (jnp.asarray(x) - self.low) / (self.high - self.low)
+        s = (jnp.asarray(x) - self.low) / self.width
         return _beta_cdf(s, (self.a, self.b))
 
     def pdf(self, x):
-        s = (jnp.asarray(x) - self.low) / (self.high - self.low)
-        return _beta_pdf(s, (self.a, self.b)) / (self.high - self.low)
+        s = (jnp.asarray(x) - self.low) / self.width
+        return _beta_pdf(s, (self.a, self.b)) / self.width
 
     def standard_pdf(self, xi):
         return 0.5 * _beta_pdf(0.5 * (jnp.asarray(xi) + 1.0), (self.a, self.b))

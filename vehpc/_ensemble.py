@@ -364,6 +364,34 @@ def _reduce_each(reduce, reduce_args, ts, ys: Float[Array, "batch times states"]
     return save_each(lambda t, y: reduce(t, y, reduce_args), ts, ys)
 
 
+_warned_float32 = False
+
+
+def _check_precision(integrator: Integrator) -> None:
+    """With x64 off: warn once that everything runs in float32, and refuse
+    tolerances below its resolution (every member would fail to meet them)."""
+    global _warned_float32
+    if jax.config.jax_enable_x64:
+        return
+    floor = 4 * float(np.finfo(np.float32).eps)
+    if integrator.rtol < floor:
+        raise ValueError(
+            f"Integrator `rtol`={integrator.rtol:g} is below what float32 resolves "
+            f"({floor:.1e}); enable float64 with "
+            'jax.config.update("jax_enable_x64", True), or raise it'
+        )
+    if not _warned_float32:
+        _warned_float32 = True
+        warnings.warn(
+            "vehpc is computing in float32 (jax_enable_x64 is off): statistics "
+            "keep ~7 digits and inputs far from 0 lose theirs (1e6 + 0.05 is "
+            'stored as 1e6 + 0.0625); jax.config.update("jax_enable_x64", True) '
+            "at the start of the program gives float64",
+            RuntimeWarning,
+            stacklevel=3,
+        )
+
+
 def solve_ensemble(
     problem: Problem,
     params: Float[Array, "batch dim"] | Columns,
@@ -426,6 +454,7 @@ def solve_ensemble(
 
     For an `AbstractHostModel` the batch goes to its `simulate` on the host.
     """
+    _check_precision(problem.integrator)
     columns = _as_columns(params, problem.dim)
     if isinstance(problem.model, AbstractHostModel):
         kwargs = dict(

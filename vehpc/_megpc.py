@@ -442,8 +442,10 @@ def _conditional_families(problem: Problem, order: int, low, high):
                 f"input {problem.names[i]!r} from its concrete shape parameters; "
                 "they cannot be traced (differentiate with respect to other fields)"
             )
-        u_lo = np.clip(low[:, i], _TAIL, 1 - _TAIL)
-        u_hi = np.clip(high[:, i], _TAIL, 1 - _TAIL)
+        # In float32 (x64 off) 1 - 1e-14 rounds to 1, whose quantile is inf.
+        tail = max(_TAIL, float(np.finfo(jnp.result_type(float)).eps))
+        u_lo = np.clip(low[:, i], tail, 1 - tail)
+        u_hi = np.clip(high[:, i], tail, 1 - tail)
         x_lo = np.asarray(dist.standard_icdf(jnp.asarray(u_lo)))
         x_hi = np.asarray(dist.standard_icdf(jnp.asarray(u_hi)))
         x = (x_lo + x_hi)[:, None] / 2 + (x_hi - x_lo)[:, None] / 2 * gl_x
@@ -775,8 +777,13 @@ def megpc(
     n_times = problem.ts.shape[0]
     split = None
     if theta1 is not None:
-        if isinstance(problem.ts, jax.core.Tracer):
-            raise TypeError("adaptive megpc needs concrete `ts`, not traced ones")
+        if any(isinstance(x, jax.core.Tracer) for x in jax.tree.leaves(problem)):
+            raise TypeError(
+                "adaptive megpc chooses its elements on the host from concrete "
+                "values, so it cannot run under jax.grad, jax.jit or jax.vmap; run "
+                "it once, then differentiate megpc(problem, order, "
+                "elements=result.elements) on that fixed partition"
+            )
         if isinstance(problem.model, AbstractHostModel):
             raise TypeError(
                 "adaptive megpc restarts elements from their states, which a host "

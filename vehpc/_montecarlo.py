@@ -1,5 +1,7 @@
 """Monte Carlo with random and structured sampling (paper section 2)."""
 
+import os
+
 import equinox as eqx
 import jax
 import jax.numpy as jnp
@@ -144,6 +146,38 @@ def _check_histogram(problem: Problem, histogram):
     return jnp.asarray(index), jnp.asarray(ts[index]), jnp.asarray(edges)
 
 
+def _physical_memory() -> int | None:
+    try:
+        return os.sysconf("SC_PAGE_SIZE") * os.sysconf("SC_PHYS_PAGES")
+    except (ValueError, OSError, AttributeError):
+        return None
+
+
+def _check_memory(problem: Problem, n: int, keep: int) -> None:
+    """Refuse, before drawing anything, a run whose samples (three float64
+    copies of `(n, dim)`: unit points, standard and physical values) and kept
+    trajectories (`(keep, times, states)`) exceed this machine's memory."""
+    total = _physical_memory()
+    if total is None:
+        return
+    n_states = (
+        int(np.prod(jax.eval_shape(problem.model.initial_state).shape))
+        if isinstance(problem.model, AbstractModel)
+        else len(problem.model.output_names or ()) or 1
+    )
+    samples = 3 * 8 * n * problem.dim
+    kept = 8 * keep * problem.ts.shape[0] * n_states
+    if samples + kept > total:
+        raise ValueError(
+            f"monte_carlo(n={n}, keep_trajectories={keep}) needs about "
+            f"{(samples + kept) / 2**30:.1f} GiB ({samples / 2**30:.1f} GiB of "
+            f"samples, {kept / 2**30:.1f} GiB of kept trajectories) and this "
+            f"machine has {total / 2**30:.1f} GiB: lower `n`, keep fewer "
+            "trajectories (keep_trajectories=m), or take histograms "
+            "(histogram=...) instead of trajectories"
+        )
+
+
 def monte_carlo(
     problem: Problem,
     n: int,
@@ -220,6 +254,7 @@ def monte_carlo(
     hist = None if histogram is None else _check_histogram(problem, histogram)
     check_sampler(sampler)
     check_key(key)
+    _check_memory(problem, n, keep)
     u = sample_unit(key, n, problem.dim, sampler)
     columns = problem._from_standard_columns(problem.standard_icdf(u))
     chunk = min(chunk_size, n)

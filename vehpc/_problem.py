@@ -64,6 +64,24 @@ class Integrator(eqx.Module):
     adjoint: diffrax.AbstractAdjoint = diffrax.RecursiveCheckpointAdjoint()
 
     def __check_init__(self):
+        if not isinstance(self.solver, diffrax.AbstractSolver):
+            raise TypeError(
+                f"`solver` must be a diffrax solver instance such as "
+                f"diffrax.Tsit5(), got {self.solver!r}"
+            )
+        if not isinstance(self.adjoint, diffrax.AbstractAdjoint):
+            raise TypeError(
+                f"`adjoint` must be a diffrax adjoint such as "
+                f"diffrax.RecursiveCheckpointAdjoint(), got {self.adjoint!r}"
+            )
+        if self.dt0 is not None and not (
+            isinstance(self.dt0, (int, float))
+            and not isinstance(self.dt0, bool)
+            and 0 < self.dt0 < np.inf
+        ):
+            raise ValueError(
+                f"`dt0` must be None or a positive finite number, got {self.dt0!r}"
+            )
         if self.layout not in LAYOUTS:
             raise ValueError(f"`layout` must be one of {LAYOUTS}, got {self.layout!r}")
         if self.stages not in STAGES:
@@ -128,15 +146,21 @@ def _check_field(model: AbstractModel, name: str) -> None:
     node = model
     for i, part in enumerate(name.split(".")):
         fields = (
-            [f.name for f in dataclasses.fields(node)]
+            {f.name: f for f in dataclasses.fields(node)}
             if isinstance(node, eqx.Module)
-            else []
+            else {}
         )
+        where = ".".join(name.split(".")[:i]) or type(model).__name__
         if part not in fields:
-            where = ".".join(name.split(".")[:i]) or type(model).__name__
             raise ValueError(
                 f"uncertain parameter {name!r}: {where!r} has no field {part!r}; "
                 f"available fields: {sorted(fields)}"
+            )
+        if fields[part].metadata.get("static", False):
+            raise ValueError(
+                f"uncertain parameter {name!r}: field {part!r} of {where!r} is "
+                "static (part of the compiled structure), so it cannot vary per "
+                "sample or node"
             )
         node = getattr(node, part)
     # np.shape, not jnp.shape: the latter warns (and will fail) on a Module.
@@ -145,6 +169,14 @@ def _check_field(model: AbstractModel, name: str) -> None:
         raise ValueError(
             f"uncertain parameter {name!r} must name a scalar field, got "
             f"{type(node).__name__}{shape}"
+        )
+    if isinstance(node, bool) or not (
+        isinstance(node, jax.core.Tracer)
+        or np.issubdtype(np.asarray(node).dtype, np.floating)
+    ):
+        raise ValueError(
+            f"uncertain parameter {name!r} holds {node!r}, not a floating-point "
+            "value: its samples would be truncated; make the field a float"
         )
 
 
@@ -230,6 +262,10 @@ class Problem(eqx.Module):
                 "`uncertain` must be a non-empty mapping of field name -> "
                 f"distribution, got {uncertain!r}"
             )
+        names = list(uncertain.keys())
+        if len(set(names)) != len(names):
+            twice = sorted({n for n in names if names.count(n) > 1})
+            raise ValueError(f"`uncertain` names {twice} more than once")
         for name, dist in uncertain.items():
             _check_field(model, name)
             if not isinstance(dist, AbstractDistribution):

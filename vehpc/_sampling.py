@@ -98,6 +98,13 @@ def sample_unit(
         cells = np.indices(tuple(strata)).reshape(dim, -1).T
         u = (jnp.asarray(cells) + jax.random.uniform(key, (n, dim))) / strata
     else:
+        if isinstance(key, jax.core.Tracer):
+            raise TypeError(
+                "sampler='sobol' draws its points on the host (scipy's generator, "
+                "seeded from `key`), so `key` cannot be traced under jax.jit or "
+                "jax.vmap; close over a concrete key, or use sampler='lhs', "
+                "'random' or 'stratified'"
+            )
         from scipy.stats import qmc
 
         seed = int(jax.random.randint(key, (), 0, np.iinfo(np.int32).max))
