@@ -13,7 +13,6 @@ bases, first call (no cache).
 """
 
 import importlib.util
-import math
 import sys
 import time
 
