@@ -478,3 +478,28 @@ def test_float32_mode_warns_and_keeps_narrow_laws():
     )
     assert proc.returncode == 0, proc.stderr[-3000:]
     assert proc.stdout.split() == ["ok"]
+
+
+@pytest.mark.parametrize(
+    "argv, match",
+    [
+        (["reproduce", "quarter-car", "--samples", "0"], "--samples: must be >= 2"),
+        (["design", "quarter-car", "--steps", "-1"], "--steps: must be >= 1"),
+        (["design", "quarter-car", "--samples", "0"], "--samples: must be >= 2"),
+        (["design", "quarter-car", "--lam", "nan"], "--lam: must be finite"),
+        (["design", "quarter-car", "--lam", "-1"], "--lam: must be finite and >= 0"),
+        (["reproduce", "roll-yaw", "--samples", "ten"], "expected an integer"),
+        (["reproduce", "roll-yaw", "--out", "{file}"], "is a file, not a folder"),
+        (["reproduce", "roll-yaw", "--out", "{file}/below"], "is a file, not a folder"),
+    ],
+)
+def test_cli_refuses_bad_arguments_before_any_work(argv, match, tmp_path, capsys):
+    from vehpc import cli
+
+    afile = tmp_path / "afile"
+    afile.write_text("")
+    argv = [a.replace("{file}", str(afile)) for a in argv]
+    with pytest.raises(SystemExit) as info:
+        cli.main(argv)
+    assert info.value.code == 2
+    assert match in capsys.readouterr().err

@@ -1,7 +1,50 @@
 """The `vehpc` command line."""
 
 import argparse
+import math
+import pathlib
 import sys
+
+
+def _count(minimum: int):
+    """An argparse type: an integer of at least `minimum`."""
+
+    def parse(text: str) -> int:
+        try:
+            value = int(text)
+        except ValueError:
+            raise argparse.ArgumentTypeError(
+                f"expected an integer, got {text!r}"
+            ) from None
+        if value < minimum:
+            raise argparse.ArgumentTypeError(f"must be >= {minimum}, got {value}")
+        return value
+
+    return parse
+
+
+def _weight(text: str) -> float:
+    """An argparse type: a finite number >= 0."""
+    try:
+        value = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected a number, got {text!r}") from None
+    if not (math.isfinite(value) and value >= 0):
+        raise argparse.ArgumentTypeError(f"must be finite and >= 0, got {text}")
+    return value
+
+
+def _check_out(parser: argparse.ArgumentParser, out: str) -> str:
+    """`out` as a folder that exists or can be made, or an argparse error."""
+    path = pathlib.Path(out)
+    for part in (path, *path.parents):
+        if part.exists() and not part.is_dir():
+            parser.error(f"argument --out: {str(part)!r} is a file, not a folder")
+    try:
+        path.mkdir(parents=True, exist_ok=True)
+    except OSError as err:
+        parser.error(f"argument --out: cannot create {out!r}: {err.strerror}")
+    return out
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -14,23 +57,31 @@ def main(argv: list[str] | None = None) -> int:
     rep.add_argument("--out", default=None, help="output folder")
     rep.add_argument(
         "--samples",
-        type=int,
+        type=_count(2),
         default=None,
         help="Monte Carlo samples (quarter-car, roll-yaw 2000; obstacle 500)",
     )
     des = sub.add_parser("design", help="a design study under uncertainty")
     des.add_argument("study", choices=["quarter-car"])
     des.add_argument("--out", default=None, help="output folder")
-    des.add_argument("--lam", type=float, default=3.0, help="weight of Std[J] (3)")
-    des.add_argument("--steps", type=int, default=60, help="Adam steps (60)")
+    des.add_argument("--lam", type=_weight, default=3.0, help="weight of Std[J] (3)")
+    des.add_argument("--steps", type=_count(1), default=60, help="Adam steps (60)")
     des.add_argument(
-        "--samples", type=int, default=2000, help="Monte Carlo check samples (2000)"
+        "--samples",
+        type=_count(2),
+        default=2000,
+        help="Monte Carlo check samples (2000)",
     )
     args = parser.parse_args(argv)
+    defaults = {"design": "results/design"}
+    out = args.out or defaults.get(args.command, f"results/{args.study}")
+    args.out = _check_out(parser, out)
+    if args.samples is None:
+        args.samples = 500 if args.study == "obstacle" else 2000
+    out = args.out
     if args.command == "design" and args.study == "quarter-car":
         from ._design import design_quarter_car
 
-        out = args.out or "results/design"
         print(
             design_quarter_car(out, lam=args.lam, steps=args.steps, n_mc=args.samples)
         )
@@ -38,20 +89,17 @@ def main(argv: list[str] | None = None) -> int:
     if args.command == "reproduce" and args.study == "quarter-car":
         from ._reproduce import reproduce_quarter_car
 
-        out = args.out or "results/quarter-car"
-        print(reproduce_quarter_car(out, n_mc=args.samples or 2000))
+        print(reproduce_quarter_car(out, n_mc=args.samples))
         print(f"\nwrote {out}/report.md", file=sys.stderr)
     if args.command == "reproduce" and args.study == "obstacle":
         from ._reproduce_obstacle import reproduce_obstacle
 
-        out = args.out or "results/obstacle"
-        print(reproduce_obstacle(out, n_mc=args.samples or 500))
+        print(reproduce_obstacle(out, n_mc=args.samples))
         print(f"\nwrote {out}/report.md", file=sys.stderr)
     if args.command == "reproduce" and args.study == "roll-yaw":
         from ._reproduce_roll_yaw import reproduce_roll_yaw
 
-        out = args.out or "results/roll-yaw"
-        print(reproduce_roll_yaw(out, n_mc=args.samples or 2000))
+        print(reproduce_roll_yaw(out, n_mc=args.samples))
         print(f"\nwrote {out}/report.md", file=sys.stderr)
     return 0
 
