@@ -223,18 +223,6 @@ def test_jit_of_every_method_in_a_fresh_process():
     assert proc.stdout.split() == ["gpc", "ok", "mc", "ok", "megpc", "ok"]
 
 
-class _BlowUp(vp.AbstractModel):
-    """dy/dt = k y^2, y(0) = 1: y = 1 / (1 - k t), infinite at t = 1/k."""
-
-    k: float = 0.5
-
-    def vector_field(self, t, y):
-        return self.k * y**2
-
-    def initial_state(self):
-        return jnp.ones(1)
-
-
 def test_chunked_monte_carlo_failure_says_where_it_stopped():
     # k > 1 blows up before t = 1: about 2 in 7 of the samples fail.
     problem = vp.Problem(
@@ -289,7 +277,46 @@ class _Twice(Mapping):
         return 2
 
 
+class _BlowUp(vp.AbstractModel):
+    """dy/dt = k y^2, y(0) = 1: y = 1 / (1 - k t), infinite at t = 1/k."""
+
+    k: float = 0.5
+
+    def vector_field(self, t, y):
+        return self.k * y**2
+
+    def initial_state(self):
+        return jnp.ones(1)
+
+
+BLOW_UP = vp.Problem(
+    _BlowUp(), {"k": vp.Uniform(0.5, 2.5)}, TS5, vp.Integrator(max_steps=500)
+)
+
 BAD = {
+    "failed solve under jit": (
+        lambda: jax.jit(lambda: vp.gpc(BLOW_UP, 2).std)(),
+        Exception,
+        r"ODE solve failed for collocation node \d \(the first failed member of 3\)",
+    ),
+    "failed solve under vmap": (
+        lambda: jax.vmap(
+            lambda lo: (
+                vp.gpc(vp.Problem(_BlowUp(), {"k": vp.Uniform(lo, 2.5)}, TS5), 2).std
+            )
+        )(jnp.array([0.5, 0.6])),
+        Exception,
+        "ODE solve failed for collocation node",
+    ),
+    "failed solve under grad": (
+        lambda: jax.grad(
+            lambda lo: vp.gpc(
+                vp.Problem(_BlowUp(), {"k": vp.Uniform(lo, 2.5)}, TS5), 2
+            ).std.sum()
+        )(0.5),
+        vp.SolveError,
+        r"collocation node \d \(k=traced\)",
+    ),
     "Normal std < 0 under jit": (
         lambda: jax.jit(lambda s: _gpc_of(vp.Normal(400.0, s)))(-1.0),
         Exception,

@@ -275,21 +275,29 @@ def _stack(columns: Columns) -> Float[Array, "batch dim"]:
     return jnp.stack(columns, axis=-1)
 
 
-def _describe(names, columns: Columns, index, labels) -> str:
+def _describe(names, columns, index, labels) -> str:
     values = ", ".join(
-        f"{n}={float(c[index]):.6g}" for n, c in zip(names, columns, strict=True)
+        f"{n}={'traced' if c is None else format(float(c[index]), '.6g')}"
+        for n, c in zip(names, columns, strict=True)
     )
     label = f"member {index}" if labels is None else labels[index]
     return f"{label} ({values})"
 
 
 def _failed(problem: Problem, columns: Columns, ok: np.ndarray, labels) -> str:
-    """`"k of n members: <the first five, named, with their values>"`."""
+    """`"k of n members: <the first five, named, with their values>"` (a value
+    traced by `jax.grad` is shown as `traced`)."""
     bad = np.flatnonzero(~ok)
-    columns = [np.asarray(c) for c in columns]
+    columns = [
+        None if isinstance(c, jax.core.Tracer) else np.asarray(c) for c in columns
+    ]
     shown = "; ".join(_describe(problem.names, columns, i, labels) for i in bad[:5])
     more = f" and {len(bad) - 5} more" if len(bad) > 5 else ""
     return f"{len(bad)} of {len(ok)} members: {shown}{more}"
+
+
+# Batches up to this size name their first failed member under a transformation.
+_MAX_NAMED = 4096
 
 
 def _check_solved(problem: Problem, columns: Columns, ok, ys, *, labels=None):
@@ -299,12 +307,23 @@ def _check_solved(problem: Problem, columns: Columns, ok, ys, *, labels=None):
     staged with `eqx.error_if` instead (with a generic message).
     """
     if isinstance(ok, jax.core.Tracer):
-        return eqx.error_if(
-            ys,
-            ~jnp.all(ok),
-            "vehpc: an ODE solve of an ensemble member failed; rerun outside "
-            "jax transformations to see which member",
+        # The message names the first failed member (labels are static; the
+        # parameter values are not, so they need an eager rerun).
+        n = ok.shape[0]
+        if n > _MAX_NAMED:
+            return eqx.error_if(
+                ys,
+                ~jnp.all(ok),
+                "vehpc: an ODE solve of an ensemble member failed; rerun outside "
+                "jax transformations to see which member",
+            )
+        names = labels if labels is not None else [f"member {i}" for i in range(n)]
+        messages = tuple(
+            f"vehpc: ODE solve failed for {name} (the first failed member of "
+            f"{n}); rerun outside jax transformations for its parameter values"
+            for name in names
         )
+        return eqx.branched_error_if(ys, ~jnp.all(ok), jnp.argmin(ok), messages)
     ok = np.asarray(ok)
     if not ok.all():
         raise SolveError(
