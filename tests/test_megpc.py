@@ -516,10 +516,11 @@ ROADS = {
 @pytest.mark.parametrize(
     "road, law, tol",
     [
-        # Measured (theta1 = 1e-3, alpha = 0.5, P = 3), error of std(x1) over
-        # 0-10 s relative to its peak: 4.7e-5 (step, 9 elements), 8e-6 (sine,
-        # 19), 1.7e-5 (step, normal, 19) and 8.4e-5 (sine, normal, 25), against
-        # 32%, 22%, 67% and 40% for single-element gPC P = 3.
+        # Measured by `vehpc reproduce quarter-car` (theta1 = 1e-3, alpha = 0.5,
+        # P = 3), error of std(x1) over 0-10 s relative to its peak: 1.4e-6
+        # (step, 16 elements), 2.0e-7 (sine, 19), 2.1e-6 (step, normal, 20) and
+        # 2.7e-7 (sine, normal, 27), against 1.6%, 0.6%, 14% and 5% for
+        # single-element gPC P = 3 on its ECM (tensor Gauss grid) nodes.
         ("step", "uniform", 2e-4),
         ("sine", "uniform", 2e-4),
         ("step", "normal", 3e-4),
