@@ -156,7 +156,8 @@ def _physical_memory() -> int | None:
 def _check_memory(problem: Problem, n: int, keep: int) -> None:
     """Refuse, before drawing anything, a run whose samples (three float64
     copies of `(n, dim)`: unit points, standard and physical values) and kept
-    trajectories (`(keep, times, states)`) exceed this machine's memory."""
+    trajectories (`(keep, times, states)`, twice: the chunks and their
+    concatenation) exceed this machine's memory."""
     total = _physical_memory()
     if total is None:
         return
@@ -166,7 +167,7 @@ def _check_memory(problem: Problem, n: int, keep: int) -> None:
         else len(problem.model.output_names or ()) or 1
     )
     samples = 3 * 8 * n * problem.dim
-    kept = 8 * keep * problem.ts.shape[0] * n_states
+    kept = 2 * 8 * keep * problem.ts.shape[0] * n_states
     if samples + kept > total:
         raise ValueError(
             f"monte_carlo(n={n}, keep_trajectories={keep}) needs about "
