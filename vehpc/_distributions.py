@@ -221,7 +221,8 @@ def _tail_coordinates(u):
 
 
 def _solve_tail(tail_fn, asymptote_fn, guess_fn, direction_fn, u):
-    """`y` solving `log(tail_upper(y)) = log v`, by table and one Halley step.
+    """`y` solving `log(tail(y)) = log v` on each point's nearer tail, by table and
+    one Halley step.
 
     `tail_fn(upper, log_v, y) -> (h, h', h'')`, `asymptote_fn(upper, log_v)` and
     `guess_fn(upper, log_v)` are vectorised over their arguments;

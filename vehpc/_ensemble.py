@@ -304,7 +304,7 @@ def _check_solved(problem: Problem, columns: Columns, ok, ys, *, labels=None):
     """Raise `SolveError` naming each failed member; return `ys` unchanged.
 
     Under a JAX transformation, where the flags are not concrete, the check is
-    staged with `eqx.error_if` instead (with a generic message).
+    staged with `eqx.branched_error_if` instead, naming the first failed member.
     """
     if isinstance(ok, jax.core.Tracer):
         # The message names the first failed member (labels are static; the
