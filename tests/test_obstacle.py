@@ -173,8 +173,10 @@ def test_bad_inputs():
     )
     with pytest.raises(ValueError, match=r"\(member \d+\): `obstacle_height`"):
         vp.gpc(problem, order=2)
-    problem = vp.Problem(SkidSteerRobot(), {"n_obstacles": vp.Uniform(0, 2)}, TS)
+    # A static field is refused when the problem is built.
+    with pytest.raises(ValueError, match="'n_obstacles' of 'SkidSteerRobot' is static"):
+        vp.Problem(SkidSteerRobot(), {"n_obstacles": vp.Uniform(0, 2)}, TS)
     with pytest.raises(ValueError, match="'n_obstacles' cannot be uncertain"):
-        vp.gpc(problem, order=1)
+        SkidSteerRobot().simulate(("n_obstacles",), np.ones((1, 1)), TS)
     with pytest.raises(ValueError, match="start at t >= 0"):
         SkidSteerRobot().simulate((), np.zeros((1, 0)), np.array([-1.0, 1.0]))

@@ -78,7 +78,13 @@ def _interval(law: str, low, high) -> tuple[Array, Array]:
     low_ = _check(lambda v: True, low_, f"{law} `low` must be finite")
     high_ = _check(lambda v: True, high_, f"{law} `high` must be finite")
     if _is_concrete(low_) and _is_concrete(high_):
-        width = np.float64(np.asarray(high, np.float64) - np.asarray(low, np.float64))
+        with np.errstate(over="ignore"):
+            width = np.float64(high) - np.float64(low)
+        if not np.isfinite(width):
+            raise ValueError(
+                f"{law} on [{float(low)}, {float(high)}] has a width that float64 "
+                "cannot represent (high - low overflows); rescale the input"
+            )
         if not width > 0:
             raise ValueError(
                 f"{law} needs `low < high`, got low={float(low)}, high={float(high)}"
