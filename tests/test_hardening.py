@@ -209,18 +209,22 @@ FRESH = textwrap.dedent(
 )
 
 
-@pytest.mark.slow
-def test_jit_of_every_method_in_a_fresh_process():
-    env = dict(os.environ, JAX_PLATFORMS="cpu")
+def _run_fresh(script: str, **env) -> list[str]:
+    """The words `script` prints, run in a new Python process (CPU only)."""
     proc = subprocess.run(
-        [sys.executable, "-c", FRESH],
+        [sys.executable, "-c", script],
         capture_output=True,
         text=True,
-        env=env,
+        env=dict(os.environ, JAX_PLATFORMS="cpu", **env),
         timeout=600,
     )
     assert proc.returncode == 0, proc.stderr[-3000:]
-    assert proc.stdout.split() == ["gpc", "ok", "mc", "ok", "megpc", "ok"]
+    return proc.stdout.split()
+
+
+@pytest.mark.slow
+def test_jit_of_every_method_in_a_fresh_process():
+    assert _run_fresh(FRESH) == ["gpc", "ok", "mc", "ok", "megpc", "ok"]
 
 
 def test_chunked_monte_carlo_failure_says_where_it_stopped():
@@ -495,16 +499,7 @@ FLOAT32 = textwrap.dedent(
 
 @pytest.mark.slow
 def test_float32_mode_warns_and_keeps_narrow_laws():
-    env = dict(os.environ, JAX_PLATFORMS="cpu", JAX_ENABLE_X64="0")
-    proc = subprocess.run(
-        [sys.executable, "-c", FLOAT32],
-        capture_output=True,
-        text=True,
-        env=env,
-        timeout=600,
-    )
-    assert proc.returncode == 0, proc.stderr[-3000:]
-    assert proc.stdout.split() == ["ok"]
+    assert _run_fresh(FLOAT32, JAX_ENABLE_X64="0") == ["ok"]
 
 
 @pytest.mark.parametrize(
