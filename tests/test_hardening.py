@@ -1,8 +1,9 @@
-"""Wrong results found by scripted bad and edge-case inputs, each pinned.
+"""Wrong results and unclear errors found by scripted bad and edge-case inputs.
 
 Inverse CDFs in the tails (property tests against scipy), ECM against Gauss
 projection on every family, a vector field of the wrong shape, laws float64
-cannot represent, and `jax.jit` of every method in a fresh process.
+cannot represent, `jax.jit` of every method in a fresh process, float32 mode,
+a table of bad inputs under `jax.jit`, `jax.vmap` and `jax.grad`, and the CLI.
 """
 
 import math
