@@ -185,15 +185,13 @@ def ecm(basis: PolynomialBasis) -> Design:
         keys = [points[:, i] for i in reversed(range(dim))] + [np.round(d2, 10)]
         return points[np.lexsort(keys)]
 
-    chosen: list[tuple[int, ...]] = []
+    chosen: dict[tuple[int, ...], None] = {}  # the nodes' root indices, in order
     basis_rows = np.zeros((0, n_terms))  # orthonormal basis of the chosen rows
-
-    taken: set[tuple[int, ...]] = set()
 
     def try_add(points: np.ndarray) -> bool:
         # Nearest first, in blocks: the first few candidates usually do.
         nonlocal basis_rows
-        points = [p for p in map(tuple, points.tolist()) if p not in taken]
+        points = [p for p in map(tuple, points.tolist()) if p not in chosen]
         for start in range(0, len(points), 16):
             block = np.asarray(points[start : start + 16], dtype=int)
             cand = rows(block)
@@ -203,8 +201,7 @@ def ecm(basis: PolynomialBasis) -> Design:
             ok = np.flatnonzero(norms > _INDEPENDENT * np.linalg.norm(cand, axis=1))
             if ok.size:
                 k = ok[0]
-                chosen.append(tuple(int(v) for v in block[k]))
-                taken.add(chosen[-1])
+                chosen[tuple(int(v) for v in block[k])] = None
                 basis_rows = np.vstack([basis_rows, resid[k] / norms[k]])
                 return True
         return False
@@ -230,7 +227,7 @@ def ecm(basis: PolynomialBasis) -> Design:
                 f"ECM found no candidate keeping the design full rank for term "
                 f"{tuple(alpha)}"
             )
-    points = np.asarray(chosen, dtype=int).reshape(-1, dim)
+    points = np.asarray(list(chosen), dtype=int).reshape(-1, dim)
     nodes = np.stack([coords[i][points[:, i]] for i in range(dim)], axis=-1)
     matrix = rows(points)
     cond = _check_condition(matrix, "ecm")

@@ -192,8 +192,9 @@ def _halley_table(tail, asymptote, guess, direction, log_v, r):
 def _halley_step(h, dh, d2h):
     """Halley's step for `h(y) = 0` from `h`, `h'`, `h''`, where it is at most
     twice Newton's (near the root); Newton's step elsewhere, which on a concave
-    monotone `h` never overshoots by more than its first step. Bounded, and a
-    step to the right where the tail probability underflowed (h = -inf)."""
+    monotone `h` never overshoots by more than its first step. Bounded by
+    `_MAX_STEP`; 0 where it is undefined (the tail probability underflowed, so
+    `h = -inf`: the table's solve bisects there instead)."""
     denom = 2.0 * dh**2 - h * d2h
     halley = -2.0 * h * dh / jnp.where(denom != 0, denom, 1.0)
     newton = -h / jnp.where(dh != 0, dh, 1.0)

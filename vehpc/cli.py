@@ -73,12 +73,10 @@ def main(argv: list[str] | None = None) -> int:
         help="Monte Carlo check samples (2000)",
     )
     args = parser.parse_args(argv)
-    defaults = {"design": "results/design"}
-    out = args.out or defaults.get(args.command, f"results/{args.study}")
-    args.out = _check_out(parser, out)
+    default = "results/design" if args.command == "design" else f"results/{args.study}"
+    out = _check_out(parser, args.out or default)
     if args.samples is None:
         args.samples = 500 if args.study == "obstacle" else 2000
-    out = args.out
     if args.command == "design" and args.study == "quarter-car":
         from ._design import design_quarter_car
 
