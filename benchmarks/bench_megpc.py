@@ -1,35 +1,56 @@
 """Adaptive MEgPC of the quarter car: its cost and accuracy beside gPC and SMC.
 
 Table 2's quarter car (ks ~ U(360, 440), ku ~ U(1800, 2200), or the normal
-variant), step and sine roads, 501 output times on [0, 10] s, rtol 1e-6, atol
-1e-9. In one run, warm (best of `--repeats` after a compiling call):
+variant) and its stiff variant, step and sine roads, 501 output times on
+[0, 10] s, rtol 1e-6, atol 1e-9. In one run, warm (best of `--repeats` after a
+compiling call):
 
 - gPC P=3 (ECM, 10 nodes), SMC (2000 random samples), adaptive MEgPC P=3
-  (theta1 = 1e-3, alpha = 0.5, theta2 = 0.5) with children re-solved (default)
-  or projected (eqs 25-27), and a fixed partition with the adaptive run's final
-  elements;
+  (theta1 = 1e-3, alpha = 0.5, theta2 = 0.5) with each `restart`, and a fixed
+  partition with the adaptive run's final elements;
 - the largest error of std(x1) over 0-10 s against a tensor Gauss expansion of
-  order 11, relative to its peak;
-- MEgPC's time against `element_batch` (elements per compiled solve), the
-  measurement behind its default.
+  order 15, relative to its peak;
+- member-steps (integrator steps summed over the nodes solved) of MEgPC over
+  gPC's, the quantity the paper's serial timings measure (its Tables 3-4:
+  1.585 for the step road, 2.33 for the sine);
+- a fresh process's first call (imports excluded, compiles included) of MEgPC
+  and of SMC;
+- MEgPC on a 4-input quarter car (ks, ku, c, ms uniform) for theta2 = 0.5 and 1.
 
     python benchmarks/bench_megpc.py [--quick] [--repeats N]
 """
 
 import argparse
+import subprocess
+import sys
+import time
 
 import jax
 
 jax.config.update("jax_enable_x64", True)
 
+import jax.numpy as jnp  # noqa: E402
 import numpy as np  # noqa: E402
 from _common import best_of, table  # noqa: E402
 
 import vehpc as vp  # noqa: E402
+from vehpc import _ensemble  # noqa: E402
+from vehpc._gpc import gpc_design  # noqa: E402
 from vehpc._reproduce import quarter_car_problem  # noqa: E402
 
 KEY = jax.random.key(0)
-SPLIT = {"theta1": 1e-3, "alpha": 0.5, "theta2": 0.5}
+RESTARTS = ("deferred", "project", "resolve")
+FIRST = """
+import time, jax
+jax.config.update("jax_enable_x64", True)
+import vehpc as vp
+from vehpc._reproduce import quarter_car_problem
+p = quarter_car_problem({road!r}, {law!r}, {variant!r})
+t0 = time.perf_counter()
+r = {call}
+jax.block_until_ready(r.std)
+print(time.perf_counter() - t0)
+"""
 
 
 def _error(result, ref):
@@ -37,67 +58,138 @@ def _error(result, ref):
     return float(np.max(np.abs(std - ref)) / np.max(ref))
 
 
+def _gpc_member_steps(problem) -> int:
+    """Steps of gPC P=3's stacked solve times its nodes."""
+    _, design = gpc_design(problem, 3)
+    columns = problem.from_standard_columns(jnp.asarray(design.nodes))
+    _, _, stats = jax.jit(
+        lambda c: _ensemble.trajectories(
+            problem.model, problem.names, c, problem.ts, problem.integrator
+        )
+    )(columns)
+    return int(stats["num_steps"]) * design.nodes.shape[0]
+
+
+def _first_call(case, call: str) -> float:
+    road, law, variant = case
+    script = FIRST.format(road=road, law=law, variant=variant, call=call)
+    out = subprocess.run(
+        [sys.executable, "-c", script], capture_output=True, text=True, check=True
+    )
+    return float(out.stdout.strip().splitlines()[-1])
+
+
+def _four_inputs():
+    uniform = vp.from_sigma_u
+    return vp.Problem(
+        vp.models.QuarterCar(road=vp.models.StepRoad(height=0.2)),
+        {
+            "ks": uniform(400.0, 40.0, "uniform"),
+            "ku": uniform(2000.0, 200.0, "uniform"),
+            "c": uniform(600.0, 60.0, "uniform"),
+            "ms": uniform(20.0, 2.0, "uniform"),
+        },
+        jnp.linspace(0.0, 10.0, 501),
+    )
+
+
 def main():
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--quick", action="store_true", help="uniform inputs only")
-    parser.add_argument("--repeats", type=int, default=2)
+    parser.add_argument("--quick", action="store_true", help="Table 2 step only")
+    parser.add_argument("--repeats", type=int, default=3)
     args = parser.parse_args()
-    laws = ("uniform",) if args.quick else ("uniform", "normal")
-    rows, batch_rows = [], []
-    for road in ("step", "sine"):
-        for law in laws:
-            problem = quarter_car_problem(road, law)
-            ref = vp.gpc(problem, 11, nodes="gauss")
-
-            runs = {
-                "gPC P=3": lambda p=problem: vp.gpc(p, 3),
-                "SMC 2000": lambda p=problem: vp.monte_carlo(p, 2000, key=KEY),
-                "MEgPC resolve": lambda p=problem: vp.megpc(p, 3, **SPLIT),
-                "MEgPC project": lambda p=problem: vp.megpc(
-                    p, 3, **SPLIT, restart="project"
-                ),
-            }
-            adaptive = runs["MEgPC resolve"]()
-            runs["fixed, same elements"] = lambda p=problem, e=adaptive.elements: (
-                vp.megpc(p, 3, elements=e)
+    cases = [
+        (road, law, variant)
+        for variant in ("table2", "stiff")
+        for road in ("step", "sine")
+        for law in ("uniform", "normal")
+    ]
+    if args.quick:
+        cases = cases[:2]
+    rows, step_rows = [], []
+    for case in cases:
+        problem = quarter_car_problem(*case)
+        ref = vp.gpc(problem, 15, nodes="gauss")
+        runs = {
+            "SMC 2000": lambda p=problem: vp.monte_carlo(p, 2000, key=KEY),
+            "gPC P=3": lambda p=problem: vp.gpc(p, 3),
+        }
+        for restart in RESTARTS:
+            split = vp.AdaptiveSplitting(restart=restart)
+            runs[f"MEgPC {restart}"] = lambda p=problem, s=split: vp.megpc(p, 3, s)
+        adaptive = runs["MEgPC deferred"]()
+        runs["fixed, same elements"] = lambda p=problem, e=adaptive.elements: vp.megpc(
+            p, 3, elements=e
+        )
+        seconds, results = {}, {}
+        for name, fn in runs.items():
+            results[name] = fn()
+            seconds[name] = best_of(
+                lambda fn=fn: jax.block_until_ready(fn().std), args.repeats
             )
-            seconds, errors = {}, {}
-            for name, fn in runs.items():
-                seconds[name] = best_of(
-                    lambda fn=fn: jax.block_until_ready(fn().std), args.repeats
-                )
-                errors[name] = _error(fn(), ref)
-            base = seconds["gPC P=3"]
-            for name in runs:
-                rows.append(
-                    [
-                        road,
-                        law,
-                        name,
-                        seconds[name],
-                        seconds[name] / base,
-                        errors[name],
-                        len(adaptive.elements) if "MEgPC" in name else "",
-                    ]
-                )
-            if law == "uniform":
-                for batch in (4, 8, 16, 32):
-                    t = best_of(
-                        lambda b=batch, p=problem: jax.block_until_ready(
-                            vp.megpc(p, 3, **SPLIT, element_batch=b).std
-                        ),
-                        args.repeats,
-                    )
-                    batch_rows.append([road, batch, t])
-    print("## Adaptive MEgPC against gPC and SMC (warm seconds)\n")
+        gpc_steps = _gpc_member_steps(problem)
+        for name in runs:
+            result = results[name]
+            steps = getattr(result, "member_steps", None)
+            rows.append(
+                [
+                    *case,
+                    name,
+                    seconds[name],
+                    seconds[name] / seconds["SMC 2000"],
+                    seconds[name] / seconds["gPC P=3"],
+                    "" if steps is None else steps / gpc_steps,
+                    _error(result, ref),
+                    len(result.elements) if hasattr(result, "elements") else "",
+                ]
+            )
+    print("## Adaptive MEgPC P=3 against gPC P=3 and SMC 2000 (warm seconds)\n")
     print(
         table(
-            ["road", "inputs", "method", "s", "/ gPC", "max err std(x1)", "elements"],
-            rows,
+            [
+                "variant",
+                "road",
+                "inputs",
+                "method",
+                "s",
+                "/ SMC",
+                "/ gPC",
+                "member-steps / gPC",
+                "max err std(x1)",
+                "elements",
+            ],
+            [[r[2], r[0], r[1], *r[3:]] for r in rows],
         )
     )
-    print("\n## MEgPC (re-solved children) against element_batch\n")
-    print(table(["road", "element_batch", "s"], batch_rows))
+    print("\n## First call in a fresh process (imports excluded, seconds)\n")
+    for case in (cases[0], cases[-1]) if not args.quick else cases[:1]:
+        smc = _first_call(case, "vp.monte_carlo(p, 2000, key=jax.random.key(0))")
+        me = _first_call(case, "vp.megpc(p, 3, vp.AdaptiveSplitting())")
+        step_rows.append([case[2], case[0], case[1], smc, me, me / smc])
+    print(
+        table(["variant", "road", "inputs", "SMC", "MEgPC", "MEgPC / SMC"], step_rows)
+    )
+    print("\n## Four uniform inputs (ks, ku, c, ms), step road\n")
+    problem = _four_inputs()
+    four = []
+    for theta2 in (0.5, 1.0):
+        split = vp.AdaptiveSplitting(theta2=theta2)
+        result = vp.megpc(problem, 3, split)
+        t0 = time.perf_counter()
+        jax.block_until_ready(vp.megpc(problem, 3, split).std)
+        four.append(
+            [
+                theta2,
+                time.perf_counter() - t0,
+                len(result.elements),
+                result.member_steps,
+            ]
+        )
+    smc = best_of(
+        lambda: jax.block_until_ready(vp.monte_carlo(problem, 2000, key=KEY).std), 2
+    )
+    print(table(["theta2", "s", "elements", "member-steps"], four))
+    print(f"\nSMC 2000 on the same problem: {smc:.3f} s")
 
 
 if __name__ == "__main__":

@@ -93,10 +93,10 @@ def run_mc(problem: vp.Problem, keep: bool = False) -> vp.MonteCarloResult:
 
 @eqx.filter_jit
 def solve_with_stats(model, params, ts, integrator):
-    """vehpc's own solve (`_ensemble._trajectories`, either layout), as
+    """vehpc's own solve (`_ensemble.trajectories`, either layout), as
     `monte_carlo` runs it, returning diffrax's step statistics too."""
     columns = (params[:, 0], params[:, 1])
-    ys, _, stats = _ensemble._trajectories(model, ("ks", "ku"), columns, ts, integrator)
+    ys, _, stats = _ensemble.trajectories(model, ("ks", "ku"), columns, ts, integrator)
     return ys, stats
 
 

@@ -77,7 +77,7 @@ def mc_stats(theta):
     return statistics(result)
 
 
-ELEMENTS = vp.megpc(build(THETA), order=2, grid=(1, 2)).elements
+ELEMENTS = vp.megpc(build(THETA), order=2, elements=(1, 2)).elements
 
 
 def megpc_stats(theta):

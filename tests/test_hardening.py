@@ -196,7 +196,7 @@ FRESH = textwrap.dedent(
         "gpc": lambda c: vp.gpc(vp.with_design(P, {"c": c}), 3).std,
         "mc": lambda c: vp.monte_carlo(
             vp.with_design(P, {"c": c}), n=64, key=key).std,
-        "megpc": lambda c: vp.megpc(vp.with_design(P, {"c": c}), 3, grid=2).std,
+        "megpc": lambda c: vp.megpc(vp.with_design(P, {"c": c}), 3, elements=2).std,
     }
     for name, f in methods.items():
         jitted = np.asarray(jax.jit(f)(600.0))   # before any eager call
@@ -484,7 +484,7 @@ FLOAT32 = textwrap.dedent(
         vp.gpc(problem, 3)
     said = [w for w in caught if "float32" in str(w.message)]
     assert len(said) == 1, [str(w.message) for w in caught]
-    me = vp.megpc(problem, 3, grid=2)  # normal input: conditional laws in float32
+    me = vp.megpc(problem, 3, elements=2)  # normal input: conditional laws in float32
     assert np.all(np.isfinite(np.asarray(me.std)))
     try:
         vp.gpc(vp.Problem(car, {"ks": vp.Uniform(360.0, 440.0)},

@@ -78,7 +78,7 @@ def test_monte_carlo_against_closed_form():
 
 def test_megpc_runs_on_host_model():
     problem = vp.Problem(NumpyDecay(), UNCERTAIN, TS)
-    me = vp.megpc(problem, order=3, grid=2)
+    me = vp.megpc(problem, order=3, elements=2)
     mean, var = _exact()
     # Order 3 on elements half a unit wide in k: the first neglected term of
     # exp(-k t) is ~ (0.25 t)^4 / 4! <= 3e-4 relative at t = 2; ECM's
@@ -147,7 +147,7 @@ def test_adaptive_megpc_needs_restarts_so_is_refused():
     # host model always starts from its own initial state, so it says so.
     problem = vp.Problem(NumpyDecay(), UNCERTAIN, TS)
     with pytest.raises(TypeError, match="cannot be restarted from"):
-        vp.megpc(problem, order=2, theta1=1e-12)
+        vp.megpc(problem, 2, vp.AdaptiveSplitting(theta1=1e-12))
 
 
 def test_solve_ensemble_times_and_states():

@@ -42,12 +42,12 @@ def _uniform_moments(a, b, t):
 
 @functools.cache
 def _uniform_run(order, nodes, n):
-    return vp.megpc(UNIFORM, order, grid=n, nodes=nodes)
+    return vp.megpc(UNIFORM, order, elements=n, nodes=nodes)
 
 
 @functools.cache
 def _normal_run(n):
-    return vp.megpc(NORMAL, 3, grid=n)
+    return vp.megpc(NORMAL, 3, elements=n)
 
 
 def _var_error(result):
@@ -127,7 +127,7 @@ def test_two_inputs():
     problem = vp.Problem(
         Decay(), {"y0": vp.Uniform(1.0, 2.0), "k": vp.Uniform(0.5, 1.5)}, TS, TIGHT
     )
-    me = vp.megpc(problem, 4, grid=(2, 3))
+    me = vp.megpc(problem, 4, elements=(2, 3))
     assert len(me.elements) == 6
     np.testing.assert_allclose(me.elements[1].low, [0.0, 1.0 / 3.0])
     m1, m2 = _uniform_moments(0.5, 1.5, T)
@@ -249,16 +249,20 @@ HALVES = [vp.Element([0.0], [0.5]), vp.Element([0.5], [1.0])]
 BAD = [
     ("order-negative", lambda: vp.megpc(UNIFORM, -1), ValueError, "`order`"),
     ("order-float", lambda: vp.megpc(UNIFORM, 1.5), TypeError, "`order`"),
-    ("grid-zero", lambda: vp.megpc(UNIFORM, 2, grid=0), ValueError, "`grid`"),
-    ("grid-float", lambda: vp.megpc(UNIFORM, 2, grid=2.0), TypeError, "`grid`"),
-    ("grid-bool", lambda: vp.megpc(UNIFORM, 2, grid=True), TypeError, "`grid`"),
-    ("grid-length", lambda: vp.megpc(TWO_D, 2, grid=(2,)), ValueError, "`grid`"),
-    ("grid-entry", lambda: vp.megpc(TWO_D, 2, grid=(2, 0)), ValueError, "`grid`"),
+    ("grid-zero", lambda: vp.megpc(UNIFORM, 2, elements=0), ValueError, "`elements`"),
+    ("grid-float", lambda: vp.megpc(UNIFORM, 2, elements=2.0), TypeError, "`elements`"),
+    ("grid-bool", lambda: vp.megpc(UNIFORM, 2, elements=True), TypeError, "`elements`"),
     (
-        "both",
-        lambda: vp.megpc(UNIFORM, 2, grid=2, elements=HALVES),
+        "grid-length",
+        lambda: vp.megpc(TWO_D, 2, elements=(2,)),
         ValueError,
-        "not both",
+        "`elements`",
+    ),
+    (
+        "grid-entry",
+        lambda: vp.megpc(TWO_D, 2, elements=(2, 0)),
+        ValueError,
+        "`elements`",
     ),
     (
         "not-tiling",
@@ -297,41 +301,36 @@ BAD = [
     ("nodes", lambda: vp.megpc(UNIFORM, 2, nodes="regression"), ValueError, "nodes"),
     ("problem", lambda: vp.megpc(Decay(), 2), TypeError, "`problem`"),
     ("theta1-zero", lambda: vp.megpc(UNIFORM, 2, 0.0), ValueError, "`theta1`"),
-    ("theta1-str", lambda: vp.megpc(UNIFORM, 2, "1e-3"), TypeError, "`theta1`"),
-    ("alpha-one", lambda: vp.megpc(UNIFORM, 2, 1e-3, 1.0), ValueError, "`alpha`"),
+    ("theta1-str", lambda: vp.megpc(UNIFORM, 2, "1e-3"), TypeError, "`splitting`"),
+    ("theta1-type", lambda: vp.AdaptiveSplitting("1e-3"), TypeError, "`theta1`"),
+    ("alpha-one", lambda: vp.AdaptiveSplitting(1e-3, 1.0), ValueError, "`alpha`"),
     (
         "theta2-zero",
-        lambda: vp.megpc(UNIFORM, 2, 1e-3, 0.5, 0.0),
+        lambda: vp.AdaptiveSplitting(1e-3, 0.5, 0.0),
         ValueError,
         "`theta2`",
     ),
     (
         "check-every",
-        lambda: vp.megpc(UNIFORM, 2, 1e-3, check_every=0),
+        lambda: vp.AdaptiveSplitting(check_every=0),
         ValueError,
         "`check_every`",
     ),
     (
         "max-elements",
-        lambda: vp.megpc(UNIFORM, 2, 1e-3, grid=4, max_elements=2),
+        lambda: vp.megpc(UNIFORM, 2, vp.AdaptiveSplitting(max_elements=2), elements=4),
         ValueError,
         "`max_elements`",
     ),
     (
         "min-width",
-        lambda: vp.megpc(UNIFORM, 2, 1e-3, min_width=0.7),
+        lambda: vp.AdaptiveSplitting(min_width=0.7),
         ValueError,
         "`min_width`",
     ),
     (
-        "element-batch",
-        lambda: vp.megpc(UNIFORM, 2, 1e-3, element_batch=0),
-        ValueError,
-        "`element_batch`",
-    ),
-    (
         "restart",
-        lambda: vp.megpc(UNIFORM, 2, 1e-3, restart="galerkin"),
+        lambda: vp.AdaptiveSplitting(restart="galerkin"),
         ValueError,
         "`restart`",
     ),
@@ -364,10 +363,11 @@ ADAPT = vp.Problem(
 
 @functools.cache
 def _adaptive_run(restart):
-    return vp.megpc(ADAPT, 2, 1e-3, 0.5, check_every=5, restart=restart)
+    split = vp.AdaptiveSplitting(1e-3, 0.5, check_every=5, restart=restart)
+    return vp.megpc(ADAPT, 2, split)
 
 
-@pytest.mark.parametrize("restart", ["project", "resolve"])
+@pytest.mark.parametrize("restart", ["project", "resolve", "deferred"])
 def test_adaptive_decay(restart):
     me = _adaptive_run(restart)
     ts = np.asarray(ADAPT.ts)
@@ -378,7 +378,7 @@ def test_adaptive_decay(restart):
     pc_err = np.abs(np.asarray(pc.var[1:, 0]) - var) / var
     # Single-element gPC of degree 2 misses 46% of the variance at t = 5.
     assert pc_err[-1] > 0.3
-    if restart == "resolve":
+    if restart != "project":
         # Every node is solved exactly from t = 0, so the result is the fixed
         # partition's (up to the stacked batches' step sizes): measured 5e-10.
         assert var_err.max() < 1e-8
@@ -409,7 +409,7 @@ def test_adaptive_decay(restart):
 def test_adaptive_splits_only_the_sensitive_dimension():
     # y0 enters linearly (exact at any degree) and k nonlinearly: eq 23 gives
     # r_y0 = 0, so with theta2 = 0.5 only k is ever halved.
-    me = vp.megpc(TWO_D, 2, 1e-4, 0.5, 0.5, check_every=1)
+    me = vp.megpc(TWO_D, 2, vp.AdaptiveSplitting(1e-4, 0.5, 0.5, check_every=1))
     widths = np.stack([e.high - e.low for e in me.elements])
     assert len(me.elements) > 4
     np.testing.assert_array_equal(widths[:, 0], 1.0)
@@ -418,34 +418,46 @@ def test_adaptive_splits_only_the_sensitive_dimension():
 
 def test_adaptive_bounds_warn():
     with pytest.warns(RuntimeWarning, match="max_elements=5"):
-        me = vp.megpc(ADAPT, 2, 1e-3, 0.5, check_every=5, max_elements=5)
+        split = vp.AdaptiveSplitting(1e-3, 0.5, check_every=5, max_elements=5)
+        me = vp.megpc(ADAPT, 2, split)
     assert len(me.elements) <= 5
     with pytest.warns(RuntimeWarning, match="smallest width"):
-        me = vp.megpc(ADAPT, 2, 1e-6, 0.5, check_every=5, min_width=0.125)
+        split = vp.AdaptiveSplitting(1e-6, 0.5, check_every=5, min_width=0.125)
+        me = vp.megpc(ADAPT, 2, split)
     widths = [float(e.high[0] - e.low[0]) for e in me.elements]
     assert min(widths) >= 0.125
 
 
-@pytest.mark.parametrize("restart, traces", [("project", 1), ("resolve", 2)])
-def test_adaptive_solve_compiles_once(monkeypatch, restart, traces):
-    """Windows of one length, element batches padded to one size: the batched
-    solve is traced once per run (plus once for re-solving children from the
-    start, padded to all of `ts`), and a second run that splits differently
-    traces nothing new."""
-    solve = vehpc._ensemble._solve_batch
-    counted = eqx.filter_jit(
-        eqx.debug.assert_max_traces(solve.__wrapped__, max_traces=traces)
+@pytest.mark.parametrize("restart", ["project", "resolve", "deferred"])
+def test_adaptive_window_loop_compiles_once_per_capacity(monkeypatch, restart):
+    """Windows of one length, elements padded to capacities that double from 8:
+    the window loop is traced once per capacity (splitting inside or not,
+    re-solves and the deferred final solve alike), never twice, whatever the
+    thresholds."""
+    from vehpc._megpc import _adaptive
+
+    traced = []
+    body = _adaptive._advance.__wrapped__
+
+    def counting(fixed, history, y):
+        traced.append(fixed[5].xi.shape[0])
+        return body(fixed, history, y)
+
+    monkeypatch.setattr(
+        _adaptive, "_advance", eqx.filter_jit(counting, donate="all-except-first")
     )
-    monkeypatch.setattr(vehpc._ensemble, "_solve_batch", counted)
     problem = vp.Problem(
         Decay(), {"k": vp.Uniform(-1.0, 1.0)}, jnp.linspace(0.0, 5.0, 23), TIGHT
     )
     # 22 intervals in windows of 4: the last window is padded from 2 to 4.
-    options = dict(check_every=4, element_batch=4, restart=restart)
-    a = vp.megpc(problem, 2, 1e-3, 0.5, **options)
-    b = vp.megpc(problem, 2, 1e-2, 0.5, **options)
+    a = vp.megpc(problem, 2, vp.AdaptiveSplitting(1e-3, 0.5, 0.5, 4, restart=restart))
+    b = vp.megpc(problem, 2, vp.AdaptiveSplitting(1e-2, 0.5, 0.5, 4, restart=restart))
+    assert len(a.elements) > 8  # more than the smallest capacity
     assert len(a.elements) != len(b.elements)
-    assert len(a.elements) > 4  # several padded batches per window
+    assert len(traced) == len(set(traced))
+    capacities = set(traced)
+    assert capacities <= {8 * 2**k for k in range(8)}
+    assert max(capacities) < 2 * len(a.elements)
 
 
 # --- validation on the Kraichnan-Orszag problem and the quarter car -------------
@@ -489,7 +501,7 @@ def test_kraichnan_orszag_long_time_variance():
         KraichnanOrszag(), {"xi": vp.Uniform(-1.0, 1.0)}, jnp.asarray(KO_TS), TIGHT
     )
     pc = vp.gpc(problem, order=3)
-    me = vp.megpc(problem, 3, 1e-3, 0.5)
+    me = vp.megpc(problem, 3, vp.AdaptiveSplitting(1e-3, 0.5))
     pc_err = np.abs(np.asarray(pc.var) - var)
     me_err = np.abs(np.asarray(me.var) - var)
     # The variances are 0.1-0.5 at t = 30. Single-element gPC (P = 3, the four
@@ -542,7 +554,7 @@ def test_quarter_car_adaptive_against_quadrature(road, law, tol):
         },
         jnp.asarray(QC_TS),
     )
-    me = vp.megpc(problem, 3, 1e-3, 0.5)
+    me = vp.megpc(problem, 3, vp.AdaptiveSplitting(1e-3, 0.5))
     pc = vp.gpc(problem, order=3)
     peak = std[:, 0].max()
     err = np.abs(np.asarray(me.std[:, 0]) - std[:, 0]).max() / peak
@@ -553,7 +565,8 @@ def test_quarter_car_adaptive_against_quadrature(road, law, tol):
 
 
 def test_adaptive_progress_bar(capsys):
-    vp.megpc(ADAPT, 2, 1e-2, 0.5, check_every=5, progress=True)
+    split = vp.AdaptiveSplitting(1e-2, 0.5, check_every=5)
+    vp.megpc(ADAPT, 2, split, progress=True)
     err = capsys.readouterr().err
     assert "megpc [" in err and "100%" in err and "t = 5" in err
 
@@ -566,7 +579,7 @@ def test_gamma_input():
     m1, m2 = (1 + 0.5 * T[1:]) ** -3.0, (1 + 1.0 * T[1:]) ** -3.0
     errors = []
     for n in (1, 2, 4, 8):
-        me = vp.megpc(problem, 3, grid=n)
+        me = vp.megpc(problem, 3, elements=n)
         errors.append(
             (
                 np.max(np.abs(me.mean[1:, 0] - m1) / m1),
@@ -584,3 +597,32 @@ def test_gamma_input():
     # 0.053 for N = 1, 2, 4, 8 (about N^-2 once N >= 2).
     assert np.all(np.diff(errors, axis=0) < 0)
     assert errors[-1, 0] < 0.015 and errors[-1, 1] < 0.08
+
+
+class _Blowup(vp.AbstractModel):
+    """y' = a y^2, y(0) = 1: infinite at t = 1 / a."""
+
+    a: float | jnp.ndarray = 0.5
+
+    def vector_field(self, t, y):
+        return self.a * y**2
+
+    def initial_state(self):
+        return jnp.ones(1)
+
+
+@pytest.mark.parametrize("layout", ["stacked", "vmap"])
+def test_adaptive_failed_node_is_named(layout):
+    # Nodes above a = 0.5 blow up before t = 2, inside the window that holds
+    # 1 / a: the error names the element, node, window and parameter value.
+    problem = vp.Problem(
+        _Blowup(),
+        {"a": vp.Uniform(0.2, 0.8)},
+        jnp.linspace(0.0, 2.0, 21),
+        vp.Integrator(layout=layout, max_steps=2000),
+    )
+    with pytest.raises(
+        vp.SolveError,
+        match=r"element \d+ node \d+ \(window t = [\d.]+ to [\d.]+\) \(a=0\.[5-8]",
+    ):
+        vp.megpc(problem, 2, vp.AdaptiveSplitting(check_every=2))

@@ -318,7 +318,7 @@ def test_gpc_against_quadrature(distribution, references):
 def test_megpc_against_quadrature(references):
     problem = roll_yaw_problem("uniform")
     ref = references["uniform"]
-    me = vp.megpc(problem, order=3, grid=2)
+    me = vp.megpc(problem, order=3, elements=2)
     pc = vp.gpc(problem, order=3)
     em, es = errors(me, ref)
     _, es_pc = errors(pc, ref)

@@ -24,7 +24,12 @@ from ._gpc import (
     gpc as gpc,
     gpc_design as gpc_design,
 )
-from ._megpc import Element as Element, MEgPCResult as MEgPCResult, megpc as megpc
+from ._megpc import (
+    AdaptiveSplitting as AdaptiveSplitting,
+    Element as Element,
+    MEgPCResult as MEgPCResult,
+    megpc as megpc,
+)
 from ._model import (
     AbstractHostModel as AbstractHostModel,
     AbstractModel as AbstractModel,

@@ -130,6 +130,55 @@ def _cached(build):
 _INDEPENDENT = 1e-8
 
 
+class Rule(eqx.Module):
+    """One dimension's Gauss rule with `order + 1` roots, its orthonormal
+    polynomials of degree `0..order` at the roots (`values`, `(roots,
+    order + 1)`), and the centre and standard deviation of its measure."""
+
+    roots: np.ndarray
+    weights: np.ndarray
+    values: np.ndarray
+    centre: float
+    spread: float
+
+
+def rule_of(family, order: int) -> Rule:
+    """The `Rule` of a family of `vehpc._polynomials.AbstractPolynomials`."""
+    roots, weights = (np.asarray(v, np.float64) for v in family.gauss(order + 1))
+    values = np.asarray(_evaluate(family, roots, order), dtype=np.float64)
+    spread = float(np.sqrt(family.recurrence(2)[1][1]))
+    return Rule(roots, weights, values, float(family.center), spread)
+
+
+def orthonormal_values(
+    a: np.ndarray, b: np.ndarray, x: np.ndarray, degree: int
+) -> np.ndarray:
+    """The orthonormal polynomials of degree `0..degree` of the monic recurrence
+    `a`, `b` (last axis: the coefficients; leading axes broadcast against `x`) at
+    `x`, shape `x.shape + (degree + 1,)`, in numpy float64."""
+    x = np.asarray(x, np.float64)
+    a, b = np.asarray(a, np.float64), np.asarray(b, np.float64)
+    out = np.ones(x.shape + (degree + 1,))
+    for k in range(degree):
+        previous = out[..., k - 1] * np.sqrt(b[..., k]) if k else 0.0
+        step = (x - a[..., k]) * out[..., k] - previous
+        out[..., k + 1] = step / np.sqrt(b[..., k + 1])
+    return out
+
+
+def rule_from_recurrence(a: np.ndarray, b: np.ndarray, order: int) -> Rule:
+    """The `Rule` of the family with monic recurrence `a`, `b` (at least
+    `order + 1` of each), in numpy float64: Golub-Welsch and the three-term
+    recurrence, without a JAX call (MEgPC builds one per element)."""
+    a, b = np.asarray(a, np.float64), np.asarray(b, np.float64)
+    n = order + 1
+    off = np.sqrt(b[1:n])
+    jacobi = np.diag(a[:n]) + np.diag(off, 1) + np.diag(off, -1)
+    roots, vectors = np.linalg.eigh(jacobi)
+    values = orthonormal_values(a, b, roots, order)
+    return Rule(roots, vectors[0] ** 2, values, float(a[0]), float(np.sqrt(b[1])))
+
+
 @_cached
 def ecm(basis: PolynomialBasis) -> Design:
     """Nodes of the efficient collocation method (Isukapalli et al. 1998).
@@ -153,26 +202,32 @@ def ecm(basis: PolynomialBasis) -> Design:
     both costs the outermost root. In one dimension the nodes are then the
     Gauss points and ECM equals Gauss projection.
     """
-    order, dim = basis.order, basis.dim
-    index = basis.multiindex
-    n_terms = basis.n_terms
-    check_size(basis, n_terms, "ecm")
+    check_size(basis, basis.n_terms, "ecm")
+    rules = [rule_of(f, basis.order) for f in basis.families]
+    return ecm_design(rules, basis.multiindex)
+
+
+def ecm_design(rules: list[Rule], index: np.ndarray) -> Design:
+    """`ecm` from each dimension's `Rule` and the basis's multi-indices."""
+    dim = len(rules)
+    order = rules[0].roots.shape[0] - 1
+    n_terms = index.shape[0]
     coords, scaled, tables = [], [], []
-    for family in basis.families:
-        roots, weights = (np.asarray(v, np.float64) for v in family.gauss(order + 1))
-        centre = float(family.center)
-        spread = float(np.sqrt(family.recurrence(2)[1][1]))
+    for rule in rules:
+        roots, weights, spread = rule.roots, rule.weights, rule.spread
         # The anchor: largest weight, then nearest the centre, then lowest.
         anchor = np.lexsort(
-            (roots, np.round(np.abs(roots - centre) / spread, 10), -weights.round(12))
+            (
+                roots,
+                np.round(np.abs(roots - rule.centre) / spread, 10),
+                -weights.round(12),
+            )
         )[0]
         # Roots nearest the anchor first (index 0 is the anchor itself).
-        roots = roots[
-            np.lexsort((roots, np.round(np.abs(roots - roots[anchor]) / spread, 10)))
-        ]
-        coords.append(roots)
-        scaled.append((roots - roots[0]) / spread)
-        tables.append(np.asarray(_evaluate(family, roots, order), dtype=np.float64))
+        perm = np.lexsort((roots, np.round(np.abs(roots - roots[anchor]) / spread, 10)))
+        coords.append(roots[perm])
+        scaled.append((roots[perm] - roots[perm[0]]) / spread)
+        tables.append(rule.values[perm])
 
     def rows(points: np.ndarray) -> np.ndarray:
         out = np.ones((points.shape[0], n_terms))
@@ -238,15 +293,20 @@ def ecm(basis: PolynomialBasis) -> Design:
 def gauss(basis: PolynomialBasis) -> Design:
     """Tensor Gauss rule with `order + 1` points per dimension (projection)."""
     check_size(basis, (basis.order + 1) ** basis.dim, "gauss")
-    rules = [family.gauss(basis.order + 1) for family in basis.families]
-    nodes = np.asarray(
-        list(itertools.product(*[np.asarray(x) for x, _ in rules])), dtype=np.float64
+    rules = [rule_of(f, basis.order) for f in basis.families]
+    return gauss_design(rules, basis.multiindex)
+
+
+def gauss_design(rules: list[Rule], index: np.ndarray) -> Design:
+    """`gauss` from each dimension's `Rule` and the basis's multi-indices."""
+    grid = np.asarray(
+        list(itertools.product(*[range(r.roots.shape[0]) for r in rules]))
     )
-    weights = np.prod(
-        np.asarray(list(itertools.product(*[np.asarray(w) for _, w in rules]))),
-        axis=1,
-    )
-    matrix = _basis_matrix(basis, nodes)
+    nodes = np.stack([r.roots[grid[:, i]] for i, r in enumerate(rules)], axis=-1)
+    weights = np.prod([r.weights[grid[:, i]] for i, r in enumerate(rules)], axis=0)
+    matrix = np.ones((grid.shape[0], index.shape[0]))
+    for i, r in enumerate(rules):
+        matrix *= r.values[grid[:, i]][:, index[:, i]]
     # Orthonormality is exact for this rule, so the Gram matrix is the identity;
     # its condition number says how far rounding moved it.
     cond = _check_condition(matrix.T @ (weights[:, None] * matrix), "gauss")

@@ -114,7 +114,12 @@ def _check_vector_field(member, t0, y0) -> None:
         )
 
 
-def _trajectories(
+def initial_states(model, names: tuple[str, ...], params: Columns):
+    """Every member's `initial_state()`, `(batch, states)`."""
+    return jax.vmap(lambda p: substitute(model, names, p).initial_state())(params)
+
+
+def trajectories(
     model,
     names: tuple[str, ...],
     params: Columns,
@@ -133,7 +138,7 @@ def _trajectories(
     stacked solve calls it as it saves (diffrax's `SaveAt(fn=...)`), so a
     reduction over the members never stores the trajectories."""
     if y0 is None:
-        y0 = jax.vmap(lambda p: substitute(model, names, p).initial_state())(params)
+        y0 = initial_states(model, names, params)
     member = substitute(model, names, [c[0] for c in params])
     _check_vector_field(member, ts[0], y0)
     if integrator.stages == "auto":
@@ -215,14 +220,14 @@ def _solve_batch(
     (`reduce(ys, reduce_args)` of the trajectories if not `at_times`), and
     whether each member was solved: failed, or not finite."""
     if reduce is None or not at_times:
-        ys, solved, _ = _trajectories(model, names, params, ts, integrator, y0)
+        ys, solved, _ = trajectories(model, names, params, ts, integrator, y0)
         solved = solved & jnp.all(jnp.isfinite(ys), axis=(1, 2))
         return (ys if reduce is None else reduce(ys, reduce_args)), solved
 
     def save(t, y):
         return reduce(t, y, reduce_args), jnp.all(jnp.isfinite(y), axis=0)
 
-    (out, finite), solved, _ = _trajectories(
+    (out, finite), solved, _ = trajectories(
         model, names, params, ts, integrator, y0, save
     )
     return out, solved & jnp.all(finite, axis=0)
@@ -284,7 +289,7 @@ def _describe(names, columns, index, labels) -> str:
     return f"{label} ({values})"
 
 
-def _failed(problem: Problem, columns: Columns, ok: np.ndarray, labels) -> str:
+def failure_report(problem: Problem, columns: Columns, ok: np.ndarray, labels) -> str:
     """`"k of n members: <the first five, named, with their values>"` (a value
     traced by `jax.grad` is shown as `traced`)."""
     bad = np.flatnonzero(~ok)
@@ -295,6 +300,11 @@ def _failed(problem: Problem, columns: Columns, ok: np.ndarray, labels) -> str:
     more = f" and {len(bad) - 5} more" if len(bad) > 5 else ""
     return f"{len(bad)} of {len(ok)} members: {shown}{more}"
 
+
+STACKED_FAILED = (
+    "the stacked ensemble solve failed but every member solved alone succeeded; "
+    "consider Integrator(layout='vmap')"
+)
 
 # Batches up to this size name their first failed member under a transformation.
 _MAX_NAMED = 4096
@@ -328,7 +338,7 @@ def _check_solved(problem: Problem, columns: Columns, ok, ys, *, labels=None):
     if not ok.all():
         raise SolveError(
             f"ODE solve failed (step budget exhausted, step size collapsed, or a "
-            f"non-finite state) for {_failed(problem, columns, ok, labels)}. "
+            f"non-finite state) for {failure_report(problem, columns, ok, labels)}. "
             f"Check the parameter ranges, or raise Integrator.max_steps."
         )
     return ys
@@ -366,7 +376,7 @@ def _solve_host(
     if not ok.all():
         raise SolveError(
             f"{type(problem.model).__name__} simulation gave non-finite outputs for "
-            f"{_failed(problem, params.T, ok, labels)}."
+            f"{failure_report(problem, params.T, ok, labels)}."
         )
     ys = jnp.asarray(ys)
     if reduce is None:
@@ -512,10 +522,5 @@ def solve_ensemble(
         if not np.asarray(ok).all():
             ys, ok = solve(dataclasses.replace(integrator, layout="vmap"))
             if np.asarray(ok).all():
-                warnings.warn(
-                    "the stacked ensemble solve failed but every member solved "
-                    "alone succeeded; consider Integrator(layout='vmap')",
-                    RuntimeWarning,
-                    stacklevel=2,
-                )
+                warnings.warn(STACKED_FAILED, RuntimeWarning, stacklevel=2)
     return _check_solved(problem, columns, ok, ys, labels=labels)

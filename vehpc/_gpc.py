@@ -11,9 +11,7 @@ from ._basis import PolynomialBasis
 from ._ensemble import solve_ensemble
 from ._problem import Problem
 from ._sampling import check_key, sample_unit
-from ._statistics import safe_sqrt
-
-_DETERMINISTIC = 1e-10
+from ._statistics import DETERMINISTIC, safe_sqrt
 
 
 class SobolIndices(eqx.Module):
@@ -68,7 +66,7 @@ class GPCResult(eqx.Module):
         var = self.var
         sq = self.coefficients**2
         # Below this the output is deterministic up to rounding in the projection.
-        positive = var > _DETERMINISTIC**2 * jnp.sum(sq, axis=0)
+        positive = var > DETERMINISTIC**2 * jnp.sum(sq, axis=0)
         denom = jnp.where(positive, var, 1.0)
         first, total = {}, {}
         for i, name in enumerate(self.names):
@@ -173,7 +171,7 @@ def gpc(
     labels = [f"collocation node {k}" for k in range(xi.shape[0])]
     ys, coefficients = solve_ensemble(
         problem,
-        problem._from_standard_columns(xi),
+        problem.from_standard_columns(xi),
         labels=labels,
         reduce=_project,
         reduce_args=jnp.asarray(des.projection),

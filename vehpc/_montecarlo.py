@@ -257,7 +257,7 @@ def monte_carlo(
     check_key(key)
     _check_memory(problem, n, keep)
     u = sample_unit(key, n, problem.dim, sampler)
-    columns = problem._from_standard_columns(problem.standard_icdf(u))
+    columns = problem.from_standard_columns(problem.standard_icdf(u))
     chunk = min(chunk_size, n)
     processes, rank = jax.process_count(), jax.process_index()
     mesh = processes > 1 and across_processes == "mesh"

@@ -300,9 +300,9 @@ class Problem(eqx.Module):
 
     def from_standard(self, xi: Float[ArrayLike, "n dim"]) -> Float[Array, "n dim"]:
         """Physical parameter values at standard points (paper eq 9, per column)."""
-        return jnp.stack(self._from_standard_columns(xi), axis=-1)
+        return jnp.stack(self.from_standard_columns(xi), axis=-1)
 
-    def _from_standard_columns(
+    def from_standard_columns(
         self, xi: Float[ArrayLike, "n dim"]
     ) -> tuple[Float[Array, " n"], ...]:
         """`from_standard` as one array per column, the form the ensemble solve

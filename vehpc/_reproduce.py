@@ -26,7 +26,7 @@ import numpy as np
 
 from ._distributions import from_sigma_u
 from ._gpc import gpc
-from ._megpc import megpc
+from ._megpc import AdaptiveSplitting, megpc
 from ._montecarlo import monte_carlo
 from ._problem import Problem
 from .models import QuarterCar, SineRoad, StepRoad
@@ -45,7 +45,8 @@ REPORT_TIMES = (1.0, 2.0, 5.0, 10.0)
 # Tables 3 and 4 of the paper: SMC (2000 runs) time / gPC time, MEgPC / gPC.
 PAPER_SMC_RATIO = {"step": 191.96, "sine": 197.76}
 PAPER_MEGPC_RATIO = {"step": 1.585, "sine": 2.33}
-MEGPC = {"theta1": 1e-3, "alpha": 0.5, "theta2": 0.5}
+MEGPC = AdaptiveSplitting(theta1=1e-3, alpha=0.5, theta2=0.5)
+PROJECTED = AdaptiveSplitting(theta1=1e-3, alpha=0.5, theta2=0.5, restart="project")
 REFERENCE_ORDER = 15
 FAN_SAMPLES = 30
 
@@ -96,13 +97,13 @@ def _study(variant: str, road: str, distribution: str, n_mc: int, log) -> dict:
     )
     log(f"{name}: gPC P=3 (ECM)")
     pc, pc_cold, pc_warm = _timed(lambda: gpc(problem, order=3))
-    log(f"{name}: MEgPC P=3 (theta1=1e-3, alpha=0.5), children re-solved")
+    log(f"{name}: MEgPC P=3 (theta1=1e-3, alpha=0.5), final nodes solved again")
     me, me_cold, me_warm = _timed(
-        lambda: megpc(problem, 3, **MEGPC, progress=True), repeats=1
+        lambda: megpc(problem, 3, MEGPC, progress=True), repeats=1
     )
     log(f"{name}: MEgPC P=3, children projected (eqs 25-27)")
     t0 = time.perf_counter()
-    proj = megpc(problem, 3, **MEGPC, restart="project", progress=True)
+    proj = megpc(problem, 3, PROJECTED, progress=True)
     proj_time = time.perf_counter() - t0
     log(f"{name}: reference (tensor Gauss P={REFERENCE_ORDER})")
     ref = gpc(problem, order=REFERENCE_ORDER, nodes="gauss")
@@ -341,16 +342,20 @@ def reproduce_quarter_car(
         "atol 1e-9, float64. SMC: random sampling. gPC: P = 3 on the 10 ECM "
         "nodes. MEgPC: P = 3 per element on ECM nodes, adaptive (theta1 = 1e-3, "
         "alpha = 0.5, theta2 = 0.5, checked every 10 output intervals), children "
-        "re-solved from t = 0 (`restart='resolve'`, the default); the column "
-        "'eqs 25-27' restarts them from the parent's expansion as in the paper. "
+        "started from the parent's expansion (eqs 25-27) and the final elements' "
+        "nodes solved again from t = 0 (`restart='deferred'`, the default); the "
+        "column 'eqs 25-27' keeps the projected trajectories, as in the paper. "
         "Errors are against a tensor Gauss expansion of order "
         f"{REFERENCE_ORDER} ({(REFERENCE_ORDER + 1) ** 2} solves); the last error "
         f"column is the order-{REFERENCE_ORDER - 2} expansion's distance from it, "
         "a bound on the reference's own error.",
         "",
         "Timing note: our gPC is one batched solve of 10 nodes, so its time is "
-        "mostly fixed overhead, and MEgPC's host loop (a compiled solve per "
-        "window and batch of 16 elements) costs far more than the paper's 1.6-2.3x.",
+        "mostly fixed overhead; MEgPC's window loop is one compiled call per "
+        "element capacity, and its time over gPC's is set by the restarts at "
+        "window boundaries, the host callback at each split and the padding of "
+        "the element arrays (member-steps against gPC's in "
+        "`benchmarks/bench_megpc.py`).",
     ]
     for variant in variants:
         rows = [r for r in results if r["variant"] == variant]

@@ -18,7 +18,7 @@ import numpy as np
 
 from ._distributions import from_sigma_u
 from ._gpc import gpc
-from ._megpc import megpc
+from ._megpc import AdaptiveSplitting, megpc
 from ._montecarlo import monte_carlo
 from ._problem import Problem
 from ._reproduce import _timed, log, pyplot, save_figure, start_study
@@ -27,7 +27,7 @@ from .models import RollYawVehicle
 # Table 7 of the paper: simulation time relative to gPC.
 PAPER_RATIO = {"SMC": 194.62, "MEgPC": 5.28}
 REFERENCE_ORDER = 9
-MEGPC = {"theta1": 1e-3, "alpha": 0.5, "theta2": 0.5}
+MEGPC = AdaptiveSplitting(theta1=1e-3, alpha=0.5, theta2=0.5)
 PHI = 3  # roll angle in the state [beta, psi, psi_dot, phi, phi_dot, x, y]
 REPORT_TIMES = (1.0, 2.5, 5.0, 7.5, 10.0)
 
@@ -53,7 +53,7 @@ def _study(distribution: str, n_mc: int, log) -> dict:
     pc, pc_cold, pc_warm = _timed(lambda: gpc(problem, order=3), repeats=3)
     log(f"  {distribution}: MEgPC P=3, adaptive (theta1=1e-3, alpha=0.5) ...")
     me, me_cold, me_warm = _timed(
-        lambda: megpc(problem, 3, **MEGPC, progress=True), repeats=1
+        lambda: megpc(problem, 3, MEGPC, progress=True), repeats=1
     )
     log(f"  {distribution}: reference (tensor Gauss P={REFERENCE_ORDER}) ...")
     ref = gpc(problem, order=REFERENCE_ORDER, nodes="gauss")

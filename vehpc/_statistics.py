@@ -4,6 +4,10 @@ import equinox as eqx
 import jax.numpy as jnp
 from jaxtyping import Array, Float
 
+# Below this share of the RMS value a variance counts as zero: the output is
+# deterministic up to rounding in the projection (gPC and MEgPC statistics).
+DETERMINISTIC = 1e-10
+
 
 def safe_sqrt(x: Float[Array, "*shape"]) -> Float[Array, "*shape"]:
     """`sqrt(x)` for `x >= 0` whose gradient at 0 is 0 rather than inf (or NaN)."""

@@ -1,4 +1,7 @@
-"""Multi-element generalised polynomial chaos (paper section 3.2).
+"""The previous MEgPC (an adaptive host loop over element batches), kept as the
+reference `tests/test_megpc_reference.py` compares the current one with.
+
+Multi-element generalised polynomial chaos (paper section 3.2).
 
 The random space is cut into boxes, each with its own local gPC; the global
 moments are recombined from the local ones (eqs 18-20), and elements split
@@ -33,15 +36,15 @@ import jax.numpy as jnp
 import numpy as np
 from jaxtyping import Array, ArrayLike, Float, Int
 
-from . import _collocation
-from ._basis import PolynomialBasis
-from ._distributions import Normal, Uniform
-from ._ensemble import solve_ensemble
-from ._model import AbstractHostModel
-from ._polynomials import Legendre, Tabulated, stieltjes
-from ._problem import Problem, check_int, substitute
-from ._progress import ProgressBar
-from ._statistics import safe_sqrt
+from vehpc import _collocation
+from vehpc._basis import PolynomialBasis
+from vehpc._distributions import Normal, Uniform
+from vehpc._ensemble import solve_ensemble
+from vehpc._model import AbstractHostModel
+from vehpc._polynomials import Legendre, Tabulated, stieltjes
+from vehpc._problem import Problem, check_int, substitute
+from vehpc._progress import ProgressBar
+from vehpc._statistics import safe_sqrt
 
 _RULES = ("ecm", "gauss")
 _RESTARTS = ("project", "resolve")
@@ -480,7 +483,7 @@ def _local(problem: Problem, order: int, low, high, rule: str) -> _Local:
 
 def _to_params(problem: Problem, local: _Local) -> tuple[Array, ...]:
     """The physical parameters of the elements' nodes, one column each."""
-    return problem._from_standard_columns(jnp.asarray(local.standard()))
+    return problem.from_standard_columns(jnp.asarray(local.standard()))
 
 
 @eqx.filter_jit

@@ -1,0 +1,660 @@
+"""Adaptive MEgPC: compiled runs of time windows, splitting elements between them.
+
+The elements live in fixed-capacity slot arrays (`_capacity`), padded with
+copies of the first element so that a stacked solve's shared step size is that
+of the real elements. One compiled call (`_advance`) integrates all of them
+window by window through the one ensemble solve, keeps the coefficient history
+on the device and checks eqs 22-24 at the end of each window. When some element
+must split:
+
+- with `restart="project"` or `"deferred"` the split happens inside the call:
+  a host callback plans it exactly as eqs 22-24 say and builds the children's
+  local bases (`LocalBuilder`, tabulated), and the children start from the
+  parent's expansion at their nodes (eqs 25-27). The call returns to the host
+  only when the children would not fit its capacity, or at the end. With
+  `"deferred"` every final element's nodes are then solved again from the first
+  output time by the same compiled call, so all trajectories are exact.
+- with `restart="resolve"` the call returns to the host, which splits, solves the
+  children's nodes from the first output time (through the same compiled call),
+  and starts it again.
+
+A split element's first child takes its slot; the others are appended. The
+loop's containers are named tuples (pytrees without `eqx.Module`'s construction
+cost, which the host callback would pay at every split).
+"""
+
+import dataclasses
+import warnings
+from typing import NamedTuple
+
+import equinox as eqx
+import jax
+import jax.numpy as jnp
+import numpy as np
+from jaxtyping import Array, Bool, Float, Int
+
+from .._collocation import orthonormal_values
+from .._ensemble import (
+    STACKED_FAILED,
+    SolveError,
+    failure_report,
+    initial_states,
+    trajectories,
+)
+from .._multiindex import total_degree
+from .._problem import Problem
+from .._progress import ProgressBar
+from ._element import children
+from ._local import Local, LocalBuilder
+from ._splitting import AdaptiveSplitting, verdict
+
+# The slot capacities: 8, 32, 128, ... elements. A stacked solve of a few members
+# costs its per-step overhead whatever their number, and each capacity is a
+# compilation of the whole window loop, so they are few and far apart.
+_MIN_CAPACITY = 8
+_GROWTH = 2
+
+
+def _capacity(n: int) -> int:
+    cap = _MIN_CAPACITY
+    while cap < n:
+        cap *= _GROWTH
+    return cap
+
+
+class _Slots(NamedTuple):
+    """The elements of one capacity `C`: boxes in `u` `(C, d)`, birth times,
+    standard nodes `xi` `(C, n, d)` and projections `(C, terms, n)`; the first
+    `count` slots are real, the rest copies of slot 0."""
+
+    low: Float[Array, "C d"]
+    high: Float[Array, "C d"]
+    born: Float[Array, " C"]
+    xi: Float[Array, "C n d"]
+    projection: Float[Array, "C terms n"]
+    count: Int[Array, ""]
+
+
+class _Split(NamedTuple):
+    """A split made by the host callback: the new slots, the children's slots
+    (`rows`, out of range where unused), their parents' slots, the parents'
+    bases at the children's nodes (`values`, `(C, n, terms)`), and whether the
+    children did not fit the capacity (then nothing changed)."""
+
+    slots: _Slots
+    rows: Int[Array, " C"]
+    parents: Int[Array, " C"]
+    values: Float[Array, "C n terms"]
+    overflow: Bool[Array, ""]
+    held: Bool[Array, ""]
+
+
+class _Criterion(NamedTuple):
+    """`AdaptiveSplitting`'s thresholds as arrays (`verdict` reads these)."""
+
+    theta1: Float[Array, ""]
+    alpha: Float[Array, ""]
+    theta2: Float[Array, ""]
+    min_width: Float[Array, ""]
+    max_elements: Int[Array, ""]
+
+
+class _Run(NamedTuple):
+    """What `_advance` returns besides the history and states: where it stopped
+    (`i`), whether a split is due there that it did not make (`need`: the
+    children would not fit, or the host splits), whether a window failed
+    (`failed`, with the members' `ok` flags), the verdict at `i`, member-steps
+    taken, and the first output index at which a split was held back by
+    `min_width` or `max_elements` (-1 if none)."""
+
+    i: Int[Array, ""]
+    slots: _Slots
+    need: Bool[Array, ""]
+    failed: Bool[Array, ""]
+    ok: Bool[Array, " members"]
+    score: Float[Array, " C"]
+    dims: Bool[Array, "C d"]
+    narrow: Bool[Array, "C d"]
+    c: Float[Array, "C terms states"]
+    steps: Int[Array, ""]
+    narrow_at: Int[Array, ""]
+    count_at: Int[Array, ""]
+
+
+_ACTIVE: list = []  # the run in progress, for the callbacks
+
+
+def _report(t, count):
+    if _ACTIVE and _ACTIVE[0].bar.enabled:
+        bar = _ACTIVE[0].bar
+        bar.update(float(t) - bar.t0, f"t = {float(t):.4g}, {int(count)} elements")
+
+
+def _host_split(*args):
+    return _ACTIVE[0].split_in_place(*args)
+
+
+@eqx.filter_jit(donate="all-except-first")
+def _advance(fixed, history, y):
+    """Integrate from output index `i0` window by window until `stop`, or until
+    a window fails (which is then not committed), splitting inside if `inline`
+    (all flags are traced: one compilation per capacity serves every use).
+    `y` `(C, n, S)` are the nodal states at `ts[i0]`, or are replaced by the
+    initial states if `from_initial`. Checks eqs 22-24 at `i0` only if
+    `check_first`, and at all only if `checking`."""
+    problem, order, noise, width, progress, slots, ts_pad, scalars = fixed
+    i0, stop, check_first, checking, from_initial, inline, split = scalars
+    n_cap, n_nodes, dim = slots.xi.shape
+    n_times = ts_pad.shape[0] - width
+    index = total_degree(dim, order)
+    n_terms = index.shape[0]
+
+    def columns(slots):
+        return problem.from_standard_columns(slots.xi.reshape(-1, dim))
+
+    start = initial_states(problem.model, problem.names, columns(slots))
+    y = jnp.where(from_initial, start.reshape(y.shape), y)
+
+    def coefficients(slots, y):
+        return jnp.einsum("kjn,kns->kjs", slots.projection, y)
+
+    def judge(slots, c, i):
+        width_u = slots.high - slots.low
+        volume = jnp.prod(width_u, axis=1)
+        v = verdict(split, index, order, c, volume, width_u, noise)
+        active = jnp.arange(n_cap) < slots.count
+        fits = v.fits(slots.count, split.max_elements) & active
+        candidate = v.candidate & active
+        on = checking & (i < n_times - 1)
+        narrow = on & jnp.any(candidate[:, None] & v.narrow)
+        left = jnp.any(v.dims & ~v.narrow, axis=1)
+        held = on & jnp.any(candidate & left & ~fits)
+        return v, on & jnp.any(fits), narrow, held
+
+    def divide(i, slots, y, c, v):
+        """The host callback's split at `ts[i]`, children from eqs 25-27."""
+        shapes = _Split(
+            slots=jax.tree.map(lambda x: jax.ShapeDtypeStruct(x.shape, x.dtype), slots),
+            rows=jax.ShapeDtypeStruct((n_cap,), jnp.int32),
+            parents=jax.ShapeDtypeStruct((n_cap,), jnp.int32),
+            values=jax.ShapeDtypeStruct((n_cap, n_nodes, n_terms), y.dtype),
+            overflow=jax.ShapeDtypeStruct((), jnp.bool_),
+            held=jax.ShapeDtypeStruct((), jnp.bool_),
+        )
+        out = jax.pure_callback(
+            _host_split, shapes, i, slots, v.score, v.dims, v.narrow
+        )
+        kids = jnp.einsum("cnl,cls->cns", out.values, c[out.parents])
+        y = y.at[out.rows].set(kids, mode="drop")
+        return out.slots, y, out.overflow, out.held
+
+    def split_here(i, slots, y, c, v, need, held):
+        """Where a split is due and `inline`: split now; `need` stays set only
+        if the children did not fit. Otherwise `need` returns to the host."""
+        slots, y, overflow, held_host = jax.lax.cond(
+            need & inline,
+            lambda: divide(i, slots, y, c, v),
+            lambda: (slots, y, jnp.asarray(False), jnp.asarray(False)),
+        )
+        return slots, y, jnp.where(inline, overflow, need), held | held_host
+
+    c = coefficients(slots, y)
+    history = jax.lax.dynamic_update_slice(history, c[:, :, None], (0, 0, i0, 0))
+    v, need, narrow, held = judge(slots, c, i0)
+    need = need & check_first
+    slots, y, need, held = split_here(i0, slots, y, c, v, need, held)
+    none = jnp.asarray(-1)
+    carry = (
+        i0,
+        slots,
+        y,
+        history,
+        need,
+        jnp.asarray(False),
+        jnp.ones(n_cap * n_nodes, dtype=bool),
+        jnp.asarray(0),
+        jnp.where(narrow & check_first, i0, none),
+        jnp.where(held & check_first, i0, none),
+    )
+
+    def cond(carry):
+        i, _, _, _, need, failed = carry[:6]
+        return (i < stop) & ~need & ~failed
+
+    def body(carry):
+        i, slots, y, history, _, _, _, steps, narrow_at, count_at = carry
+        j = jnp.minimum(i + width, n_times - 1)
+        window = jax.lax.dynamic_slice(ts_pad, (i,), (width + 1,))
+        ys, solved, stats = trajectories(
+            problem.model,
+            problem.names,
+            columns(slots),
+            window,
+            problem.integrator,
+            y.reshape(-1, y.shape[-1]),
+        )
+        members = jnp.repeat(jnp.arange(n_cap) < slots.count, n_nodes)
+        ok = solved & jnp.all(jnp.isfinite(ys), axis=(1, 2))
+        failed = jnp.any(~ok & members)
+        ys = ys.reshape((n_cap, n_nodes) + ys.shape[1:])
+        block = jnp.einsum("kjn,knws->kjws", slots.projection, ys[:, :, 1:])
+        old = jax.lax.dynamic_slice(history, (0, 0, i + 1, 0), block.shape)
+        block = jnp.where(failed, old, block)
+        history = jax.lax.dynamic_update_slice(history, block, (0, 0, i + 1, 0))
+        y = jnp.where(failed, y, ys[:, :, -1])
+        per_member = jnp.broadcast_to(stats["num_steps"], members.shape)
+        steps = steps + jnp.where(failed, 0, jnp.sum(per_member * members))
+        i = jnp.where(failed, i, j)
+        c = coefficients(slots, y)
+        v, need, narrow, held = judge(slots, c, i)
+        need, narrow, held = need & ~failed, narrow & ~failed, held & ~failed
+        slots, y, need, held = split_here(i, slots, y, c, v, need, held)
+        narrow_at = jnp.where((narrow_at < 0) & narrow, i, narrow_at)
+        count_at = jnp.where((count_at < 0) & held, i, count_at)
+        if progress:
+            jax.debug.callback(_report, ts_pad[i], slots.count)
+        return (i, slots, y, history, need, failed, ok, steps, narrow_at, count_at)
+
+    i, slots, y, history, need, failed, ok, steps, narrow_at, count_at = (
+        jax.lax.while_loop(cond, body, carry)
+    )
+    v, _, _, _ = judge(slots, coefficients(slots, y), i)
+    run = _Run(
+        i,
+        slots,
+        need,
+        failed,
+        ok,
+        v.score,
+        v.dims,
+        v.narrow,
+        coefficients(slots, y),
+        steps,
+        narrow_at,
+        count_at,
+    )
+    return run, history, y
+
+
+@eqx.filter_jit(donate="all-except-first")
+def _place(rows, history, y, new_history, new_y):
+    """Write `new_history`, `new_y` into the slots `rows` (out of range: skipped)."""
+    history = history.at[rows].set(new_history, mode="drop")
+    return history, y.at[rows].set(new_y, mode="drop")
+
+
+def _pad_rows(x: np.ndarray, capacity: int) -> np.ndarray:
+    """`x` with rows beyond its own repeated from row 0, to `capacity` rows."""
+    rows = np.zeros(capacity, dtype=int)
+    rows[: x.shape[0]] = np.arange(x.shape[0])
+    return x[rows]
+
+
+class _Loop:
+    """One adaptive run: its fixed inputs and its host bookkeeping."""
+
+    def __init__(self, problem: Problem, order: int, rule: str, split, progress):
+        self.problem, self.order, self.split = problem, order, split
+        self.ts = np.asarray(problem.ts)
+        self.width = split.window(self.ts.shape[0])
+        pad = np.full(self.width, self.ts[-1])
+        self.ts_pad = jnp.asarray(np.concatenate([self.ts, pad]))
+        self.noise = 10.0 * problem.integrator.atol
+        self.inline = split.restart != "resolve"
+        self.progress = progress
+        self.builder = LocalBuilder(problem.distributions, order, rule)
+        self.index = total_degree(problem.dim, order)
+        self.warned: set = set()
+        self.steps = 0
+        self.events: dict = {}  # (i, parent slot) -> (children's slots, restrictions)
+        self.counts: dict = {}  # output index of a split -> elements after it
+        self.bar = ProgressBar("megpc", self.ts[-1] - self.ts[0], progress)
+        self.bar.t0 = self.ts[0]
+
+    def slots(self, low, high, born, capacity: int) -> _Slots:
+        """Host arrays of the elements `low`, `high` padded to `capacity`."""
+        local = self.builder(low, high)
+        return _Slots(
+            low=_pad_rows(low, capacity),
+            high=_pad_rows(high, capacity),
+            born=_pad_rows(born, capacity),
+            xi=_pad_rows(local.standard(), capacity),
+            projection=_pad_rows(local.projection, capacity),
+            count=np.asarray(low.shape[0]),
+        )
+
+    def _call(self, problem, slots, history, y, scalars):
+        split = self.split
+        # Traced, so that other thresholds reuse the compiled loop.
+        criterion = _Criterion(
+            *(
+                np.asarray(getattr(split, name))
+                for name in ("theta1", "alpha", "theta2", "min_width", "max_elements")
+            )
+        )
+        fixed = (
+            problem,
+            self.order,
+            self.noise,
+            self.width,
+            self.progress,
+            slots,
+            self.ts_pad,
+            tuple(np.asarray(v) for v in scalars) + (criterion,),
+        )
+        run, history, y = _advance(fixed, history, y)
+        run = jax.device_get(run)
+        self.steps += int(run.steps)
+        self._warn(run)
+        return run, history, y
+
+    def run(self, slots, history, y, i0, stop, *, check_first, checking):
+        """`_advance` from `ts[i0]` (from the initial states if `i0` is 0), with
+        `solve_ensemble`'s fallback: a failed stacked window is solved again
+        member by member, and on success the run goes on in that layout."""
+        inline = self.inline and checking
+        scalars = (i0, stop, check_first, checking, i0 == 0, inline)
+        run, history, y = self._call(self.problem, slots, history, y, scalars)
+        if not run.failed:
+            return run, history, y
+        if self.problem.integrator.layout != "stacked":
+            self._raise(self.problem, run)
+        vmap = dataclasses.replace(self.problem.integrator, layout="vmap")
+        problem = eqx.tree_at(lambda p: p.integrator, self.problem, vmap)
+        # The failed window was not committed: it starts again where it failed.
+        scalars = (int(run.i), stop, False, checking, False, inline)
+        run, history, y = self._call(problem, run.slots, history, y, scalars)
+        if run.failed:
+            self._raise(problem, run)
+        warnings.warn(STACKED_FAILED, RuntimeWarning, stacklevel=4)
+        self.problem = problem
+        return run, history, y
+
+    def _warn(self, run: _Run) -> None:
+        if run.narrow_at >= 0 and "width" not in self.warned:
+            self.warned.add("width")
+            warnings.warn(
+                f"megpc: an element reached the smallest width min_width="
+                f"{self.split.min_width:g} at t = {self.ts[int(run.narrow_at)]:.6g}; "
+                f"it is not split further along that dimension",
+                RuntimeWarning,
+                stacklevel=5,
+            )
+        if run.count_at >= 0:
+            self.warn_held(int(run.count_at))
+
+    def warn_held(self, i: int) -> None:
+        if "count" not in self.warned:
+            self.warned.add("count")
+            warnings.warn(
+                f"megpc: reached max_elements={self.split.max_elements} at t = "
+                f"{self.ts[i]:.6g}; further splits are skipped",
+                RuntimeWarning,
+                stacklevel=5,
+            )
+
+    def _raise(self, problem, run: _Run):
+        slots = run.slots
+        n_cap, n_nodes, dim = slots.xi.shape
+        members = np.repeat(np.arange(n_cap) < int(slots.count), n_nodes)
+        ok = np.asarray(run.ok) | ~members
+        i = int(run.i)
+        j = min(i + self.width, self.ts.shape[0] - 1)
+        span = f"window t = {self.ts[i]:.6g} to {self.ts[j]:.6g}"
+        labels = [
+            f"element {k} node {m} ({span})"
+            for k in range(n_cap)
+            for m in range(n_nodes)
+        ]
+        columns = problem.from_standard_columns(np.asarray(slots.xi).reshape(-1, dim))
+        raise SolveError(
+            f"ODE solve failed (step budget exhausted, step size collapsed, or a "
+            f"non-finite state) for {failure_report(problem, columns, ok, labels)}. "
+            f"Check the parameter ranges, or raise Integrator.max_steps."
+        )
+
+    def plan(self, score, dims, narrow, count: int) -> tuple[dict, bool]:
+        """Eqs 22-24, largest score first: the dimensions to halve per element,
+        within `min_width` and `max_elements`, and whether `max_elements` held
+        one back."""
+        plan, held = {}, False
+        for k in np.argsort(-score[:count], kind="stable"):
+            if not score[k] > self.split.theta1:
+                break
+            left = dims[k] & ~narrow[k]
+            if not left.any():
+                continue
+            extra = 2 ** int(left.sum()) - 1
+            if count + extra > self.split.max_elements:
+                held = True
+                continue
+            count += extra
+            plan[int(k)] = left
+        return plan, held
+
+    def divide(self, i: int, slots: _Slots, score, dims, narrow):
+        """Split the slots' elements by `plan` at `ts[i]`: the new boxes and birth
+        times (the first child in its parent's slot, the others appended), the
+        children's slots and parents, and whether `max_elements` held a split
+        back."""
+        count = int(slots.count)
+        low, high = np.array(slots.low[:count]), np.array(slots.high[:count])
+        born = np.array(slots.born[:count])
+        plan, held = self.plan(score, dims, narrow, count)
+        rows, parents, los, his = [], [], [low], [high]
+        end = count
+        for k, halve in plan.items():
+            lo, hi = children(low[k], high[k], halve)
+            low[k], high[k] = lo[0], hi[0]
+            rows += [k] + list(range(end, end + lo.shape[0] - 1))
+            parents += [k] * lo.shape[0]
+            los.append(lo[1:])
+            his.append(hi[1:])
+            end += lo.shape[0] - 1
+        low, high = np.concatenate(los), np.concatenate(his)
+        born = np.concatenate([born, np.zeros(end - count)])
+        rows, parents = np.asarray(rows, dtype=int), np.asarray(parents, dtype=int)
+        born[rows] = self.ts[i]
+        return low, high, born, rows, parents, held
+
+    def split_in_place(self, i, slots, score, dims, narrow) -> _Split:
+        """The host callback of `_advance`: split, and the parents' bases at the
+        children's nodes (eqs 25-27), kept also to restrict the parents' past to
+        the children at the end."""
+        i = int(i)
+        slots, score, dims, narrow = jax.tree.map(
+            np.asarray, (slots, score, dims, narrow)
+        )
+        n_cap, n_nodes, _ = slots.xi.shape
+        n_terms = self.index.shape[0]
+        low, high, born, rows, parents, held = self.divide(
+            i, slots, score, dims, narrow
+        )
+        unchanged = _Split(
+            slots=slots,
+            rows=np.full(n_cap, n_cap, dtype=np.int32),
+            parents=np.zeros(n_cap, dtype=np.int32),
+            values=np.zeros((n_cap, n_nodes, n_terms), dtype=slots.xi.dtype),
+            overflow=np.asarray(low.shape[0] > n_cap),
+            held=np.asarray(held),
+        )
+        if low.shape[0] > n_cap or rows.shape[0] == 0:
+            return unchanged
+        self.counts[i] = low.shape[0]
+        old = self.builder(slots.low[parents], slots.high[parents])
+        kids = self.builder(low[rows], high[rows])
+        # Only the children's slots change (the padding copies slot 0).
+        fill = np.zeros(n_cap, dtype=bool)
+        fill[rows] = True
+        fill[low.shape[0] :] = 0 in rows
+        source = np.zeros(n_cap, dtype=int)
+        source[rows] = np.arange(rows.shape[0])
+        changed = {
+            "low": low[rows],
+            "high": high[rows],
+            "born": born[rows],
+            "xi": kids.standard(),
+            "projection": kids.projection,
+        }
+        pick = np.where(np.arange(n_cap) < low.shape[0], source, source[0])[fill]
+        new = {}
+        for name, kid in changed.items():
+            x = np.array(getattr(slots, name))
+            x[fill] = kid[pick]
+            new[name] = x
+        new = _Slots(**new, count=np.asarray(low.shape[0], slots.count.dtype))
+        values = self.parent_values(old, kids)
+        if self.split.restart == "project":
+            restrict = np.einsum(
+                "cjn,cnl->cjl", np.asarray(new.projection)[rows], values
+            )
+            for k in np.unique(parents):
+                mine = parents == k
+                self.events[(i, int(k))] = (rows[mine], restrict[mine])
+        out_rows = np.full(n_cap, n_cap, dtype=np.int32)
+        out_rows[: rows.shape[0]] = rows
+        out_parents = np.zeros(n_cap, dtype=np.int32)
+        out_parents[: rows.shape[0]] = parents
+        out_values = np.zeros_like(unchanged.values)
+        out_values[: rows.shape[0]] = values
+        return _Split(new, out_rows, out_parents, out_values, unchanged.overflow, held)
+
+    def parent_values(self, parents: Local, local: Local) -> np.ndarray:
+        """`(children, n, terms)`: each parent's basis at its child's nodes."""
+        z = (local.standard() - parents.shift[:, None]) / parents.scale[:, None]
+        values = np.ones(z.shape[:2] + (self.index.shape[0],))
+        for i in range(z.shape[-1]):
+            a, b = parents.a[:, i][:, None], parents.b[:, i][:, None]
+            table = orthonormal_values(a, b, z[..., i], self.order)
+            values *= table[..., self.index[:, i]]
+        return values
+
+    def restrict(self, history: np.ndarray) -> np.ndarray:
+        """`restart="project"`: each child's past (before its birth) as its
+        ancestors' restricted to it, split by split in time order."""
+        for (i, k), (rows, restrict) in sorted(self.events.items()):
+            past = history[k, :, : i + 1]
+            # Siblings first: the first child's slot holds the parent's past.
+            for row, r in sorted(zip(rows, restrict, strict=True), key=lambda x: -x[0]):
+                history[row, :, : i + 1] = np.einsum("jl,lts->jts", r, past)
+        return history
+
+
+def adaptive(
+    problem: Problem,
+    order: int,
+    rule: str,
+    elements,
+    split: AdaptiveSplitting,
+    progress,
+):
+    """Integrate window by window, splitting elements between windows.
+
+    Returns the final elements' boxes, birth times and local data, their
+    coefficient histories `(elements, terms, times, states)`, the active count
+    per output time, the split times and the member-steps taken.
+    """
+    loop = _Loop(problem, order, rule, split, progress)
+    ts = loop.ts
+    n_times = ts.shape[0]
+    low = np.stack([e.low for e in elements])
+    high = np.stack([e.high for e in elements])
+    cap = _capacity(low.shape[0])
+    slots = loop.slots(low, high, np.full(low.shape[0], ts[0]), cap)
+    n_nodes, n_terms = slots.xi.shape[1], slots.projection.shape[1]
+    n_states = np.shape(problem.model.initial_state())[-1]
+    shape = (n_terms, n_times + loop.width, n_states)
+    history = jnp.zeros((cap,) + shape)
+    y = jnp.zeros((cap, n_nodes, n_states))
+    i, check_first = 0, True
+    _ACTIVE[:] = [loop]
+    try:
+        while True:
+            run, history, y = loop.run(
+                slots,
+                history,
+                y,
+                i,
+                n_times - 1,
+                check_first=check_first,
+                checking=True,
+            )
+            i, slots = int(run.i), run.slots
+            if not run.need:
+                break
+            if loop.inline:
+                # The children did not fit: grow, then split at `ts[i]` again.
+                cap *= _GROWTH
+                history, y = _grow(history, y, cap)
+                slots = loop.slots(*_real(slots), cap)
+                check_first = True
+                continue
+            low, high, born, rows, _, held = loop.divide(
+                i, slots, run.score, run.dims, run.narrow
+            )
+            if held:
+                loop.warn_held(i)
+            check_first = False
+            if rows.shape[0] == 0:
+                continue
+            loop.counts[i] = low.shape[0]
+            cap = max(cap, _capacity(low.shape[0]))
+            history, y = _grow(history, y, cap)
+            slots = loop.slots(low, high, born, cap)
+            history, y = _resolve(loop, low[rows], high[rows], rows, i, history, y)
+        if split.restart == "deferred":
+            fresh = jnp.zeros_like(history)
+            run, history, _ = loop.run(
+                slots, fresh, y, 0, n_times - 1, check_first=False, checking=False
+            )
+    finally:
+        loop.bar.close()
+        _ACTIVE.clear()
+    low, high, born = _real(slots)
+    count = low.shape[0]
+    if split.restart == "project":
+        history = jnp.asarray(loop.restrict(np.array(history[:count])))
+    n_active = np.full(n_times, len(elements))
+    for i, count_after in sorted(loop.counts.items()):
+        n_active[i:] = count_after
+    split_times = ts[sorted(loop.counts)]
+    history = history[:count, :, :n_times]
+    local = loop.builder(low, high)
+    return low, high, born, local, history, n_active, split_times, loop.steps
+
+
+def _real(slots: _Slots):
+    """The real elements' boxes and birth times, on the host."""
+    count = int(slots.count)
+    return tuple(np.asarray(x)[:count] for x in (slots.low, slots.high, slots.born))
+
+
+def _grow(history, y, capacity: int):
+    """The device arrays padded to `capacity` slots with copies of slot 0."""
+    if capacity <= y.shape[0]:
+        return history, y
+    return _padded(capacity, history, y)
+
+
+@eqx.filter_jit(donate="all-except-first")
+def _padded(capacity: int, *arrays):
+    rows = jnp.minimum(jnp.arange(capacity), arrays[0].shape[0]) * (
+        jnp.arange(capacity) < arrays[0].shape[0]
+    )
+    return tuple(x[rows] for x in arrays)
+
+
+def _resolve(loop: _Loop, low, high, rows, i: int, history, y):
+    """`restart="resolve"`: the children `low`, `high` (in slots `rows`) solved
+    from the first output time to `ts[i]`, written into `history` and `y`."""
+    n_new = rows.shape[0]
+    cap = _capacity(n_new)
+    slots = loop.slots(low, high, np.zeros(n_new), cap)
+    fresh_history = jnp.zeros((cap,) + history.shape[1:])
+    fresh_y = jnp.zeros((cap,) + y.shape[1:])
+    _, fresh_history, fresh_y = loop.run(
+        slots, fresh_history, fresh_y, 0, i, check_first=False, checking=False
+    )
+    target = np.full(cap, history.shape[0])  # padding rows: out of range, dropped
+    target[:n_new] = rows
+    return _place(target, history, y, fresh_history, fresh_y)

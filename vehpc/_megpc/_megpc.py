@@ -1,0 +1,162 @@
+"""`megpc`: multi-element generalised polynomial chaos (paper section 3.2)."""
+
+from collections.abc import Sequence
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from .._basis import PolynomialBasis
+from .._ensemble import solve_ensemble
+from .._model import AbstractHostModel
+from .._polynomials import Legendre
+from .._problem import Problem
+from ._adaptive import adaptive
+from ._element import Element, partition
+from ._local import LocalBuilder
+from ._result import MEgPCResult
+from ._splitting import AdaptiveSplitting
+
+_RULES = ("ecm", "gauss")
+
+
+def _splitting(value) -> AdaptiveSplitting | None:
+    if value is None or isinstance(value, AdaptiveSplitting):
+        return value
+    if isinstance(value, bool) or not isinstance(value, (int, float, np.floating)):
+        raise TypeError(
+            f"`splitting` must be a vehpc.AdaptiveSplitting, a number (its "
+            f"`theta1`) or None (a fixed partition), got {value!r}"
+        )
+    return AdaptiveSplitting(theta1=float(value))
+
+
+def _fixed(problem: Problem, order: int, rule: str, elements):
+    builder = LocalBuilder(problem.distributions, order, rule)
+    low = np.stack([e.low for e in elements])
+    high = np.stack([e.high for e in elements])
+    local = builder(low, high)
+    n_elements, n_nodes = local.nodes.shape[:2]
+    labels = [
+        f"element {k} node {j}" for k in range(n_elements) for j in range(n_nodes)
+    ]
+    xi = jnp.asarray(local.standard().reshape(-1, problem.dim))
+    ys = solve_ensemble(problem, problem.from_standard_columns(xi), labels=labels)
+    ys = ys.reshape((n_elements, n_nodes) + ys.shape[1:])
+    coefficients = jnp.einsum("kjn,knts->kjts", jnp.asarray(local.projection), ys)
+    n_times = problem.ts.shape[0]
+    born = jnp.full(n_elements, problem.ts[0])
+    return local, coefficients, born, np.full(n_times, n_elements), np.zeros(0)
+
+
+def megpc(
+    problem: Problem,
+    order: int,
+    splitting: AdaptiveSplitting | float | None = None,
+    *,
+    elements: Sequence[Element] | int | tuple[int, ...] = 1,
+    nodes: str = "ecm",
+    progress: bool = False,
+) -> MEgPCResult:
+    """Multi-element gPC of `problem`'s trajectories (paper section 3.2).
+
+    **Arguments:**
+
+    - `problem`: the `Problem`.
+    - `order`: total degree `p` of every local expansion.
+    - `splitting`: `None` (default) keeps the partition `elements` fixed: one
+      solve of every element's nodes over all of `ts`, differentiable (e.g.
+      `megpc(q, 3, elements=earlier.elements)`). A `vehpc.AdaptiveSplitting`
+      splits elements during the time integration by eqs 21-24 (the paper's
+      settings are its defaults); a number is shorthand for
+      `AdaptiveSplitting(theta1=number)`.
+    - `elements`: the initial partition of the unit cube of probabilities: an
+      int (that many equal-probability intervals in each dimension), a tuple of
+      ints per dimension (`prod(elements)` boxes, the last dimension varying
+      fastest), or a sequence of `Element`s that tiles the cube
+      (non-overlapping, probabilities summing to 1). Default 1: one element,
+      plain gPC for uniform inputs.
+    - `nodes`: the local rule, `"ecm"` (default, one node per term) or `"gauss"`
+      (tensor Gauss projection), shared by every element.
+    - `progress`: adaptive only: show a progress bar of the time reached and the
+      element count on stderr.
+
+    **Returns:** a `MEgPCResult`.
+
+    Elements are boxes in the unit cube of probabilities `u = CDF(X)`. Each
+    element's local basis is orthonormal under the inputs' conditional laws on it:
+    Legendre in the local variable of eq 16 for uniform inputs, and polynomials
+    built numerically (Stieltjes) for any other law, so normal inputs converge
+    spectrally too (see `vehpc._megpc._local`).
+
+    **Adaptive splitting.** Time is cut into windows of `check_every` output
+    intervals. All elements' nodes are integrated over a window, from their
+    states at its start, in one stacked ensemble solve; at its end each element's
+    `eta_k` (eq 21, the largest over the states) is compared with eq 22,
+    `eta_k**alpha * V_k > theta1`. A split element is halved along the
+    dimensions of eq 24 (`r_i` from the state with the largest `eta_k`), its
+    children get their states by the splitting's `restart`, and the next window
+    follows. With `restart="project"` an element's coefficients before its birth
+    are its ancestors' restricted to it (exact: a polynomial restricted to a
+    sub-box is a polynomial of the same degree); with `"deferred"` (default) and
+    `"resolve"` they come from its own nodes solved from the start.
+
+    **Raises:** `TypeError` for an adaptive run under a JAX transformation or on
+    a host model (both need concrete, restartable states); `SolveError` naming
+    the element and node whose solve failed.
+    """
+    if not isinstance(problem, Problem):
+        raise TypeError(f"`problem` must be a vehpc.Problem, got {type(problem)}")
+    if nodes not in _RULES:
+        raise ValueError(f"`nodes` must be one of {_RULES}, got {nodes!r}")
+    split = _splitting(splitting)
+    dim = problem.dim
+    basis = PolynomialBasis((Legendre(),) * dim, order)
+    elements = partition(elements, dim)
+    if split is not None:
+        if any(isinstance(x, jax.core.Tracer) for x in jax.tree.leaves(problem)):
+            raise TypeError(
+                "adaptive megpc chooses its elements on the host from concrete "
+                "values, so it cannot run under jax.grad, jax.jit or jax.vmap; run "
+                "it once, then differentiate megpc(problem, order, "
+                "elements=result.elements) on that fixed partition"
+            )
+        if isinstance(problem.model, AbstractHostModel):
+            raise TypeError(
+                "adaptive megpc restarts elements from their states, which a host "
+                "model (vehpc.AbstractHostModel) cannot be restarted from; use a "
+                "fixed partition (splitting=None)"
+            )
+        if split.max_elements < len(elements):
+            raise ValueError(
+                f"`max_elements`={split.max_elements} is below the "
+                f"{len(elements)} initial elements"
+            )
+        low, high, born, local, coefficients, n_active, split_times, steps = adaptive(
+            problem, order, nodes, elements, split, progress
+        )
+        born = jnp.asarray(born)
+        elements = tuple(Element(lo, hi) for lo, hi in zip(low, high, strict=True))
+    else:
+        local, coefficients, born, n_active, split_times = _fixed(
+            problem, order, nodes, elements
+        )
+        steps = None
+    return MEgPCResult(
+        coefficients=coefficients,
+        elements=elements,
+        basis=basis,
+        nodes=jnp.asarray(local.nodes),
+        local_a=jnp.asarray(local.a),
+        local_b=jnp.asarray(local.b),
+        local_shift=jnp.asarray(local.shift),
+        local_scale=jnp.asarray(local.scale),
+        distributions=problem.distributions,
+        ts=problem.ts,
+        born=born,
+        n_elements=n_active,
+        split_times=split_times,
+        member_steps=steps,
+        names=problem.names,
+        rule=nodes,
+    )

@@ -1,0 +1,156 @@
+"""The result of MEgPC: a piecewise gPC expansion and its moments (eqs 18-21)."""
+
+import equinox as eqx
+import jax
+import jax.numpy as jnp
+import numpy as np
+from jaxtyping import Array, ArrayLike, Float, Int
+
+from .._basis import PolynomialBasis
+from .._statistics import DETERMINISTIC, safe_sqrt
+from ._element import Element
+from ._local import element_basis
+
+
+class MEgPCResult(eqx.Module):
+    """A piecewise gPC expansion over a partition of the unit cube of `u`.
+
+    - `coefficients`: `(n_elements, n_terms, times, states)`, element `k`'s
+      local coefficients in its own orthonormal basis, whose terms follow
+      `basis`'s multi-indices.
+    - `elements`: the `Element`s, in the order of `coefficients`.
+    - `mean`, `var`, `std`: `(times, states)`, by eqs 18-20.
+    - `nodes`: each element's local collocation nodes, `(n_elements, n, dim)`,
+      in its local variables `z = (x - local_shift) / local_scale` of the
+      standard variables `x`.
+    - `local_a`, `local_b`: `(n_elements, dim, order + 2)`, the recurrences of
+      each element's orthonormal family per dimension (`vehpc.Tabulated`).
+    - `local_shift`, `local_scale`: `(n_elements, dim)`, the local variables.
+    - `born`: `(n_elements,)`, the time at which each element was created (the
+      first output time for the initial partition; the split time otherwise).
+    - `n_elements`: `(times,)`, how many elements were active at each output time.
+    - `split_times`: the output times at which some element was split (empty for
+      a fixed partition).
+    - `member_steps`: adaptive only: the integrator steps taken summed over the
+      nodes solved (a stacked step counts once per node); `None` for a fixed
+      partition.
+    - `basis`: the multi-index structure (degrees of the terms); `names`,
+      `distributions`, `ts`, `rule`.
+
+    Before its split time an element's coefficients are its ancestor's expansion
+    restricted to it (`restart="project"`: exact for polynomials, so eqs 18-20
+    over the final elements give at every time the moments of the partition
+    active then) or its own nodes' solution (`"deferred"`, `"resolve"`). Calling
+    the result evaluates the surrogate at points of the unit cube `u`.
+    """
+
+    coefficients: Float[Array, "elements terms times states"]
+    elements: tuple[Element, ...]
+    basis: PolynomialBasis
+    nodes: Float[Array, "elements nodes dim"]
+    local_a: Float[Array, "elements dim m"]
+    local_b: Float[Array, "elements dim m"]
+    local_shift: Float[Array, "elements dim"]
+    local_scale: Float[Array, "elements dim"]
+    distributions: tuple
+    ts: Float[Array, " times"]
+    born: Float[ArrayLike, " elements"]
+    n_elements: Int[np.ndarray, " times"]
+    split_times: Float[np.ndarray, " splits"]
+    member_steps: int | None
+    names: tuple[str, ...] = eqx.field(static=True)
+    rule: str = eqx.field(static=True)
+
+    @property
+    def probabilities(self) -> Float[Array, " elements"]:
+        """The probability `V_k` of each element."""
+        return jnp.asarray(self._probabilities())
+
+    def _probabilities(self) -> np.ndarray:
+        return np.asarray([e.probability for e in self.elements])
+
+    @property
+    def local_var(self) -> Float[Array, "elements times states"]:
+        """Each element's local variance `sigma_k^2` (eq 20)."""
+        return jnp.sum(self.coefficients[:, 1:] ** 2, axis=1)
+
+    @property
+    def mean(self) -> Float[Array, "times states"]:
+        return _moments(self._probabilities(), self.coefficients)[0]
+
+    @property
+    def var(self) -> Float[Array, "times states"]:
+        return _moments(self._probabilities(), self.coefficients)[1]
+
+    @property
+    def std(self) -> Float[Array, "times states"]:
+        return _moments(self._probabilities(), self.coefficients)[2]
+
+    def local_eta(self) -> Float[Array, "elements times states"]:
+        """Eq 21's `eta_k`: the share of each element's local variance held by its
+        terms of the highest degree (0 where the local variance is zero, and for
+        `order` 0)."""
+        sq = self.coefficients**2
+        top = self.basis.degree_of() == self.basis.order
+        if self.basis.order == 0:
+            return jnp.zeros_like(sq[:, 0])
+        var = self.local_var
+        positive = var > DETERMINISTIC**2 * jnp.sum(sq, axis=1)
+        denom = jnp.where(positive, var, 1.0)
+        return jnp.where(positive, jnp.sum(sq[:, top], axis=1) / denom, 0.0)
+
+    def __call__(
+        self, u: Float[ArrayLike, "*batch dim"]
+    ) -> Float[Array, "*batch times states"]:
+        """The surrogate at points `u` of the unit cube (last axis: dimensions).
+
+        Each point is evaluated in the element that holds it (`low <= u < high`,
+        or `u <= 1` on the cube's upper faces); points outside `[0, 1]^d` give NaN.
+        """
+        u = jnp.asarray(u, dtype=float)
+        dim = self.basis.dim
+        if u.shape[-1:] != (dim,):
+            raise ValueError(
+                f"`u` must have last axis of size {dim} (the random dimensions "
+                f"{self.names}), got shape {u.shape}"
+            )
+        low = jnp.asarray(np.stack([e.low for e in self.elements]))
+        high = jnp.asarray(np.stack([e.high for e in self.elements]))
+        x = jnp.stack(
+            [d.standard_icdf(u[..., i]) for i, d in enumerate(self.distributions)],
+            axis=-1,
+        )
+        return _evaluate(self, low, high, u, x)
+
+
+@eqx.filter_jit
+def _moments(probabilities, coefficients):
+    """Eqs 18-20: the mean, variance and standard deviation, in one compiled call
+    (eagerly, each of their operations is a compilation per shape)."""
+    mean = jnp.tensordot(probabilities, coefficients[:, 0], axes=1)
+    local_var = jnp.sum(coefficients[:, 1:] ** 2, axis=1)
+    spread = local_var + (coefficients[:, 0] - mean) ** 2
+    var = jnp.tensordot(probabilities, spread, axes=1)
+    return mean, var, safe_sqrt(var)
+
+
+@eqx.filter_jit
+def _evaluate(result: "MEgPCResult", low, high, u, x):
+    # Compiled: evaluated eagerly, the basis's `lax.scan` recompiles on every call.
+    lead = (slice(None),) + (None,) * (u.ndim - 1)
+    lo, hi = low[lead], high[lead]
+    upper = (u < hi) | ((hi == 1.0) & (u <= 1.0))
+    inside = jnp.all((u >= lo) & upper, axis=-1)
+    k = jnp.argmax(inside, axis=0)
+    found = jnp.any(inside, axis=0)
+    z = (x - result.local_shift[k]) / result.local_scale[k]
+    order = result.basis.order
+
+    def one(zj, kj):
+        basis = element_basis(result.local_a[kj], result.local_b[kj], order)
+        return basis(zj)
+
+    flat = jax.vmap(one)(z.reshape(-1, z.shape[-1]), k.reshape(-1))
+    phi = flat.reshape(z.shape[:-1] + flat.shape[-1:])
+    values = jnp.einsum("...j,...jts->...ts", phi, result.coefficients[k])
+    return jnp.where(found[..., None, None], values, jnp.nan)
