@@ -142,17 +142,19 @@ def _advance(fixed, history, y):
     `y` `(C, n, S)` are the nodal states at `ts[i0]`, or are replaced by the
     initial states if `from_initial`. Checks eqs 22-24 at `i0` only if
     `check_first`, and at all only if `checking`."""
-    problem, order, noise, width, progress, slots, ts_pad, scalars = fixed
-    i0, stop, check_first, checking, from_initial, inline, split = scalars
+    (model, names, integrator), order, noise, width, progress, slots, ts_pad = fixed[:7]
+    i0, stop, check_first, checking, from_initial, inline, split, loc, scale = fixed[7]
     n_cap, n_nodes, dim = slots.xi.shape
     n_times = ts_pad.shape[0] - width
     index = total_degree(dim, order)
     n_terms = index.shape[0]
 
     def columns(slots):
-        return problem.from_standard_columns(slots.xi.reshape(-1, dim))
+        # Every law is an affine image of its standard one (paper eq 9).
+        xi = slots.xi.reshape(-1, dim)
+        return tuple(loc[i] + scale[i] * xi[:, i] for i in range(dim))
 
-    start = initial_states(problem.model, problem.names, columns(slots))
+    start = initial_states(model, names, columns(slots))
     y = jnp.where(from_initial, start.reshape(y.shape), y)
 
     def coefficients(slots, y):
@@ -226,12 +228,7 @@ def _advance(fixed, history, y):
         j = jnp.minimum(i + width, n_times - 1)
         window = jax.lax.dynamic_slice(ts_pad, (i,), (width + 1,))
         ys, solved, stats = trajectories(
-            problem.model,
-            problem.names,
-            columns(slots),
-            window,
-            problem.integrator,
-            y.reshape(-1, y.shape[-1]),
+            model, names, columns(slots), window, integrator, y.reshape(-1, y.shape[-1])
         )
         members = jnp.repeat(jnp.arange(n_cap) < slots.count, n_nodes)
         ok = solved & jnp.all(jnp.isfinite(ys), axis=(1, 2))
@@ -300,6 +297,11 @@ class _Loop:
         pad = np.full(self.width, self.ts[-1])
         self.ts_pad = jnp.asarray(np.concatenate([self.ts, pad]))
         self.noise = 10.0 * problem.integrator.atol
+        # The laws enter the compiled loop only through eq 9's `loc` and `scale`
+        # (traced), so that inputs of other families share its compilation.
+        laws = problem.distributions
+        self.loc = np.asarray([np.asarray(d.loc, dtype=float) for d in laws])
+        self.scale = np.asarray([np.asarray(d.scale, dtype=float) for d in laws])
         self.inline = split.restart != "resolve"
         self.progress = progress
         self.builder = LocalBuilder(problem.distributions, order, rule)
@@ -333,14 +335,14 @@ class _Loop:
             )
         )
         fixed = (
-            problem,
+            (problem.model, problem.names, problem.integrator),
             self.order,
             self.noise,
             self.width,
             self.progress,
             slots,
             self.ts_pad,
-            tuple(np.asarray(v) for v in scalars) + (criterion,),
+            tuple(np.asarray(v) for v in scalars) + (criterion, self.loc, self.scale),
         )
         run, history, y = _advance(fixed, history, y)
         run = jax.device_get(run)
