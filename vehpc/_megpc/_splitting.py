@@ -39,19 +39,23 @@ class AdaptiveSplitting(eqx.Module):
     - `min_width`: no element is halved below this width in `u` along any
       dimension (2**-10), with a warning when it is reached.
     - `restart`: how a split element's children get their states at the split
-      time. `"resolve"` (default): the children's nodes are solved again from
-      the first output time, which collocation allows since each node is a
-      parameter value: exact states, and exact histories before the split, at
-      the cost of integrating the new nodes up to the split time. `"project"`:
-      the paper's eqs 25-27, the parent's expansion evaluated at the children's
-      nodes, as a Galerkin MEgPC must; the expansion's error at the split then
-      stays in the children's trajectories. `"deferred"`: as `"project"` while
-      splitting, then every final element's nodes are solved again from the
-      first output time: exact trajectories for one more solve of the final
-      partition; the splitting decisions see the projected states.
+      time, the parent's expansion at their nodes (the paper's eqs 25-27) or
+      their own solves:
+      - `"deferred"` (default): projected while splitting; at the end every
+        final element's nodes are solved again from the first output time
+        (collocation allows it: each node is a parameter value). Exact
+        trajectories for one more solve of the final partition; the splitting
+        decisions see the projected states.
+      - `"resolve"`: the children's nodes are solved again from the first
+        output time at each split: exact states for the decisions too, at the
+        cost of integrating the new nodes up to every split time.
+      - `"project"`: eqs 25-27 alone, as a Galerkin MEgPC must; the
+        projection's error at a split stays in the children's trajectories.
 
-    A state whose local standard deviation is below `10 * Integrator.atol` (the
-    solver's own noise) counts as deterministic in an element.
+    The measured costs and errors of the three are in `benchmarks/README.md`
+    (`bench_megpc.py`). A state whose local standard deviation is below
+    `10 * Integrator.atol` (the solver's own noise) counts as deterministic in
+    an element.
     """
 
     theta1: float = eqx.field(default=1e-3, static=True)
