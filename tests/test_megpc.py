@@ -430,7 +430,7 @@ def test_adaptive_bounds_warn():
 
 @pytest.mark.parametrize("restart", ["project", "resolve", "deferred"])
 def test_adaptive_window_loop_compiles_once_per_capacity(monkeypatch, restart):
-    """Windows of one length, elements padded to capacities that double from 8:
+    """Windows of one length, elements padded to capacities that double from 16:
     the window loop is traced once per capacity (splitting inside or not,
     re-solves and the deferred final solve alike), never twice, whatever the
     thresholds."""
@@ -452,11 +452,11 @@ def test_adaptive_window_loop_compiles_once_per_capacity(monkeypatch, restart):
     # 22 intervals in windows of 4: the last window is padded from 2 to 4.
     a = vp.megpc(problem, 2, vp.AdaptiveSplitting(1e-3, 0.5, 0.5, 4, restart=restart))
     b = vp.megpc(problem, 2, vp.AdaptiveSplitting(1e-2, 0.5, 0.5, 4, restart=restart))
-    assert len(a.elements) > 8  # more than the smallest capacity
+    assert len(a.elements) > _adaptive._MIN_CAPACITY  # more than one capacity
     assert len(a.elements) != len(b.elements)
     assert len(traced) == len(set(traced))
     capacities = set(traced)
-    assert capacities <= {8 * 2**k for k in range(8)}
+    assert capacities <= {_adaptive._MIN_CAPACITY * 2**k for k in range(8)}
     assert max(capacities) < 2 * len(a.elements)
 
 

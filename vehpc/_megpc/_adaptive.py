@@ -48,10 +48,10 @@ from ._element import children
 from ._local import Local, LocalBuilder
 from ._splitting import AdaptiveSplitting, verdict
 
-# The slot capacities: 8, 32, 128, ... elements. A stacked solve of a few members
-# costs its per-step overhead whatever their number, and each capacity is a
-# compilation of the whole window loop, so they are few and far apart.
-_MIN_CAPACITY = 8
+# The slot capacities: 16, 32, 64, ... elements. A stacked solve of a few hundred
+# members costs little more than its per-step overhead, and each capacity is a
+# compilation of the whole window loop, so the smallest is not small.
+_MIN_CAPACITY = 16
 _GROWTH = 2
 
 
