@@ -310,7 +310,7 @@ STACKED_FAILED = (
 _MAX_NAMED = 4096
 
 
-def _check_solved(problem: Problem, columns: Columns, ok, ys, *, labels=None):
+def check_solved(problem: Problem, columns: Columns, ok, ys, *, labels=None):
     """Raise `SolveError` naming each failed member; return `ys` unchanged.
 
     Under a JAX transformation, where the flags are not concrete, the check is
@@ -523,4 +523,4 @@ def solve_ensemble(
             ys, ok = solve(dataclasses.replace(integrator, layout="vmap"))
             if np.asarray(ok).all():
                 warnings.warn(STACKED_FAILED, RuntimeWarning, stacklevel=2)
-    return _check_solved(problem, columns, ok, ys, labels=labels)
+    return check_solved(problem, columns, ok, ys, labels=labels)

@@ -36,8 +36,7 @@ from jaxtyping import Array, Bool, Float, Int
 from .._collocation import orthonormal_values
 from .._ensemble import (
     STACKED_FAILED,
-    SolveError,
-    failure_report,
+    check_solved,
     initial_states,
     trajectories,
 )
@@ -305,7 +304,13 @@ class _Loop:
         self.inline = split.restart != "resolve"
         self.progress = progress
         self.builder = LocalBuilder(problem.distributions, order, rule)
-        self.index = total_degree(problem.dim, order)
+        # Traced, so that other thresholds reuse the compiled loop.
+        self.criterion = _Criterion(
+            *(
+                np.asarray(getattr(split, name))
+                for name in ("theta1", "alpha", "theta2", "min_width", "max_elements")
+            )
+        )
         self.warned: set = set()
         self.steps = 0
         self.events: dict = {}  # (i, parent slot) -> (children's slots, restrictions)
@@ -326,14 +331,6 @@ class _Loop:
         )
 
     def _call(self, problem, slots, history, y, scalars):
-        split = self.split
-        # Traced, so that other thresholds reuse the compiled loop.
-        criterion = _Criterion(
-            *(
-                np.asarray(getattr(split, name))
-                for name in ("theta1", "alpha", "theta2", "min_width", "max_elements")
-            )
-        )
         fixed = (
             (problem.model, problem.names, problem.integrator),
             self.order,
@@ -342,7 +339,8 @@ class _Loop:
             self.progress,
             slots,
             self.ts_pad,
-            tuple(np.asarray(v) for v in scalars) + (criterion, self.loc, self.scale),
+            tuple(np.asarray(v) for v in scalars)
+            + (self.criterion, self.loc, self.scale),
         )
         run, history, y = _advance(fixed, history, y)
         run = jax.device_get(run)
@@ -396,6 +394,7 @@ class _Loop:
             )
 
     def _raise(self, problem, run: _Run):
+        """`SolveError` naming the failed window's nodes, as `solve_ensemble`."""
         slots = run.slots
         n_cap, n_nodes, dim = slots.xi.shape
         members = np.repeat(np.arange(n_cap) < int(slots.count), n_nodes)
@@ -409,11 +408,7 @@ class _Loop:
             for m in range(n_nodes)
         ]
         columns = problem.from_standard_columns(np.asarray(slots.xi).reshape(-1, dim))
-        raise SolveError(
-            f"ODE solve failed (step budget exhausted, step size collapsed, or a "
-            f"non-finite state) for {failure_report(problem, columns, ok, labels)}. "
-            f"Check the parameter ranges, or raise Integrator.max_steps."
-        )
+        check_solved(problem, columns, ok, None, labels=labels)
 
     def plan(self, score, dims, narrow, count: int) -> tuple[dict, bool]:
         """Eqs 22-24, largest score first: the dimensions to halve per element,
@@ -468,7 +463,7 @@ class _Loop:
             np.asarray, (slots, score, dims, narrow)
         )
         n_cap, n_nodes, _ = slots.xi.shape
-        n_terms = self.index.shape[0]
+        n_terms = self.builder.index.shape[0]
         low, high, born, rows, parents, held = self.divide(
             i, slots, score, dims, narrow
         )
@@ -524,11 +519,11 @@ class _Loop:
     def parent_values(self, parents: Local, local: Local) -> np.ndarray:
         """`(children, n, terms)`: each parent's basis at its child's nodes."""
         z = (local.standard() - parents.shift[:, None]) / parents.scale[:, None]
-        values = np.ones(z.shape[:2] + (self.index.shape[0],))
+        values = np.ones(z.shape[:2] + (self.builder.index.shape[0],))
         for i in range(z.shape[-1]):
             a, b = parents.a[:, i][:, None], parents.b[:, i][:, None]
             table = orthonormal_values(a, b, z[..., i], self.order)
-            values *= table[..., self.index[:, i]]
+            values *= table[..., self.builder.index[:, i]]
         return values
 
     def restrict(self, history: np.ndarray) -> np.ndarray:
