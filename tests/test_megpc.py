@@ -391,11 +391,13 @@ def test_adaptive_decay(restart):
         assert var_err[-1] < 2e-2
         # Before the first split the moments are single-element gPC's: the
         # children inherit their ancestors' expansions restricted to them, which
-        # is exact for polynomials.
+        # is exact for polynomials. The windows' step sequence is not gPC's
+        # single solve's, so they agree to the integrator's rtol of 1e-10.
         before = ts <= me.split_times[0]
-        np.testing.assert_allclose(me.mean[before], pc.mean[before], rtol=1e-12)
+        np.testing.assert_allclose(me.mean[before], pc.mean[before], rtol=1e-10)
+        # A solution error d moves the variance by about 2 std d (std < 0.12).
         np.testing.assert_allclose(
-            me.var[before], pc.var[before], rtol=1e-10, atol=1e-14
+            me.var[before], pc.var[before], rtol=1e-10, atol=3e-11
         )
     assert var_err[-1] < pc_err[-1] / 20
     # The partition tiles the cube, refined from one element.

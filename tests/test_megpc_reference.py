@@ -2,9 +2,10 @@
 a host loop over element batches), on small cases where the algorithm is the
 same: the same partitions, split times and active counts, and the same
 moments to 1e-10 where each member's solve is independent of its batch
-(`layout="vmap"`). `restart="resolve"` now solves the children's nodes window
-by window like every other node instead of in one solve, which moves the
-moments by the integrator's tolerance."""
+(`layout="vmap"`), and with a given first step `dt0` (the new loop otherwise
+starts each window from the previous window's mean step). `restart="resolve"`
+now solves the children's nodes window by window like every other node instead
+of in one solve, which moves the moments by the integrator's tolerance."""
 
 import jax.numpy as jnp
 import numpy as np
@@ -14,7 +15,7 @@ from reference import megpc_v1
 
 import vehpc as vp
 
-VMAP_TIGHT = vp.Integrator(rtol=1e-10, atol=1e-12, layout="vmap")
+VMAP_TIGHT = vp.Integrator(rtol=1e-10, atol=1e-12, dt0=1e-3, layout="vmap")
 DECAY = vp.Problem(
     Decay(), {"k": vp.Uniform(-1.0, 1.0)}, jnp.linspace(0.0, 5.0, 51), VMAP_TIGHT
 )
@@ -22,7 +23,7 @@ QUARTER_CAR = vp.Problem(
     vp.models.QuarterCar(road=vp.models.StepRoad(height=0.2)),
     {"ks": vp.Normal(400.0, 20.0), "ku": vp.Normal(2000.0, 100.0)},
     jnp.linspace(0.0, 3.0, 61),
-    vp.Integrator(layout="vmap"),
+    vp.Integrator(layout="vmap", dt0=1e-3),
 )
 
 

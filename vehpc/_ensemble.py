@@ -47,6 +47,7 @@ def _diffeqsolve(
     args=None,
     unrolled=False,
     save=None,
+    dt0=None,
 ):
     # Parameters travel in `args`, not in the vector field's closure: adjoints
     # with a custom VJP (BacksolveAdjoint) differentiate only explicit inputs.
@@ -57,7 +58,7 @@ def _diffeqsolve(
         solver,
         t0=ts[0],
         t1=ts[-1],
-        dt0=integrator.dt0,
+        dt0=integrator.dt0 if dt0 is None else dt0,
         y0=y0,
         args=args,
         saveat=saveat,
@@ -127,6 +128,7 @@ def trajectories(
     integrator: Integrator,
     y0: Float[Array, "batch states"] | None = None,
     save=None,
+    dt0: Float[Array, ""] | Float[Array, " batch"] | None = None,
 ) -> tuple[Float[Array, "batch times states"] | PyTree, Bool[Array, " batch"], dict]:
     """Every member's trajectory, whether its solve succeeded, and diffrax's step
     statistics (per member for `vmap`, shared for `stacked`). The solve starts
@@ -136,7 +138,11 @@ def trajectories(
     `save(t, y)` returns from the states `y` `(states, batch)` of all members
     at each output time `t` instead, stacked along a leading times axis. The
     stacked solve calls it as it saves (diffrax's `SaveAt(fn=...)`), so a
-    reduction over the members never stores the trajectories."""
+    reduction over the members never stores the trajectories.
+
+    `dt0`, if given, replaces the integrator's first step: one for the stacked
+    layout, one per member for `vmap` (a solve continued from an earlier one
+    passes the step size that one ended with)."""
     if y0 is None:
         y0 = initial_states(model, names, params)
     member = substitute(model, names, [c[0] for c in params])
@@ -175,12 +181,13 @@ def trajectories(
             (model, params),
             unrolled,
             fn,
+            None if dt0 is None else jnp.min(dt0),
         )
         ys = sol.ys if save is not None else jnp.moveaxis(sol.ys, axis + 1, 0)
         solved = jnp.broadcast_to(diffrax.is_successful(sol.result), y0.shape[:1])
         return ys, solved, sol.stats
 
-    def one(p, y0i):
+    def one(p, y0i, dt0i):
         sol = _diffeqsolve(
             integrator,
             lambda t, y, args: args.vector_field(t, y),
@@ -189,10 +196,13 @@ def trajectories(
             optx.rms_norm,
             substitute(model, names, p),
             unrolled,
+            dt0=dt0i,
         )
         return sol.ys, diffrax.is_successful(sol.result), sol.stats
 
-    ys, solved, stats = jax.vmap(one)(params, y0)
+    if dt0 is not None:
+        dt0 = jnp.broadcast_to(dt0, y0.shape[:1])
+    ys, solved, stats = jax.vmap(one)(params, y0, dt0)
     return (ys if save is None else save_each(save, ts, ys)), solved, stats
 
 

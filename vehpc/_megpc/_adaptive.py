@@ -130,7 +130,41 @@ def _report(t, count):
 
 
 def _host_split(*args):
-    return _ACTIVE[0].split_in_place(*args)
+    return _pack(_ACTIVE[0].split_in_place(*args))
+
+
+def _pack(tree) -> tuple[np.ndarray, np.ndarray]:
+    """`tree`'s floating leaves in one flat array and the others in one int32
+    array: a callback's result becomes two device arrays instead of one each."""
+    leaves = [np.asarray(x) for x in jax.tree.leaves(tree)]
+    real = [x.ravel() for x in leaves if np.issubdtype(x.dtype, np.floating)]
+    whole = [x.ravel() for x in leaves if not np.issubdtype(x.dtype, np.floating)]
+    return np.concatenate(real), np.concatenate(whole).astype(np.int32)
+
+
+def _packed(like):
+    """The `jax.ShapeDtypeStruct`s of `_pack(tree)` for a `tree` shaped `like`."""
+    leaves = jax.tree.leaves(like)
+    real = [x for x in leaves if jnp.issubdtype(x.dtype, jnp.floating)]
+    n_real = sum(x.size for x in real)
+    n_whole = sum(x.size for x in leaves) - n_real
+    return (
+        jax.ShapeDtypeStruct((n_real,), real[0].dtype),
+        jax.ShapeDtypeStruct((n_whole,), jnp.int32),
+    )
+
+
+def _unpack(like, real: Array, whole: Array):
+    """The inverse of `_pack` under tracing, to leaves shaped as `like`'s."""
+    leaves, tree = jax.tree.flatten(like)
+    out, at = [], {True: 0, False: 0}
+    for x in leaves:
+        kind = bool(jnp.issubdtype(x.dtype, jnp.floating))
+        flat = real if kind else whole
+        piece = jax.lax.slice_in_dim(flat, at[kind], at[kind] + x.size)
+        out.append(piece.reshape(x.shape).astype(x.dtype))
+        at[kind] += x.size
+    return jax.tree.unflatten(tree, out)
 
 
 @eqx.filter_jit(donate="all-except-first")
@@ -182,9 +216,10 @@ def _advance(fixed, history, y):
             overflow=jax.ShapeDtypeStruct((), jnp.bool_),
             held=jax.ShapeDtypeStruct((), jnp.bool_),
         )
-        out = jax.pure_callback(
-            _host_split, shapes, i, slots, v.score, v.dims, v.narrow
+        packed = jax.pure_callback(
+            _host_split, _packed(shapes), i, slots, v.score, v.dims, v.narrow
         )
+        out = _unpack(shapes, *packed)
         kids = jnp.einsum("cnl,cls->cns", out.values, c[out.parents])
         y = y.at[out.rows].set(kids, mode="drop")
         return out.slots, y, out.overflow, out.held
@@ -216,6 +251,7 @@ def _advance(fixed, history, y):
         jnp.asarray(0),
         jnp.where(narrow & check_first, i0, none),
         jnp.where(held & check_first, i0, none),
+        jnp.zeros(n_cap * n_nodes, dtype=ts_pad.dtype),
     )
 
     def cond(carry):
@@ -223,12 +259,25 @@ def _advance(fixed, history, y):
         return (i < stop) & ~need & ~failed
 
     def body(carry):
-        i, slots, y, history, _, _, _, steps, narrow_at, count_at = carry
+        i, slots, y, history, _, _, _, steps, narrow_at, count_at, dt = carry
         j = jnp.minimum(i + width, n_times - 1)
         window = jax.lax.dynamic_slice(ts_pad, (i,), (width + 1,))
+        # Unless the integrator fixes `dt0`, each window starts with the mean step
+        # of the one before (a hundredth of the window in a call's first), not
+        # with diffrax's initial-step estimate.
+        span = window[-1] - window[0]
+        dt = jnp.where(dt > 0, dt, span / 100)
         ys, solved, stats = trajectories(
-            model, names, columns(slots), window, integrator, y.reshape(-1, y.shape[-1])
+            model,
+            names,
+            columns(slots),
+            window,
+            integrator,
+            y.reshape(-1, y.shape[-1]),
+            dt0=dt if integrator.dt0 is None else None,
         )
+        accepted = jnp.broadcast_to(stats["num_accepted_steps"], dt.shape)
+        dt = span / jnp.maximum(accepted, 1)
         members = jnp.repeat(jnp.arange(n_cap) < slots.count, n_nodes)
         ok = solved & jnp.all(jnp.isfinite(ys), axis=(1, 2))
         failed = jnp.any(~ok & members)
@@ -249,9 +298,9 @@ def _advance(fixed, history, y):
         count_at = jnp.where((count_at < 0) & held, i, count_at)
         if progress:
             jax.debug.callback(_report, ts_pad[i], slots.count)
-        return (i, slots, y, history, need, failed, ok, steps, narrow_at, count_at)
+        return (i, slots, y, history, need, failed, ok, steps, narrow_at, count_at, dt)
 
-    i, slots, y, history, need, failed, ok, steps, narrow_at, count_at = (
+    i, slots, y, history, need, failed, ok, steps, narrow_at, count_at, _ = (
         jax.lax.while_loop(cond, body, carry)
     )
     v, _, _, _ = judge(slots, coefficients(slots, y), i)
