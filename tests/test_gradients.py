@@ -20,7 +20,7 @@ import pytest
 from helpers import quarter_car_rhs, scipy_solve
 
 import vehpc as vp
-from vehpc import _design
+from vehpc.studies import nominal_objective, ride_problem, robust_objective
 
 TS = jnp.linspace(0.0, 2.0, 21)
 TIGHT = vp.Integrator(rtol=1e-10, atol=1e-12)
@@ -281,7 +281,7 @@ def test_ride_cost_state_matches_scipy():
     """The fifth state integrates (x1''/g)^2 + ((x1 - x2)/0.1)^2: compare with
     the quarter car solved by scipy (DOP853, rtol 1e-11) and the integral taken
     by Simpson's rule on 2001 points (error ~ dt^4, far below 1e-6)."""
-    problem = _design.ride_problem(t1=2.0)
+    problem = ride_problem(t1=2.0)
     ys = vp.solve_ensemble(
         eqx.tree_at(lambda q: q.integrator, problem, TIGHT),
         jnp.array([[420.0, 1900.0]]),
@@ -299,10 +299,10 @@ def test_ride_cost_state_matches_scipy():
 
 @pytest.mark.slow
 def test_robust_objective_gradient():
-    problem = eqx.tree_at(lambda q: q.integrator, _design.ride_problem(t1=2.0), TIGHT)
+    problem = eqx.tree_at(lambda q: q.integrator, ride_problem(t1=2.0), TIGHT)
 
     def f(c):
-        return _design.robust_objective(c, problem, lam=3.0)
+        return robust_objective(c, problem, lam=3.0)
 
     grad = jax.grad(f)(400.0)
     fd = (f(400.0 + 0.04) - f(400.0 - 0.04)) / 0.08
@@ -328,12 +328,10 @@ def test_design_cli(tmp_path):
         for r in rows
         if len(r) > 2 and r[1].strip() in ("deterministic", "robust")
     }
-    problem = _design.ride_problem()
+    problem = ride_problem()
     grid = np.geomspace(50.0, 2000.0, 41)
-    det = grid[np.argmin([float(_design.nominal_objective(x, problem)) for x in grid])]
-    rob = grid[
-        np.argmin([float(_design.robust_objective(x, problem, 3.0)) for x in grid])
-    ]
+    det = grid[np.argmin([float(nominal_objective(x, problem)) for x in grid])]
+    rob = grid[np.argmin([float(robust_objective(x, problem, 3.0)) for x in grid])]
     np.testing.assert_allclose(c["deterministic"], det, rtol=0.06)
     np.testing.assert_allclose(c["robust"], rob, rtol=0.06)
     assert c["robust"] < 0.97 * c["deterministic"]

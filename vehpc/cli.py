@@ -78,7 +78,7 @@ def main(argv: list[str] | None = None) -> int:
     if args.samples is None:
         args.samples = 500 if args.study == "obstacle" else 2000
     if args.command == "design" and args.study == "quarter-car":
-        from ._design import design_quarter_car
+        from .studies import design_quarter_car
 
         print(
             design_quarter_car(out, lam=args.lam, steps=args.steps, n_mc=args.samples)

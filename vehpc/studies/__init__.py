@@ -9,4 +9,12 @@ for the whole process (in `start_study`, the one place that does); importing
 `vehpc.studies` changes no setting.
 """
 
+from ._design_study import (
+    RideCost as RideCost,
+    design_quarter_car as design_quarter_car,
+    nominal_objective as nominal_objective,
+    ride_problem as ride_problem,
+    ride_statistics as ride_statistics,
+    robust_objective as robust_objective,
+)
 from ._report import Report as Report
