@@ -36,7 +36,7 @@ from _common import best_of, table  # noqa: E402
 import vehpc as vp  # noqa: E402
 from vehpc import _ensemble  # noqa: E402
 from vehpc._gpc import gpc_design  # noqa: E402
-from vehpc._reproduce import quarter_car_problem  # noqa: E402
+from vehpc.studies import quarter_car_problem  # noqa: E402
 
 KEY = jax.random.key(0)
 RESTARTS = ("deferred", "project", "resolve")
@@ -44,7 +44,7 @@ FIRST = """
 import time, jax
 jax.config.update("jax_enable_x64", True)
 import vehpc as vp
-from vehpc._reproduce import quarter_car_problem
+from vehpc.studies import quarter_car_problem
 p = quarter_car_problem({road!r}, {law!r}, {variant!r})
 t0 = time.perf_counter()
 r = {call}

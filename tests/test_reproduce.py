@@ -2,7 +2,7 @@
 
 import pytest
 
-from vehpc._reproduce import reproduce_quarter_car
+from vehpc.studies import reproduce_quarter_car
 
 
 @pytest.mark.slow
@@ -11,18 +11,19 @@ def test_reproduce_quarter_car_one_case(tmp_path):
     report = reproduce_quarter_car(
         tmp_path, n_mc=200, variants=("stiff",), roads=("step",), laws=("uniform",)
     )
-    assert (tmp_path / "report.md").read_text().strip() == report.strip()
+    assert (tmp_path / "report.md").read_text().strip() == report.markdown.strip()
     for name in (
         "stiff_fan_x1.png",
         "stiff_std_x1_step_uniform.png",
         "stiff_sobol.png",
     ):
         assert (tmp_path / name).stat().st_size > 10_000
-    assert "MEgPC/gPC" in report and "1.585" in report and "191.96" in report
+    text = report.markdown
+    assert "MEgPC/gPC" in text and "1.585" in text and "191.96" in text
     # The error row: SMC, gPC, MEgPC (elements), MEgPC eqs 25-27 (elements).
     row = next(
         line
-        for line in report.splitlines()
+        for line in text.splitlines()
         if line.startswith("| step | uniform |") and "(" in line
     )
     cells = [c.strip() for c in row.strip("|").split("|")][2:]

@@ -85,19 +85,19 @@ def main(argv: list[str] | None = None) -> int:
         )
         print(f"\nwrote {out}/report.md", file=sys.stderr)
     if args.command == "reproduce" and args.study == "quarter-car":
-        from ._reproduce import reproduce_quarter_car
+        from .studies import reproduce_quarter_car
 
-        print(reproduce_quarter_car(out, n_mc=args.samples))
+        print(reproduce_quarter_car(out, n_mc=args.samples).markdown, end="")
         print(f"\nwrote {out}/report.md", file=sys.stderr)
     if args.command == "reproduce" and args.study == "obstacle":
-        from ._reproduce_obstacle import reproduce_obstacle
+        from .studies import reproduce_obstacle
 
-        print(reproduce_obstacle(out, n_mc=args.samples))
+        print(reproduce_obstacle(out, n_mc=args.samples).tables)
         print(f"\nwrote {out}/report.md", file=sys.stderr)
     if args.command == "reproduce" and args.study == "roll-yaw":
-        from ._reproduce_roll_yaw import reproduce_roll_yaw
+        from .studies import reproduce_roll_yaw
 
-        print(reproduce_roll_yaw(out, n_mc=args.samples))
+        print(reproduce_roll_yaw(out, n_mc=args.samples).tables)
         print(f"\nwrote {out}/report.md", file=sys.stderr)
     return 0
 

@@ -17,4 +17,13 @@ from ._design_study import (
     ride_statistics as ride_statistics,
     robust_objective as robust_objective,
 )
+from ._obstacle import reproduce_obstacle as reproduce_obstacle
+from ._quarter_car import (
+    quarter_car_problem as quarter_car_problem,
+    reproduce_quarter_car as reproduce_quarter_car,
+)
 from ._report import Report as Report
+from ._roll_yaw import (
+    reproduce_roll_yaw as reproduce_roll_yaw,
+    roll_yaw_problem as roll_yaw_problem,
+)

@@ -17,19 +17,25 @@ takes ks = 40,000 +- 4,000 N/m^3 (100x) and c = 120 N s/m (1/5).
 """
 
 import pathlib
-import sys
 import time
 
 import jax
 import jax.numpy as jnp
 import numpy as np
 
-from ._distributions import from_sigma_u
-from ._gpc import gpc
-from ._megpc import AdaptiveSplitting, megpc
-from ._montecarlo import monte_carlo
-from ._problem import Problem
-from .models import QuarterCar, SineRoad, StepRoad
+from .. import AdaptiveSplitting, Problem, from_sigma_u, gpc, megpc, monte_carlo
+from ..models import QuarterCar, SineRoad, StepRoad
+from ._report import (
+    Report,
+    at,
+    figure_links,
+    log,
+    pyplot,
+    save_figure,
+    start_study,
+    timed,
+    write_report,
+)
 
 ROADS = {
     "step": StepRoad(height=0.2),
@@ -67,19 +73,6 @@ def quarter_car_problem(
     )
 
 
-def _timed(fn, repeats: int = 3):
-    """(result, first-call seconds, best warm seconds)."""
-    t0 = time.perf_counter()
-    result = jax.block_until_ready(fn())
-    cold = time.perf_counter() - t0
-    warm = np.inf
-    for _ in range(repeats):
-        t0 = time.perf_counter()
-        result = jax.block_until_ready(fn())
-        warm = min(warm, time.perf_counter() - t0)
-    return result, cold, warm
-
-
 def _max_error(std, ref):
     return float(np.max(np.abs(std - ref)) / np.max(ref))
 
@@ -89,16 +82,16 @@ def _study(variant: str, road: str, distribution: str, n_mc: int, log) -> dict:
     key = jax.random.key(0)
     name = f"{variant}/{road}/{distribution}"
     log(f"{name}: Monte Carlo ({n_mc} samples)")
-    mc, mc_cold, mc_warm = _timed(
+    mc, mc_cold, mc_warm = timed(
         lambda: monte_carlo(problem, n=n_mc, sampler="random", key=key)
     )
     fan = monte_carlo(
         problem, n=FAN_SAMPLES, key=jax.random.key(1), keep_trajectories=True
     )
     log(f"{name}: gPC P=3 (ECM)")
-    pc, pc_cold, pc_warm = _timed(lambda: gpc(problem, order=3))
+    pc, pc_cold, pc_warm = timed(lambda: gpc(problem, order=3))
     log(f"{name}: MEgPC P=3 (theta1=1e-3, alpha=0.5), final nodes solved again")
-    me, me_cold, me_warm = _timed(
+    me, me_cold, me_warm = timed(
         lambda: megpc(problem, 3, MEGPC, progress=True), repeats=1
     )
     log(f"{name}: MEgPC P=3, children projected (eqs 25-27)")
@@ -139,10 +132,6 @@ def _study(variant: str, road: str, distribution: str, n_mc: int, log) -> dict:
     }
 
 
-def _at(ts, values, t):
-    return float(values[int(np.argmin(np.abs(ts - t)))])
-
-
 def _tables(results: list[dict]) -> str:
     lines = [
         "### std(x1) [m] at selected times",
@@ -152,8 +141,8 @@ def _tables(results: list[dict]) -> str:
     ]
     for r in results:
         for t in REPORT_TIMES:
-            cells = [_at(r["ts"], r["std"][k], t) for k in ("SMC", "gPC", "MEgPC")]
-            cells.append(_at(r["ts"], r["ref_std"], t))
+            cells = [at(r["ts"], r["std"][k], t) for k in ("SMC", "gPC", "MEgPC")]
+            cells.append(at(r["ts"], r["ref_std"], t))
             lines.append(
                 f"| {r['road']} | {r['distribution']} | {t:g} | "
                 + " | ".join(f"{c:.5f}" for c in cells)
@@ -204,50 +193,14 @@ def _tables(results: list[dict]) -> str:
     ]
     for r in results:
         s = r["sobol_first"]
-        cells = [f"{_at(r['ts'], s[k], t):.3f}" for t in REPORT_TIMES for k in s]
+        cells = [f"{at(r['ts'], s[k], t):.3f}" for t in REPORT_TIMES for k in s]
         lines.append(
             f"| {r['road']} | {r['distribution']} | " + " | ".join(cells) + " |"
         )
     return "\n".join(lines)
 
 
-def log(msg: str) -> None:
-    """A progress line of a study, on stderr."""
-    print(msg, file=sys.stderr, flush=True)
-
-
-def start_study(out: str | pathlib.Path) -> pathlib.Path:
-    """Set float64 (every study's precision) and create the output folder."""
-    jax.config.update("jax_enable_x64", True)
-    out = pathlib.Path(out)
-    out.mkdir(parents=True, exist_ok=True)
-    return out
-
-
-def pyplot():
-    """matplotlib's pyplot on the file-only Agg backend, or `None` without the
-    `plot` extra (the reports are then written without figures)."""
-    try:
-        import matplotlib
-
-        matplotlib.use("Agg")
-        import matplotlib.pyplot as plt
-    except ImportError:
-        return None
-    return plt
-
-
-def save_figure(fig, path: pathlib.Path, dpi: int) -> str:
-    """Lay out, write and close a figure of the reports; its file name."""
-    import matplotlib.pyplot as plt
-
-    fig.tight_layout()
-    fig.savefig(path, dpi=dpi)
-    plt.close(fig)
-    return path.name
-
-
-def _figures(results: list[dict], out: pathlib.Path) -> list[str]:
+def _figures(results: list[dict], out: pathlib.Path) -> list[pathlib.Path]:
     plt = pyplot()
     if plt is None:
         return []
@@ -321,9 +274,18 @@ def reproduce_quarter_car(
     variants=tuple(VARIANTS),
     roads=tuple(ROADS),
     laws=LAWS,
-) -> str:
-    """Run the study, write `report.md` and PNG figures into `out`; returns the
-    report. `variants`, `roads` and `laws` select cases (all by default)."""
+) -> Report:
+    """Run the study, write `report.md` and PNG figures into `out`.
+
+    **Arguments:**
+
+    - `out`: output folder.
+    - `n_mc`: Monte Carlo samples of each case.
+    - `variants`, `roads`, `laws`: the cases to run (all by default): keys of
+      `VARIANTS` and `ROADS`, and `"uniform"`, `"normal"`.
+
+    **Returns:** the `Report`.
+    """
     out = start_study(out)
 
     results = [
@@ -357,18 +319,17 @@ def reproduce_quarter_car(
         "the element arrays (member-steps against gPC's in "
         "`benchmarks/bench_megpc.py`).",
     ]
+    tables = []
     for variant in variants:
         rows = [r for r in results if r["variant"] == variant]
         v = VARIANTS[variant]
         title = "Table 2" if variant == "table2" else "Stiffer spring, lighter damper"
-        sections += [
-            "",
+        heading = (
             f"## {title}: ks = {v['ks'][0]:g} +- {v['ks'][1]:g} N/m^3, "
-            f"c = {v['c']:g} N s/m",
-            "",
-            _tables(rows),
-            "",
-        ]
+            f"c = {v['c']:g} N s/m"
+        )
+        tables.append(f"{heading}\n\n{_tables(rows)}")
+        sections += ["", heading, "", _tables(rows), ""]
         if variant == "table2":
             sections.append(
                 "What the indices show: at ks = 400 N/m^3 the cubic spring's force "
@@ -383,7 +344,6 @@ def reproduce_quarter_car(
                 "time, largest on the step road's free oscillation: "
                 + _sobol_summary(rows)
             )
-    sections += ["", *[f"![{f}]({f})" for f in figures]]
-    report = "\n".join(sections)
-    (out / "report.md").write_text(report + "\n")
-    return report
+    sections += ["", *figure_links(figures)]
+    markdown = "\n".join(sections) + "\n"
+    return write_report(out, markdown, "\n\n".join(tables), figures)

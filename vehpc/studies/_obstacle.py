@@ -9,27 +9,27 @@ the roll angle and the path (x, y); simulation only (Figs 17 and 19).
 """
 
 import pathlib
-import time
 
 import jax
 import numpy as np
 
-from ._gpc import gpc, gpc_design
-from ._montecarlo import monte_carlo
-from ._reproduce import log, pyplot, save_figure, start_study
+from .. import gpc, gpc_design, monte_carlo
+from ..physics import obstacle_problem
+from ._report import (
+    Report,
+    figure_links,
+    log,
+    pyplot,
+    save_figure,
+    start_study,
+    timed,
+    write_report,
+)
 
 OUTPUTS = ("roll [deg]", "x [m]", "y [m]")
 
 
-def _timed(fn):
-    t0 = time.perf_counter()
-    result = jax.block_until_ready(fn())
-    return result, time.perf_counter() - t0
-
-
 def _study(scenario: int, n_mc: int, log) -> dict:
-    from .physics import obstacle_problem
-
     problem = obstacle_problem(scenario)
     # Build (and cache) both designs first, so the timings are the simulations
     # and the projections, not the one-off node selection.
@@ -38,14 +38,15 @@ def _study(scenario: int, n_mc: int, log) -> dict:
         projection = np.asarray(gpc_design(problem, 3, rule)[1].projection)
         gain[rule] = float(np.sum(projection[1:] ** 2))
     log(f"  scenario {scenario}: gPC P=3, ECM (20 simulations) ...")
-    ecm, t_ecm = _timed(lambda: gpc(problem, order=3))
+    ecm, t_ecm, _ = timed(lambda: gpc(problem, order=3), repeats=0)
     log(f"  scenario {scenario}: gPC P=3, tensor Gauss (64 simulations) ...")
-    gauss, t_gauss = _timed(lambda: gpc(problem, order=3, nodes="gauss"))
+    gauss, t_gauss, _ = timed(lambda: gpc(problem, order=3, nodes="gauss"), repeats=0)
     log(f"  scenario {scenario}: Monte Carlo ({n_mc} simulations) ...")
-    mc, t_mc = _timed(
+    mc, t_mc, _ = timed(
         lambda: monte_carlo(
             problem, n=n_mc, key=jax.random.key(scenario), keep_trajectories=True
-        )
+        ),
+        repeats=0,
     )
     robot = problem.model
     # The robot has cleared the steps when its rear axle is past the last one.
@@ -137,7 +138,7 @@ def _tables(results: list[dict]) -> str:
     return "\n".join(lines)
 
 
-def _figures(results: list[dict], out: pathlib.Path) -> list[str]:
+def _figures(results: list[dict], out: pathlib.Path) -> list[pathlib.Path]:
     plt = pyplot()
     if plt is None:
         return []
@@ -183,14 +184,24 @@ def _figures(results: list[dict], out: pathlib.Path) -> list[str]:
     return names
 
 
-def reproduce_obstacle(out: str | pathlib.Path, n_mc: int = 500) -> str:
-    """Run both scenarios, write `report.md` (and PNG figures) into `out`."""
+def reproduce_obstacle(out: str | pathlib.Path, n_mc: int = 500) -> Report:
+    """Run both scenarios, write `report.md` (and PNG figures) into `out`.
+
+    Needs the `physics` extra (MuJoCo).
+
+    **Arguments:**
+
+    - `out`: output folder.
+    - `n_mc`: Monte Carlo samples of each scenario.
+
+    **Returns:** the `Report`.
+    """
     out = start_study(out)
 
     results = [_study(s, n_mc, log) for s in (1, 2)]
     figures = _figures(results, out)
     body = _tables(results)
-    report = "\n".join(
+    markdown = "\n".join(
         [
             "# Obstacle traversal under uncertainty (paper section 5, simulation)",
             "",
@@ -222,8 +233,7 @@ def reproduce_obstacle(out: str | pathlib.Path, n_mc: int = 500) -> str:
             "friction leaves the robot unable to climb: those runs stall, a "
             "discontinuity that gPC cannot represent.",
             "",
-            *[f"![{f}]({f})" for f in figures],
+            *figure_links(figures),
         ]
     )
-    (out / "report.md").write_text(report + "\n")
-    return body
+    return write_report(out, markdown + "\n", body, figures)

@@ -16,13 +16,19 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from ._distributions import from_sigma_u
-from ._gpc import gpc
-from ._megpc import AdaptiveSplitting, megpc
-from ._montecarlo import monte_carlo
-from ._problem import Problem
-from ._reproduce import _timed, log, pyplot, save_figure, start_study
-from .models import RollYawVehicle
+from .. import AdaptiveSplitting, Problem, from_sigma_u, gpc, megpc, monte_carlo
+from ..models import RollYawVehicle
+from ._report import (
+    Report,
+    at,
+    figure_links,
+    log,
+    pyplot,
+    save_figure,
+    start_study,
+    timed,
+    write_report,
+)
 
 # Table 7 of the paper: simulation time relative to gPC.
 PAPER_RATIO = {"SMC": 194.62, "MEgPC": 5.28}
@@ -46,13 +52,13 @@ def _study(distribution: str, n_mc: int, log) -> dict:
     problem = roll_yaw_problem(distribution)
     key = jax.random.key(0)
     log(f"  {distribution}: Monte Carlo ({n_mc} samples) ...")
-    mc, mc_cold, mc_warm = _timed(
+    mc, mc_cold, mc_warm = timed(
         lambda: monte_carlo(problem, n=n_mc, sampler="random", key=key), repeats=1
     )
     log(f"  {distribution}: gPC P=3 (ECM) ...")
-    pc, pc_cold, pc_warm = _timed(lambda: gpc(problem, order=3), repeats=3)
+    pc, pc_cold, pc_warm = timed(lambda: gpc(problem, order=3), repeats=3)
     log(f"  {distribution}: MEgPC P=3, adaptive (theta1=1e-3, alpha=0.5) ...")
-    me, me_cold, me_warm = _timed(
+    me, me_cold, me_warm = timed(
         lambda: megpc(problem, 3, MEGPC, progress=True), repeats=1
     )
     log(f"  {distribution}: reference (tensor Gauss P={REFERENCE_ORDER}) ...")
@@ -72,10 +78,6 @@ def _study(distribution: str, n_mc: int, log) -> dict:
         "ref": int(ref.nodes.shape[0]),
     }
     return out
-
-
-def _at(ts, values, t):
-    return float(values[int(np.argmin(np.abs(ts - t)))])
 
 
 def _errors(r: dict, method: str, state: int = PHI) -> tuple[float, float]:
@@ -133,9 +135,9 @@ def _tables(results: list[dict]) -> str:
     for r in results:
         ts = r["ts"]
         for t in REPORT_TIMES:
-            mean = np.degrees(_at(ts, r["ref"][0][:, PHI], t))
+            mean = np.degrees(at(ts, r["ref"][0][:, PHI], t))
             stds = [
-                np.degrees(_at(ts, r[m][1][:, PHI], t))
+                np.degrees(at(ts, r[m][1][:, PHI], t))
                 for m in ("SMC", "gPC", "MEgPC", "ref")
             ]
             lines.append(
@@ -146,7 +148,7 @@ def _tables(results: list[dict]) -> str:
     return "\n".join(lines)
 
 
-def _figures(results: list[dict], out: pathlib.Path) -> list[str]:
+def _figures(results: list[dict], out: pathlib.Path) -> list[pathlib.Path]:
     plt = pyplot()
     if plt is None:
         return []
@@ -203,15 +205,23 @@ def _figures(results: list[dict], out: pathlib.Path) -> list[str]:
     return names
 
 
-def reproduce_roll_yaw(out: str | pathlib.Path, n_mc: int = 2000) -> str:
-    """Run the study, write `report.md` (and PNG figures) into `out`."""
+def reproduce_roll_yaw(out: str | pathlib.Path, n_mc: int = 2000) -> Report:
+    """Run the study, write `report.md` (and PNG figures) into `out`.
+
+    **Arguments:**
+
+    - `out`: output folder.
+    - `n_mc`: Monte Carlo samples of each input law.
+
+    **Returns:** the `Report`.
+    """
     out = start_study(out)
 
     results = [_study(dist, n_mc, log) for dist in ("uniform", "normal")]
     figures = _figures(results, out)
     body = _tables(results)
     em_pc = max(_errors(r, "gPC")[1] for r in results)
-    report = "\n".join(
+    markdown = "\n".join(
         [
             "# Roll/yaw vehicle on rolling terrain under uncertainty "
             "(paper section 4.2)",
@@ -247,8 +257,7 @@ def reproduce_roll_yaw(out: str | pathlib.Path, n_mc: int = 2000) -> str:
             "tiny cornering stiffnesses let the terrain's lateral forces drive "
             "slip angles of tenths of a radian: the path drifts over the terrain.",
             "",
-            *[f"![{f}]({f})" for f in figures],
+            *figure_links(figures),
         ]
     )
-    (out / "report.md").write_text(report + "\n")
-    return body
+    return write_report(out, markdown + "\n", body, figures)
