@@ -315,7 +315,7 @@ def test_design_cli(tmp_path):
     brute-force 41-point log grid of c (ratio 1.097 between points, so the grid's
     best is within a factor 1.049 of the true optimum; 6% allows for that and the
     optimiser's own error), and the robust optimum is softer."""
-    from vehpc.cli import main
+    from vehpc.studies.cli import main
 
     assert (
         main(["design", "quarter-car", "--out", str(tmp_path), "--samples", "50"]) == 0

@@ -517,7 +517,7 @@ def test_float32_mode_warns_and_keeps_narrow_laws():
     ],
 )
 def test_cli_refuses_bad_arguments_before_any_work(argv, match, tmp_path, capsys):
-    from vehpc import cli
+    from vehpc.studies import cli
 
     afile = tmp_path / "afile"
     afile.write_text("")

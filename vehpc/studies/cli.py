@@ -1,9 +1,41 @@
-"""The `vehpc` command line."""
+"""The `vehpc` command line: `vehpc reproduce quarter-car|roll-yaw|obstacle` and
+`vehpc design quarter-car`, each writing `report.md` and figures into `--out`."""
 
 import argparse
+import dataclasses
 import math
 import pathlib
 import sys
+from collections.abc import Callable
+
+from ._design_study import design_quarter_car
+from ._obstacle import reproduce_obstacle
+from ._quarter_car import reproduce_quarter_car
+from ._report import Report
+from ._roll_yaw import reproduce_roll_yaw
+
+
+@dataclasses.dataclass(frozen=True)
+class _Study:
+    """A command's study: what runs it and its defaults."""
+
+    run: Callable[..., Report]  # called as run(out, n_mc=samples, **options)
+    samples: int  # the default of --samples
+    out: str  # the default of --out
+    options: tuple[str, ...] = ()  # further arguments, passed by name
+
+
+# (command, study) -> the study; the parser's choices come from here.
+STUDIES = {
+    ("reproduce", "quarter-car"): _Study(
+        reproduce_quarter_car, 2000, "results/quarter-car"
+    ),
+    ("reproduce", "roll-yaw"): _Study(reproduce_roll_yaw, 2000, "results/roll-yaw"),
+    ("reproduce", "obstacle"): _Study(reproduce_obstacle, 500, "results/obstacle"),
+    ("design", "quarter-car"): _Study(
+        design_quarter_car, 2000, "results/design", options=("lam", "steps")
+    ),
+}
 
 
 def _count(minimum: int):
@@ -47,13 +79,17 @@ def _check_out(parser: argparse.ArgumentParser, out: str) -> str:
     return out
 
 
-def main(argv: list[str] | None = None) -> int:
+def _studies(command: str) -> list[str]:
+    return [study for c, study in STUDIES if c == command]
+
+
+def _parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(
         prog="vehpc", description="Uncertainty propagation for vehicle dynamics."
     )
     sub = parser.add_subparsers(dest="command", required=True)
     rep = sub.add_parser("reproduce", help="reproduce a study of the paper")
-    rep.add_argument("study", choices=["quarter-car", "roll-yaw", "obstacle"])
+    rep.add_argument("study", choices=_studies("reproduce"))
     rep.add_argument("--out", default=None, help="output folder")
     rep.add_argument(
         "--samples",
@@ -62,43 +98,36 @@ def main(argv: list[str] | None = None) -> int:
         help="Monte Carlo samples (quarter-car, roll-yaw 2000; obstacle 500)",
     )
     des = sub.add_parser("design", help="a design study under uncertainty")
-    des.add_argument("study", choices=["quarter-car"])
+    des.add_argument("study", choices=_studies("design"))
     des.add_argument("--out", default=None, help="output folder")
     des.add_argument("--lam", type=_weight, default=3.0, help="weight of Std[J] (3)")
     des.add_argument("--steps", type=_count(1), default=60, help="Adam steps (60)")
     des.add_argument(
         "--samples",
         type=_count(2),
-        default=2000,
+        default=None,
         help="Monte Carlo check samples (2000)",
     )
+    return parser
+
+
+def main(argv: list[str] | None = None) -> int:
+    """Run the command line on `argv` (default: `sys.argv[1:]`).
+
+    Prints the report's markdown on stdout and progress on stderr; bad
+    arguments exit with status 2 before any study starts.
+
+    **Returns:** the exit status, 0.
+    """
+    parser = _parser()
     args = parser.parse_args(argv)
-    default = "results/design" if args.command == "design" else f"results/{args.study}"
-    out = _check_out(parser, args.out or default)
-    if args.samples is None:
-        args.samples = 500 if args.study == "obstacle" else 2000
-    if args.command == "design" and args.study == "quarter-car":
-        from .studies import design_quarter_car
-
-        print(
-            design_quarter_car(out, lam=args.lam, steps=args.steps, n_mc=args.samples)
-        )
-        print(f"\nwrote {out}/report.md", file=sys.stderr)
-    if args.command == "reproduce" and args.study == "quarter-car":
-        from .studies import reproduce_quarter_car
-
-        print(reproduce_quarter_car(out, n_mc=args.samples).markdown, end="")
-        print(f"\nwrote {out}/report.md", file=sys.stderr)
-    if args.command == "reproduce" and args.study == "obstacle":
-        from .studies import reproduce_obstacle
-
-        print(reproduce_obstacle(out, n_mc=args.samples).tables)
-        print(f"\nwrote {out}/report.md", file=sys.stderr)
-    if args.command == "reproduce" and args.study == "roll-yaw":
-        from .studies import reproduce_roll_yaw
-
-        print(reproduce_roll_yaw(out, n_mc=args.samples).tables)
-        print(f"\nwrote {out}/report.md", file=sys.stderr)
+    study = STUDIES[args.command, args.study]
+    out = _check_out(parser, args.out or study.out)
+    samples = study.samples if args.samples is None else args.samples
+    options = {name: getattr(args, name) for name in study.options}
+    report = study.run(out, n_mc=samples, **options)
+    print(report, end="")
+    print(f"\nwrote {out}/report.md", file=sys.stderr)
     return 0
 
 
