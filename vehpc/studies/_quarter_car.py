@@ -328,8 +328,9 @@ def reproduce_quarter_car(
             f"## {title}: ks = {v['ks'][0]:g} +- {v['ks'][1]:g} N/m^3, "
             f"c = {v['c']:g} N s/m"
         )
-        tables.append(f"{heading}\n\n{_tables(rows)}")
-        sections += ["", heading, "", _tables(rows), ""]
+        body = _tables(rows)
+        tables.append(f"{heading}\n\n{body}")
+        sections += ["", heading, "", body, ""]
         if variant == "table2":
             sections.append(
                 "What the indices show: at ks = 400 N/m^3 the cubic spring's force "
