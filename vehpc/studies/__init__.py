@@ -1,0 +1,29 @@
+"""The paper's studies and the design study, on top of `vehpc`.
+
+Each study runs its methods, writes `report.md` and PNG figures (with the `plot`
+extra) into an output folder, and returns a `Report`; `vehpc.studies.cli` is the
+`vehpc` command line. The core never imports this package.
+
+The studies compute in float64: each entry point switches `jax_enable_x64` on
+for the whole process (in `start_study`, the one place that does); importing
+`vehpc.studies` changes no setting.
+"""
+
+from ._design_study import (
+    RideCost as RideCost,
+    design_quarter_car as design_quarter_car,
+    nominal_objective as nominal_objective,
+    ride_problem as ride_problem,
+    ride_statistics as ride_statistics,
+    robust_objective as robust_objective,
+)
+from ._obstacle import reproduce_obstacle as reproduce_obstacle
+from ._quarter_car import (
+    quarter_car_problem as quarter_car_problem,
+    reproduce_quarter_car as reproduce_quarter_car,
+)
+from ._report import Report as Report
+from ._roll_yaw import (
+    reproduce_roll_yaw as reproduce_roll_yaw,
+    roll_yaw_problem as roll_yaw_problem,
+)
