@@ -37,6 +37,26 @@ def test_moments_against_closed_form(sampler):
     assert mc.samples.shape == (4096, 2)
 
 
+@pytest.mark.parametrize(
+    "sampler, name",
+    [
+        (vp.RandomSampler(), "random"),
+        (vp.LatinHypercube(), "lhs"),
+        (vp.Stratified(), "stratified"),
+        (vp.Sobol(), "sobol"),
+    ],
+)
+def test_sampler_object_equals_its_shorthand(sampler, name):
+    key = jax.random.key(2)
+    by_object = vp.monte_carlo(PROBLEM, n=64, sampler=sampler, key=key)
+    by_name = vp.monte_carlo(PROBLEM, n=64, sampler=name, key=key)
+    np.testing.assert_array_equal(by_object.samples, by_name.samples)
+    np.testing.assert_array_equal(by_object.mean, by_name.mean)
+    np.testing.assert_array_equal(by_object.var, by_name.var)
+    # The result holds the sampler object either way.
+    assert by_name.sampler == by_object.sampler == sampler
+
+
 def test_streaming_equals_one_pass():
     """Merged chunk moments equal numpy's moments of all the trajectories."""
     key = jax.random.key(3)

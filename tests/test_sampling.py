@@ -3,11 +3,12 @@
 import math
 
 import jax
+import jax.numpy as jnp
 import numpy as np
 import pytest
 
 import vehpc as vp
-from vehpc._sampling import stratification
+from vehpc._sampling import sampler_of, stratification
 
 # Few distinct shapes: each (sampler, n, dim) compiles once and is reused.
 SHAPES = [(1, 1), (7, 2), (2000, 2)]
@@ -189,3 +190,84 @@ def test_unknown_sampler(bad):
 def test_bad_sizes(sampler, n, dim, error, match):
     with pytest.raises(error, match=match):
         vp.sample_unit(jax.random.key(0), n, dim, sampler)
+
+
+# --- samplers as objects ---------------------------------------------------
+
+OBJECTS = {
+    "random": vp.RandomSampler(),
+    "lhs": vp.LatinHypercube(),
+    "stratified": vp.Stratified(),
+    "sobol": vp.Sobol(),
+}
+
+
+@pytest.mark.parametrize("name", vp.SAMPLERS)
+@pytest.mark.parametrize("n, dim", SHAPES)
+def test_object_draws_the_points_of_its_shorthand(name, n, dim):
+    key = jax.random.key(3)
+    sampler = OBJECTS[name]
+    expect = vp.sample_unit(key, n, dim, name)
+    np.testing.assert_array_equal(vp.sample_unit(key, n, dim, sampler), expect)
+    np.testing.assert_array_equal(sampler(key, n, dim), expect)
+    assert sampler_of(name) == sampler
+    assert sampler_of(sampler) is sampler
+
+
+def test_samplers_are_abstract_or_final():
+    assert set(OBJECTS) == set(vp.SAMPLERS)
+    for sampler in OBJECTS.values():
+        assert isinstance(sampler, vp.AbstractSampler)
+    with pytest.raises(TypeError):
+        vp.AbstractSampler()
+
+
+@pytest.mark.parametrize("n", [7, 256])
+def test_unscrambled_sobol_ignores_the_key(n):
+    a = np.asarray(vp.Sobol(scramble=False)(jax.random.key(0), n, 3))
+    b = np.asarray(vp.Sobol(scramble=False)(jax.random.key(1), n, 3))
+    np.testing.assert_array_equal(a, b)
+    assert np.all((a > 0.0) & (a < 1.0))  # its first point, 0, kept off the face
+    if n == 256:
+        for j in range(3):
+            np.testing.assert_array_equal(np.sort(np.floor(a[:, j] * n)), np.arange(n))
+    scrambled = np.asarray(vp.Sobol()(jax.random.key(0), n, 3))
+    assert not np.array_equal(a, scrambled)
+
+
+def test_sobol_scramble_must_be_a_bool():
+    with pytest.raises(TypeError, match="`scramble`"):
+        vp.Sobol(scramble="yes")
+
+
+class _Corners(vp.AbstractSampler):
+    """Every point on the cube's lower or upper face."""
+
+    def draw(self, key, n, dim):
+        return jnp.tile(jnp.array([0.0, 1.0]), (n, dim))[:, :dim]
+
+
+def test_a_new_sampler_is_kept_off_the_faces_and_checked():
+    u = np.asarray(vp.sample_unit(jax.random.key(0), 4, 2, _Corners()))
+    np.testing.assert_array_equal(u[:, 0], 1e-12)
+    np.testing.assert_array_equal(u[:, 1], 1.0 - 1e-12)
+    with pytest.raises(ValueError, match="`n`"):
+        _Corners()(jax.random.key(0), 0, 2)
+
+
+@pytest.mark.parametrize(
+    "bad, error",
+    [
+        (3, TypeError),
+        (None, TypeError),
+        (vp.Sobol, TypeError),  # the class, not an instance
+        (vp.Legendre(), TypeError),
+        ("Sobol", ValueError),
+    ],
+)
+def test_bad_sampler_names_the_argument_and_the_shorthands(bad, error):
+    with pytest.raises(error, match="`sampler`") as info:
+        sampler_of(bad)
+    assert all(repr(s) in str(info.value) for s in vp.SAMPLERS)
+    with pytest.raises(error, match="`sampler`"):
+        vp.sample_unit(jax.random.key(0), 4, 2, bad)

@@ -49,6 +49,14 @@ from ._polynomials import (
     stieltjes as stieltjes,
 )
 from ._problem import Integrator as Integrator, Problem as Problem
-from ._sampling import SAMPLERS as SAMPLERS, sample_unit as sample_unit
+from ._sampling import (
+    SAMPLERS as SAMPLERS,
+    AbstractSampler as AbstractSampler,
+    LatinHypercube as LatinHypercube,
+    RandomSampler as RandomSampler,
+    Sobol as Sobol,
+    Stratified as Stratified,
+    sample_unit as sample_unit,
+)
 
 __version__ = "0.1.0"

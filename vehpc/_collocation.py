@@ -26,7 +26,7 @@ import numpy as np
 from jaxtyping import PRNGKeyArray
 
 from ._basis import PolynomialBasis
-from ._sampling import check_sampler, sample_unit
+from ._sampling import AbstractSampler, sampler_of
 
 RULES = ("ecm", "gauss", "regression")
 
@@ -318,10 +318,10 @@ def regression(
     standard_icdf,
     key: PRNGKeyArray,
     oversampling: float = 2.0,
-    sampler: str = "sobol",
+    sampler: AbstractSampler | str = "sobol",
 ) -> Design:
     """Least squares on `ceil(oversampling * n_terms)` points drawn by `sampler`."""
-    check_sampler(sampler)
+    sampler = sampler_of(sampler)
     if not (
         isinstance(oversampling, (int, float))
         and not isinstance(oversampling, bool)
@@ -330,7 +330,7 @@ def regression(
         raise ValueError(f"`oversampling` must be a number >= 1, got {oversampling!r}")
     n = int(np.ceil(oversampling * basis.n_terms))
     check_size(basis, n, "regression")
-    u = sample_unit(key, n, basis.dim, sampler)
+    u = sampler(key, n, basis.dim)
     nodes = np.asarray(standard_icdf(u), dtype=np.float64)
     matrix = _basis_matrix(basis, nodes)
     cond = _check_condition(matrix, "regression")

@@ -10,7 +10,7 @@ from . import _collocation
 from ._basis import PolynomialBasis
 from ._ensemble import solve_ensemble
 from ._problem import Problem
-from ._sampling import check_key, sample_unit
+from ._sampling import AbstractSampler, check_key, sampler_of
 from ._statistics import DETERMINISTIC, safe_sqrt
 
 
@@ -90,11 +90,20 @@ class GPCResult(eqx.Module):
         return jnp.tensordot(self.basis(xi), self.coefficients, axes=1)
 
     def sample(
-        self, key: PRNGKeyArray, n: int, sampler: str = "random"
+        self, key: PRNGKeyArray, n: int, sampler: AbstractSampler | str = "random"
     ) -> Float[Array, "n times states"]:
-        """Surrogate values at `n` standard points drawn from the input laws."""
+        """Surrogate values at `n` standard points drawn from the input laws.
+
+        **Arguments:**
+
+        - `key`: a `jax.random` key.
+        - `n`: the number of points.
+        - `sampler`: an `AbstractSampler`, or its shorthand (`"random"`,
+          default, `"lhs"`, `"stratified"` or `"sobol"`).
+        """
+        sampler = sampler_of(sampler)
         check_key(key)
-        u = sample_unit(key, n, self.basis.dim, sampler)
+        u = sampler(key, n, self.basis.dim)
         xi = jnp.stack(
             [d.standard_icdf(u[:, i]) for i, d in enumerate(self.distributions)],
             axis=-1,
@@ -109,7 +118,7 @@ def gpc_design(
     *,
     key: PRNGKeyArray | None = None,
     oversampling: float = 2.0,
-    sampler: str = "sobol",
+    sampler: AbstractSampler | str = "sobol",
 ) -> tuple[PolynomialBasis, _collocation.Design]:
     """The basis and collocation design of `gpc` (no model solves)."""
     if not isinstance(problem, Problem):
@@ -147,7 +156,7 @@ def gpc(
     *,
     key: PRNGKeyArray | None = None,
     oversampling: float = 2.0,
-    sampler: str = "sobol",
+    sampler: AbstractSampler | str = "sobol",
 ) -> GPCResult:
     """Generalised polynomial chaos of `problem`'s trajectories by collocation.
 

@@ -12,7 +12,7 @@ from ._ensemble import SolveError, save_each, solve_ensemble
 from ._model import AbstractModel
 from ._problem import Problem, check_int
 from ._progress import ProgressBar
-from ._sampling import check_key, check_sampler, sample_unit
+from ._sampling import AbstractSampler, check_key, sampler_of
 from ._statistics import Histogram, Moments, safe_sqrt
 
 
@@ -28,6 +28,8 @@ class MonteCarloResult(eqx.Module):
       for (`m = n` with `keep_trajectories=True`), else `None`.
     - `histogram`: a streamed `Histogram` at the chosen times when asked for,
       else `None`; `histogram.quantile(q)` gives quantiles to a bin width.
+    - `sampler`: the `AbstractSampler` that drew the samples (an object also
+      when it was named by a string, e.g. `LatinHypercube()` for `"lhs"`).
     """
 
     mean: Float[Array, "times states"]
@@ -38,7 +40,7 @@ class MonteCarloResult(eqx.Module):
     ts: Float[Array, " times"]
     n: int = eqx.field(static=True)
     names: tuple[str, ...] = eqx.field(static=True)
-    sampler: str = eqx.field(static=True)
+    sampler: AbstractSampler = eqx.field(static=True)
 
     @property
     def std(self) -> Float[Array, "times states"]:
@@ -182,7 +184,7 @@ def _check_memory(problem: Problem, n: int, keep: int) -> None:
 def monte_carlo(
     problem: Problem,
     n: int,
-    sampler: str = "random",
+    sampler: AbstractSampler | str = "random",
     key: PRNGKeyArray | None = None,
     *,
     chunk_size: int | None = None,
@@ -197,7 +199,9 @@ def monte_carlo(
 
     - `problem`: the `Problem`.
     - `n`: number of samples (>= 2).
-    - `sampler`: `"random"`, `"lhs"`, `"stratified"` or `"sobol"`.
+    - `sampler`: an `AbstractSampler`: `RandomSampler()`, `LatinHypercube()`,
+      `Stratified()` or `Sobol()`, or its shorthand `"random"` (default),
+      `"lhs"`, `"stratified"` or `"sobol"`.
     - `key`: a `jax.random` key; the same key gives the same samples.
     - `chunk_size`: samples solved per batch; by default 512 on one device and
       4096 when the batch is sharded over several.
@@ -253,10 +257,10 @@ def monte_carlo(
     else:
         keep = min(check_int("keep_trajectories", keep_trajectories, 0), n)
     hist = None if histogram is None else _check_histogram(problem, histogram)
-    check_sampler(sampler)
+    sampler = sampler_of(sampler)
     check_key(key)
     _check_memory(problem, n, keep)
-    u = sample_unit(key, n, problem.dim, sampler)
+    u = sampler(key, n, problem.dim)
     columns = problem.from_standard_columns(problem.standard_icdf(u))
     chunk = min(chunk_size, n)
     processes, rank = jax.process_count(), jax.process_index()

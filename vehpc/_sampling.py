@@ -1,19 +1,24 @@
 """Samplers of the unit cube: random, Latin hypercube, stratified, Sobol.
 
-Every sampler returns points of the open unit cube `(0, 1)^dim`; a problem's
-inverse CDFs map them to standard points (`Problem.standard_icdf`) and the
-distributions' maps of eq 9 to physical values. All are driven by a `jax.random`
-key, so the same key gives the same samples.
+A sampler is an `AbstractSampler`; calling it with a `jax.random` key draws
+points of the open unit cube `(0, 1)^dim`, the same points for the same key. A
+problem's inverse CDFs map them to standard points (`Problem.standard_icdf`) and
+the distributions' maps of eq 9 to physical values.
+
+Wherever a sampler is taken, the strings of `SAMPLERS` are shorthands for the
+default-configured samplers: `"random"` for `RandomSampler()`, `"lhs"` for
+`LatinHypercube()`, `"stratified"` for `Stratified()` and `"sobol"` for
+`Sobol()` (see `sampler_of`).
 """
 
+import abc
 import warnings
 
+import equinox as eqx
 import jax
 import jax.numpy as jnp
 import numpy as np
 from jaxtyping import Array, Float, PRNGKeyArray
-
-SAMPLERS = ("random", "lhs", "stratified", "sobol")
 
 # Keep points off the cube's faces, where inverse CDFs of unbounded laws diverge.
 _EPS = 1e-12
@@ -32,11 +37,6 @@ def check_key(key) -> None:
             f"`key` must be a single jax.random key such as jax.random.key(0), got "
             f"{key!r}"
         )
-
-
-def check_sampler(sampler: str) -> None:
-    if sampler not in SAMPLERS:
-        raise ValueError(f"`sampler` must be one of {SAMPLERS}, got {sampler!r}")
 
 
 def _check_size(name: str, value) -> int:
@@ -70,46 +70,147 @@ def stratification(n: int, dim: int) -> tuple[int, ...]:
     return tuple(sorted(strata, reverse=True))
 
 
-def sample_unit(
-    key: PRNGKeyArray, n: int, dim: int, sampler: str = "random"
-) -> Float[Array, "n dim"]:
-    """`n` points of `(0, 1)^dim` drawn by `sampler`.
+class AbstractSampler(eqx.Module):
+    """Draws points of the open unit cube `(0, 1)^dim` from a `jax.random` key.
 
-    - `"random"`: independent uniform draws (paper section 2, standard MC).
-    - `"lhs"`: Latin hypercube (McKay et al. 1979): each dimension's `n`
-      equal-probability intervals hold one point each, paired at random.
-    - `"stratified"`: a grid of `n` equal-probability cells (see
-      `stratification`), one uniform point in each.
-    - `"sobol"`: scrambled Sobol' points (scipy's generator, seeded from `key`);
-      `n` a power of two keeps their balance properties.
+    A sampler implements `draw`; calling it checks the sizes, draws, and keeps
+    the points a distance `1e-12` off the cube's faces (where the inverse CDFs
+    of unbounded laws diverge).
     """
-    check_sampler(sampler)
-    n, dim = _check_size("n", n), _check_size("dim", dim)
-    if sampler == "random":
-        u = jax.random.uniform(key, (n, dim))
-    elif sampler == "lhs":
+
+    @abc.abstractmethod
+    def draw(self, key: PRNGKeyArray, n: int, dim: int) -> Float[Array, "n dim"]:
+        """`n` points of the closed unit cube `[0, 1]^dim` drawn from `key`.
+
+        **Arguments:**
+
+        - `key`: a `jax.random` key; the same key gives the same points.
+        - `n`: the number of points, a positive int.
+        - `dim`: the dimension of the cube, a positive int.
+
+        **Returns:** an array of shape `(n, dim)`.
+        """
+
+    def __call__(self, key: PRNGKeyArray, n: int, dim: int) -> Float[Array, "n dim"]:
+        """`draw(key, n, dim)`, clipped to `[1e-12, 1 - 1e-12]`."""
+        n, dim = _check_size("n", n), _check_size("dim", dim)
+        return jnp.clip(self.draw(key, n, dim), _EPS, 1.0 - _EPS)
+
+
+class RandomSampler(AbstractSampler):
+    """Independent uniform draws (paper section 2, standard Monte Carlo)."""
+
+    def draw(self, key: PRNGKeyArray, n: int, dim: int) -> Float[Array, "n dim"]:
+        return jax.random.uniform(key, (n, dim))
+
+
+class LatinHypercube(AbstractSampler):
+    """Latin hypercube sampling (McKay et al. 1979): each dimension's `n`
+    equal-probability intervals hold one point each, paired at random."""
+
+    def draw(self, key: PRNGKeyArray, n: int, dim: int) -> Float[Array, "n dim"]:
         kperm, kjit = jax.random.split(key)
         perms = jax.vmap(lambda k: jax.random.permutation(k, n))(
             jax.random.split(kperm, dim)
         ).T
-        u = (perms + jax.random.uniform(kjit, (n, dim))) / n
-    elif sampler == "stratified":
+        return (perms + jax.random.uniform(kjit, (n, dim))) / n
+
+
+class Stratified(AbstractSampler):
+    """A grid of `n` equal-probability cells (see `stratification`), one uniform
+    point in each."""
+
+    def draw(self, key: PRNGKeyArray, n: int, dim: int) -> Float[Array, "n dim"]:
         strata = np.asarray(stratification(n, dim))
         cells = np.indices(tuple(strata)).reshape(dim, -1).T
-        u = (jnp.asarray(cells) + jax.random.uniform(key, (n, dim))) / strata
-    else:
-        if isinstance(key, jax.core.Tracer):
-            raise TypeError(
-                "sampler='sobol' draws its points on the host (scipy's generator, "
-                "seeded from `key`), so `key` cannot be traced under jax.jit or "
-                "jax.vmap; close over a concrete key, or use sampler='lhs', "
-                "'random' or 'stratified'"
-            )
+        return (jnp.asarray(cells) + jax.random.uniform(key, (n, dim))) / strata
+
+
+class Sobol(AbstractSampler):
+    """Sobol' points from scipy's generator (`scipy.stats.qmc.Sobol`), drawn on
+    the host; `n` a power of two keeps their balance properties.
+
+    **Arguments:**
+
+    - `scramble`: scramble the points (default `True`), seeded from the key,
+      which must then be concrete (not traced under `jax.jit` or `jax.vmap`).
+      Unscrambled points do not depend on the key.
+    """
+
+    scramble: bool = eqx.field(default=True, static=True)
+
+    def __check_init__(self):
+        if not isinstance(self.scramble, (bool, np.bool_)):
+            raise TypeError(f"`scramble` must be a bool, got {self.scramble!r}")
+
+    def draw(self, key: PRNGKeyArray, n: int, dim: int) -> Float[Array, "n dim"]:
         from scipy.stats import qmc
 
-        seed = int(jax.random.randint(key, (), 0, np.iinfo(np.int32).max))
-        engine = qmc.Sobol(d=dim, scramble=True, seed=seed)
+        seed = None
+        if self.scramble:
+            if isinstance(key, jax.core.Tracer):
+                raise TypeError(
+                    "sampler='sobol' (vehpc.Sobol()) draws its points on the host "
+                    "(scipy's generator, seeded from `key`), so `key` cannot be "
+                    "traced under jax.jit or jax.vmap; close over a concrete key, "
+                    "or use sampler='lhs', 'random' or 'stratified'"
+                )
+            seed = int(jax.random.randint(key, (), 0, np.iinfo(np.int32).max))
+        engine = qmc.Sobol(d=dim, scramble=bool(self.scramble), seed=seed)
         with warnings.catch_warnings():
             warnings.filterwarnings("ignore", message=".*balance properties.*")
-            u = jnp.asarray(engine.random(n))
-    return jnp.clip(u, _EPS, 1.0 - _EPS)
+            return jnp.asarray(engine.random(n))
+
+
+_SHORTHANDS = {
+    "random": RandomSampler,
+    "lhs": LatinHypercube,
+    "stratified": Stratified,
+    "sobol": Sobol,
+}
+SAMPLERS = tuple(_SHORTHANDS)
+
+
+def sampler_of(sampler: AbstractSampler | str) -> AbstractSampler:
+    """The `AbstractSampler` named by `sampler`: a sampler itself, or one of the
+    shorthands of `SAMPLERS` for its default-configured sampler.
+
+    **Raises:** `ValueError` for an unknown string, `TypeError` for anything else
+    that is not a sampler.
+    """
+    if isinstance(sampler, AbstractSampler):
+        return sampler
+    if isinstance(sampler, str):
+        if sampler not in _SHORTHANDS:
+            raise ValueError(
+                f"`sampler` must be one of {SAMPLERS} or a vehpc.AbstractSampler "
+                f"such as vehpc.LatinHypercube(), got {sampler!r}"
+            )
+        return _SHORTHANDS[sampler]()
+    hint = (
+        f"; use an instance, {sampler.__name__}()"
+        if isinstance(sampler, type) and issubclass(sampler, AbstractSampler)
+        else ""
+    )
+    raise TypeError(
+        f"`sampler` must be a vehpc.AbstractSampler such as vehpc.LatinHypercube(), "
+        f"or one of the strings {SAMPLERS}, got {sampler!r}{hint}"
+    )
+
+
+def sample_unit(
+    key: PRNGKeyArray, n: int, dim: int, sampler: AbstractSampler | str = "random"
+) -> Float[Array, "n dim"]:
+    """`n` points of `(0, 1)^dim` drawn by `sampler` from `key`.
+
+    **Arguments:**
+
+    - `key`: a `jax.random` key; the same key gives the same points.
+    - `n`, `dim`: the number of points and the dimension, positive ints.
+    - `sampler`: an `AbstractSampler`, or one of the shorthands of `SAMPLERS`:
+      `"random"` (`RandomSampler()`, default), `"lhs"` (`LatinHypercube()`),
+      `"stratified"` (`Stratified()`) or `"sobol"` (`Sobol()`).
+
+    **Returns:** an array of shape `(n, dim)`, `sampler_of(sampler)(key, n, dim)`.
+    """
+    return sampler_of(sampler)(key, n, dim)
