@@ -151,9 +151,8 @@ def test_ill_conditioned_design_warns():
 
 
 def test_regression_oversampling_must_be_at_least_one():
-    basis = vp.PolynomialBasis([vp.Legendre()], 2)
     with pytest.raises(ValueError, match="oversampling"):
-        _collocation.regression(basis, lambda u: 2 * u - 1, jax.random.key(0), 0.5)
+        vp.Regression(oversampling=0.5)
 
 
 def test_regression_needs_a_key():
@@ -162,3 +161,111 @@ def test_regression_needs_a_key():
     )
     with pytest.raises(ValueError, match="key"):
         vp.gpc(problem, order=2, nodes="regression")
+
+
+# --- collocation rules as objects ---------------------------------------------
+
+POLY = vp.Problem(
+    Polynomial(),
+    {"a": vp.Uniform(-1.0, 1.0), "b": vp.Normal(0.0, 1.0)},
+    jnp.array([0.0, 1.0]),
+)
+
+
+@pytest.mark.parametrize(
+    "rule, name",
+    [(vp.ECM(), "ecm"), (vp.TensorGauss(), "gauss"), (vp.Regression(), "regression")],
+)
+def test_rule_object_equals_its_shorthand(rule, name):
+    key = jax.random.key(4)
+    by_object = vp.gpc(POLY, 3, rule, key=key)
+    by_name = vp.gpc(POLY, 3, name, key=key)
+    np.testing.assert_array_equal(by_object.nodes, by_name.nodes)
+    np.testing.assert_array_equal(by_object.coefficients, by_name.coefficients)
+    # The result holds the rule object either way.
+    assert by_name.rule == by_object.rule == rule
+    assert _collocation.collocation_of(name) == rule
+    assert _collocation.collocation_of(rule) is rule
+
+
+def test_default_rule_is_ecm_and_designs_stay_cached():
+    assert vp.gpc(POLY, 2).rule == vp.ECM()
+    basis, design = vp.gpc_design(POLY, 3, vp.ECM())
+    assert design is _collocation.ecm(basis)  # the cached design, not a rebuild
+    assert vp.gpc_design(POLY, 3, "ecm")[1] is design
+    assert vp.gpc_design(POLY, 3, vp.TensorGauss())[1] is _collocation.gauss(basis)
+    assert vp.ECM().design(basis, POLY.standard_icdf, None) is design
+
+
+@pytest.mark.parametrize("oversampling", [1, 3.0, 2.5])
+def test_regression_options(oversampling):
+    key = jax.random.key(5)
+    rule = vp.Regression(oversampling=oversampling, sampler=vp.LatinHypercube())
+    assert vp.Regression(oversampling=oversampling, sampler="lhs") == rule
+    basis, design = vp.gpc_design(POLY, 3, rule, key=key)
+    n = math.ceil(oversampling * basis.n_terms)
+    u = vp.LatinHypercube()(key, n, 2)
+    np.testing.assert_array_equal(design.nodes, np.asarray(POLY.standard_icdf(u)))
+    pc = vp.gpc(POLY, 3, rule, key=key)
+    np.testing.assert_array_equal(pc.nodes, design.nodes)
+    assert pc.rule.sampler == vp.LatinHypercube()
+    expect = vp.gpc(POLY, 3, "gauss").coefficients
+    np.testing.assert_allclose(pc.coefficients, expect, atol=1e-9)
+    assert vp.Regression().sampler == vp.Sobol()
+
+
+@pytest.mark.parametrize(
+    "kwargs, error, match",
+    [
+        ({"oversampling": 0.5}, ValueError, "`oversampling`"),
+        ({"oversampling": 0}, ValueError, "`oversampling`"),
+        ({"oversampling": -2.0}, ValueError, "`oversampling`"),
+        ({"oversampling": math.nan}, ValueError, "`oversampling`"),
+        ({"oversampling": math.inf}, ValueError, "`oversampling`"),
+        ({"oversampling": "2"}, TypeError, "`oversampling`"),
+        ({"oversampling": True}, TypeError, "`oversampling`"),
+        ({"oversampling": None}, TypeError, "`oversampling`"),
+        ({"sampler": "halton"}, ValueError, "`sampler`"),
+        ({"sampler": 3}, TypeError, "`sampler`"),
+        ({"sampler": vp.LatinHypercube}, TypeError, "LatinHypercube()"),
+    ],
+)
+def test_regression_refuses_bad_options_when_built(kwargs, error, match):
+    with pytest.raises(error, match=match):
+        vp.Regression(**kwargs)
+
+
+@pytest.mark.parametrize(
+    "bad, error",
+    [
+        ("simpson", ValueError),
+        ("ECM", ValueError),
+        (3, TypeError),
+        (None, TypeError),
+        (vp.TensorGauss, TypeError),  # the class, not an instance
+        (vp.Sobol(), TypeError),
+    ],
+)
+def test_bad_nodes_name_the_argument_and_the_shorthands(bad, error):
+    with pytest.raises(error, match="`nodes`") as info:
+        vp.gpc(POLY, 2, bad)
+    assert all(repr(s) in str(info.value) for s in ("ecm", "gauss", "regression"))
+    with pytest.raises(error, match="`nodes`"):
+        vp.gpc_design(POLY, 2, bad)
+
+
+class _WideGauss(vp.AbstractCollocation):
+    """Tensor Gauss with `order + 2` points per dimension."""
+
+    def design(self, basis, standard_icdf, key):
+        rules = [_collocation.rule_of(f, basis.order + 1) for f in basis.families]
+        return _collocation.gauss_design(rules, basis.multiindex)
+
+
+def test_a_new_rule_runs_through_gpc():
+    pc = vp.gpc(POLY, 3, _WideGauss())
+    assert pc.nodes.shape == (25, 2) and isinstance(pc.rule, _WideGauss)
+    expect = vp.gpc(POLY, 3, "gauss").coefficients
+    np.testing.assert_allclose(pc.coefficients, expect, atol=1e-12)
+    with pytest.raises(TypeError):
+        vp.AbstractCollocation()

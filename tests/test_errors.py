@@ -197,12 +197,12 @@ RUN_CASES = [
     ("gpc-nodes", lambda: vp.gpc(PROBLEM, order=2, nodes="simpson"), "`nodes`"),
     (
         "gpc-regression-sampler",
-        lambda: vp.gpc(PROBLEM, 2, "regression", key=KEY, sampler="halton"),
+        lambda: vp.gpc(PROBLEM, 2, vp.Regression(sampler="halton"), key=KEY),
         "`sampler`",
     ),
     (
         "gpc-oversampling",
-        lambda: vp.gpc(PROBLEM, 2, "regression", key=KEY, oversampling=0.5),
+        lambda: vp.gpc(PROBLEM, 2, vp.Regression(oversampling=0.5), key=KEY),
         "`oversampling`",
     ),
     ("gpc-regression-key", lambda: vp.gpc(PROBLEM, 2, "regression"), "`key`"),

@@ -401,7 +401,7 @@ BAD = {
     ),
     "oversampling inf": (
         lambda: vp.gpc(
-            KS_PROBLEM, 2, "regression", key=jax.random.key(0), oversampling=math.inf
+            KS_PROBLEM, 2, vp.Regression(oversampling=math.inf), key=jax.random.key(0)
         ),
         ValueError,
         "`oversampling` must be",

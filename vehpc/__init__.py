@@ -7,7 +7,13 @@ jitted diffrax ensemble solve, differentiable end to end.
 
 from . import models as models, physics as physics, terrain as terrain
 from ._basis import PolynomialBasis as PolynomialBasis
-from ._collocation import Design as Design
+from ._collocation import (
+    ECM as ECM,
+    AbstractCollocation as AbstractCollocation,
+    Design as Design,
+    Regression as Regression,
+    TensorGauss as TensorGauss,
+)
 from ._design import with_design as with_design
 from ._distributions import (
     AbstractDistribution as AbstractDistribution,

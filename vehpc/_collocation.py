@@ -1,34 +1,36 @@
 """Where to solve and how to turn solutions into coefficients.
 
-Three rules, each a `Design`: standard nodes `xi_k` and a linear map `L` with
-`coefficients = L @ y(xi_k)`:
+A collocation rule is an `AbstractCollocation`; it builds a `Design`: standard
+nodes `xi_k` and a linear map `L` with `coefficients = L @ y(xi_k)`. Three rules:
 
-- `"ecm"`: the efficient collocation method (Isukapalli et al. 1998), one node
-  per basis term from the tensor Gauss grid; `L` is the inverse of the square
-  design matrix (paper eq 11).
-- `"gauss"`: tensor Gauss rule with `order + 1` points per dimension; `L` is the
-  discrete projection `Psi^T W`.
-- `"regression"`: least squares on `oversampling * n_terms` sampled points;
-  `L` is the pseudo-inverse of the tall design matrix.
+- `ECM()` (`"ecm"`): the efficient collocation method (Isukapalli et al. 1998),
+  one node per basis term from the tensor Gauss grid; `L` is the inverse of the
+  square design matrix (paper eq 11).
+- `TensorGauss()` (`"gauss"`): tensor Gauss rule with `order + 1` points per
+  dimension; `L` is the discrete projection `Psi^T W`.
+- `Regression(oversampling, sampler)` (`"regression"`): least squares on
+  `ceil(oversampling * n_terms)` sampled points; `L` is the pseudo-inverse of
+  the tall design matrix.
 
-The nodes are computed once on the host in float64 (they depend only on the
-families and the order); the projection is applied in JAX, so it is
+The strings are shorthands for the default-configured rules (see
+`collocation_of`). The nodes are computed on the host in float64 (for ECM and
+Gauss once per families and order); the projection is applied in JAX, so it is
 differentiable with respect to the solutions.
 """
 
+import abc
 import dataclasses
 import functools
 import itertools
 import warnings
+from collections.abc import Callable
 
 import equinox as eqx
 import numpy as np
-from jaxtyping import PRNGKeyArray
+from jaxtyping import Array, Float, PRNGKeyArray
 
 from ._basis import PolynomialBasis
-from ._sampling import AbstractSampler, sampler_of
-
-RULES = ("ecm", "gauss", "regression")
+from ._sampling import AbstractSampler, Sobol, check_key, sampler_of
 
 # Above this condition number the coefficients lose too many digits to trust.
 MAX_CONDITION = 1e12
@@ -69,7 +71,7 @@ def _check_condition(matrix: np.ndarray, rule: str) -> float:
         raise np.linalg.LinAlgError(
             f"the {rule!r} design matrix is singular or ill-conditioned "
             f"(condition number {cond:.3g} > {MAX_CONDITION:.0e}); lower the order "
-            "or use nodes='regression' with more oversampling"
+            "or use least squares, nodes=vehpc.Regression(oversampling=...)"
         )
     if cond > WARN_CONDITION:
         warnings.warn(
@@ -313,25 +315,141 @@ def gauss_design(rules: list[Rule], index: np.ndarray) -> Design:
     return Design(nodes, matrix.T * weights[None, :], "gauss", cond)
 
 
-def regression(
-    basis: PolynomialBasis,
-    standard_icdf,
-    key: PRNGKeyArray,
-    oversampling: float = 2.0,
-    sampler: AbstractSampler | str = "sobol",
-) -> Design:
-    """Least squares on `ceil(oversampling * n_terms)` points drawn by `sampler`."""
-    sampler = sampler_of(sampler)
-    if not (
-        isinstance(oversampling, (int, float))
-        and not isinstance(oversampling, bool)
-        and 1.0 <= oversampling < np.inf
-    ):
-        raise ValueError(f"`oversampling` must be a number >= 1, got {oversampling!r}")
-    n = int(np.ceil(oversampling * basis.n_terms))
-    check_size(basis, n, "regression")
-    u = sampler(key, n, basis.dim)
-    nodes = np.asarray(standard_icdf(u), dtype=np.float64)
-    matrix = _basis_matrix(basis, nodes)
-    cond = _check_condition(matrix, "regression")
-    return Design(nodes, np.linalg.pinv(matrix), "regression", cond)
+class AbstractCollocation(eqx.Module):
+    """A collocation rule: where `gpc` solves the model, and how the solutions
+    become coefficients (a `Design`)."""
+
+    @abc.abstractmethod
+    def design(
+        self,
+        basis: PolynomialBasis,
+        standard_icdf: Callable[[Float[Array, "n dim"]], Float[Array, "n dim"]],
+        key: PRNGKeyArray | None,
+    ) -> Design:
+        """The `Design` of this rule for `basis`.
+
+        **Arguments:**
+
+        - `basis`: the `PolynomialBasis` (families and total degree).
+        - `standard_icdf`: maps points of the unit cube `(n, dim)` to standard
+          points (`Problem.standard_icdf`), for rules that sample.
+        - `key`: a `jax.random` key for rules that sample, else unused (`None`).
+
+        **Returns:** a `Design`.
+        """
+
+
+class ECM(AbstractCollocation):
+    """The efficient collocation method (Isukapalli et al. 1998): one node per
+    basis term, chosen from the tensor Gauss grid (see `ecm`); the square design
+    matrix is inverted (paper eq 11). Shorthand `"ecm"`, the default of `gpc`
+    and `megpc`."""
+
+    def design(
+        self,
+        basis: PolynomialBasis,
+        standard_icdf: Callable[[Float[Array, "n dim"]], Float[Array, "n dim"]],
+        key: PRNGKeyArray | None,
+    ) -> Design:
+        return ecm(basis)
+
+    def from_rules(self, rules: list[Rule], index: np.ndarray) -> Design:
+        """The design from each dimension's `Rule` and the basis's
+        multi-indices (MEgPC's local rule)."""
+        return ecm_design(rules, index)
+
+
+class TensorGauss(AbstractCollocation):
+    """The tensor Gauss rule with `order + 1` points per dimension,
+    `(order + 1)^dim` nodes, and discrete projection (see `gauss`). Shorthand
+    `"gauss"`."""
+
+    def design(
+        self,
+        basis: PolynomialBasis,
+        standard_icdf: Callable[[Float[Array, "n dim"]], Float[Array, "n dim"]],
+        key: PRNGKeyArray | None,
+    ) -> Design:
+        return gauss(basis)
+
+    def from_rules(self, rules: list[Rule], index: np.ndarray) -> Design:
+        """The design from each dimension's `Rule` and the basis's
+        multi-indices (MEgPC's local rule)."""
+        return gauss_design(rules, index)
+
+
+class Regression(AbstractCollocation):
+    """Least squares on `ceil(oversampling * n_terms)` points of the input laws,
+    drawn by `sampler` from the key given to `gpc`; the tall design matrix is
+    pseudo-inverted. Shorthand `"regression"` (the defaults below).
+
+    **Arguments:**
+
+    - `oversampling`: points per basis term, a finite number >= 1 (2.0).
+    - `sampler`: the `vehpc.AbstractSampler` of the points in the unit cube, or
+      its string shorthand (`vehpc.Sobol()`).
+    """
+
+    oversampling: float = eqx.field(default=2.0, static=True)
+    sampler: AbstractSampler = eqx.field(default=Sobol(), converter=sampler_of)
+
+    def __check_init__(self):
+        x = self.oversampling
+        if isinstance(x, bool) or not isinstance(
+            x, (int, float, np.integer, np.floating)
+        ):
+            raise TypeError(f"`oversampling` must be a number >= 1, got {x!r}")
+        if not 1.0 <= x < np.inf:
+            raise ValueError(f"`oversampling` must be a finite number >= 1, got {x!r}")
+
+    def design(
+        self,
+        basis: PolynomialBasis,
+        standard_icdf: Callable[[Float[Array, "n dim"]], Float[Array, "n dim"]],
+        key: PRNGKeyArray | None,
+    ) -> Design:
+        if key is None:
+            raise ValueError(
+                "nodes=vehpc.Regression() (or 'regression') needs a `key` to draw "
+                "its points, e.g. key=jax.random.key(0)"
+            )
+        check_key(key)
+        n = int(np.ceil(self.oversampling * basis.n_terms))
+        check_size(basis, n, "regression")
+        u = self.sampler(key, n, basis.dim)
+        nodes = np.asarray(standard_icdf(u), dtype=np.float64)
+        matrix = _basis_matrix(basis, nodes)
+        cond = _check_condition(matrix, "regression")
+        return Design(nodes, np.linalg.pinv(matrix), "regression", cond)
+
+
+_SHORTHANDS = {"ecm": ECM, "gauss": TensorGauss, "regression": Regression}
+RULES = tuple(_SHORTHANDS)
+
+
+def collocation_of(nodes: AbstractCollocation | str) -> AbstractCollocation:
+    """The `AbstractCollocation` named by `nodes`: a rule itself, or one of the
+    shorthands of `RULES` for its default-configured rule (`"ecm"`: `ECM()`,
+    `"gauss"`: `TensorGauss()`, `"regression"`: `Regression()`).
+
+    **Raises:** `ValueError` for an unknown string, `TypeError` for anything else
+    that is not a rule.
+    """
+    if isinstance(nodes, AbstractCollocation):
+        return nodes
+    if isinstance(nodes, str):
+        if nodes not in _SHORTHANDS:
+            raise ValueError(
+                f"`nodes` must be one of {RULES} or a vehpc.AbstractCollocation "
+                f"such as vehpc.TensorGauss(), got {nodes!r}"
+            )
+        return _SHORTHANDS[nodes]()
+    hint = (
+        f"; use an instance, {nodes.__name__}()"
+        if isinstance(nodes, type) and issubclass(nodes, AbstractCollocation)
+        else ""
+    )
+    raise TypeError(
+        f"`nodes` must be a vehpc.AbstractCollocation such as vehpc.TensorGauss(), "
+        f"or one of the strings {RULES}, got {nodes!r}{hint}"
+    )

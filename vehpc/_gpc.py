@@ -34,7 +34,9 @@ class GPCResult(eqx.Module):
     - `mean`, `var`, `std`: `(times, states)`, by eqs 14-15.
     - `nodes`: the standard collocation nodes that were solved, `(n_nodes, dim)`.
     - `evaluations`: the solutions at the nodes, `(n_nodes, times, states)`.
-    - `basis`, `names`, `distributions`, `ts`, `rule`.
+    - `rule`: the `AbstractCollocation` that chose the nodes (an object also
+      when `nodes` was a string, e.g. `ECM()` for `"ecm"`).
+    - `basis`, `names`, `distributions`, `ts`.
 
     Calling the result evaluates the surrogate at standard points.
     """
@@ -46,7 +48,7 @@ class GPCResult(eqx.Module):
     distributions: tuple
     ts: Float[Array, " times"]
     names: tuple[str, ...] = eqx.field(static=True)
-    rule: str = eqx.field(static=True)
+    rule: _collocation.AbstractCollocation = eqx.field(static=True)
 
     @property
     def mean(self) -> Float[Array, "times states"]:
@@ -114,32 +116,20 @@ class GPCResult(eqx.Module):
 def gpc_design(
     problem: Problem,
     order: int,
-    nodes: str = "ecm",
+    nodes: _collocation.AbstractCollocation | str = "ecm",
     *,
     key: PRNGKeyArray | None = None,
-    oversampling: float = 2.0,
-    sampler: AbstractSampler | str = "sobol",
 ) -> tuple[PolynomialBasis, _collocation.Design]:
-    """The basis and collocation design of `gpc` (no model solves)."""
+    """The basis and collocation design of `gpc` (no model solves); the
+    arguments are `gpc`'s."""
     if not isinstance(problem, Problem):
         raise TypeError(f"`problem` must be a vehpc.Problem, got {type(problem)}")
-    if nodes not in _collocation.RULES:
-        raise ValueError(f"`nodes` must be one of {_collocation.RULES}, got {nodes!r}")
-    if nodes == "regression":
-        if key is None:
-            raise ValueError("nodes='regression' needs a `key` to draw its points")
-        check_key(key)
+    rule = _collocation.collocation_of(nodes)
     # Setup arithmetic on the families' concrete parameters: evaluated now even
     # under an outer `jax.jit`, where JAX operations would otherwise be staged.
     with jax.ensure_compile_time_eval():
         basis = PolynomialBasis(problem.polynomials(), order)
-        if nodes == "ecm":
-            return basis, _collocation.ecm(basis)
-        if nodes == "gauss":
-            return basis, _collocation.gauss(basis)
-        return basis, _collocation.regression(
-            basis, problem.standard_icdf, key, oversampling, sampler
-        )
+        return basis, rule.design(basis, problem.standard_icdf, key)
 
 
 def _project(ys: Float[Array, "nodes times states"], projection):
@@ -152,11 +142,9 @@ def _project(ys: Float[Array, "nodes times states"], projection):
 def gpc(
     problem: Problem,
     order: int,
-    nodes: str = "ecm",
+    nodes: _collocation.AbstractCollocation | str = "ecm",
     *,
     key: PRNGKeyArray | None = None,
-    oversampling: float = 2.0,
-    sampler: AbstractSampler | str = "sobol",
 ) -> GPCResult:
     """Generalised polynomial chaos of `problem`'s trajectories by collocation.
 
@@ -164,18 +152,21 @@ def gpc(
 
     - `problem`: the `Problem`.
     - `order`: total polynomial degree `p` (paper's P); `(q+p)!/(q!p!)` terms.
-    - `nodes`: `"ecm"` (default, one node per term, paper eq 11), `"gauss"`
-      (tensor Gauss projection, `(p+1)^q` nodes) or `"regression"` (least
-      squares, `ceil(oversampling * n_terms)` points from `sampler` and `key`).
+    - `nodes`: the collocation rule, a `vehpc.AbstractCollocation`: `ECM()`
+      (one node per term, paper eq 11), `TensorGauss()` (tensor Gauss
+      projection, `(p+1)^q` nodes) or `Regression(oversampling, sampler)`
+      (least squares on `ceil(oversampling * n_terms)` sampled points); or the
+      shorthand `"ecm"` (default), `"gauss"` or `"regression"` of the
+      default-configured rule.
+    - `key`: a `jax.random` key, for `Regression` only (its points).
 
     **Returns:** a `GPCResult`.
 
     The basis per dimension is the Askey family of its distribution (Table 1).
     All nodes go through one `solve_ensemble` call.
     """
-    basis, des = gpc_design(
-        problem, order, nodes, key=key, oversampling=oversampling, sampler=sampler
-    )
+    basis, des = gpc_design(problem, order, nodes, key=key)
+    rule = _collocation.collocation_of(nodes)
     xi = jnp.asarray(des.nodes)
     labels = [f"collocation node {k}" for k in range(xi.shape[0])]
     ys, coefficients = solve_ensemble(
@@ -194,5 +185,5 @@ def gpc(
         distributions=problem.distributions,
         ts=problem.ts,
         names=problem.names,
-        rule=nodes,
+        rule=rule,
     )
