@@ -95,6 +95,15 @@ def test_variance_converges_with_elements(order, nodes, rate):
     )
 
 
+@pytest.mark.parametrize("rule, name", [(vp.ECM(), "ecm"), (vp.TensorGauss(), "gauss")])
+def test_rule_object_equals_its_shorthand(rule, name):
+    by_name = _uniform_run(3, name, 4)
+    by_object = vp.megpc(UNIFORM, 3, elements=4, nodes=rule)
+    np.testing.assert_array_equal(by_object.nodes, by_name.nodes)
+    np.testing.assert_array_equal(by_object.coefficients, by_name.coefficients)
+    assert by_name.rule == by_object.rule == rule
+
+
 def test_result_shapes_and_elements():
     me = _uniform_run(3, "gauss", 4)
     assert me.coefficients.shape == (4, 4, len(TS), 1)
@@ -299,6 +308,24 @@ BAD = [
         r"elements\[1\]",
     ),
     ("nodes", lambda: vp.megpc(UNIFORM, 2, nodes="regression"), ValueError, "nodes"),
+    (
+        "nodes-regression",
+        lambda: vp.megpc(UNIFORM, 2, nodes=vp.Regression(oversampling=3.0)),
+        ValueError,
+        "`nodes` of megpc",
+    ),
+    (
+        "nodes-name",
+        lambda: vp.megpc(UNIFORM, 2, nodes="simpson"),
+        ValueError,
+        "`nodes`",
+    ),
+    (
+        "nodes-type",
+        lambda: vp.megpc(UNIFORM, 2, nodes=vp.Sobol()),
+        TypeError,
+        "`nodes`",
+    ),
     ("problem", lambda: vp.megpc(Decay(), 2), TypeError, "`problem`"),
     ("theta1-zero", lambda: vp.megpc(UNIFORM, 2, 0.0), ValueError, "`theta1`"),
     ("theta1-str", lambda: vp.megpc(UNIFORM, 2, "1e-3"), TypeError, "`splitting`"),

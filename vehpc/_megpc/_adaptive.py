@@ -33,7 +33,7 @@ import jax.numpy as jnp
 import numpy as np
 from jaxtyping import Array, Bool, Float, Int
 
-from .._collocation import orthonormal_values
+from .._collocation import ECM, TensorGauss, orthonormal_values
 from .._ensemble import (
     STACKED_FAILED,
     check_solved,
@@ -289,7 +289,9 @@ def _pad_rows(x: np.ndarray, capacity: int) -> np.ndarray:
 class _Loop:
     """One adaptive run: its fixed inputs and its host bookkeeping."""
 
-    def __init__(self, problem: Problem, order: int, rule: str, split, progress):
+    def __init__(
+        self, problem: Problem, order: int, rule: ECM | TensorGauss, split, progress
+    ):
         self.problem, self.order, self.split = problem, order, split
         self.ts = np.asarray(problem.ts)
         self.width = split.window(self.ts.shape[0])
@@ -540,7 +542,7 @@ class _Loop:
 def adaptive(
     problem: Problem,
     order: int,
-    rule: str,
+    rule: ECM | TensorGauss,
     elements,
     split: AdaptiveSplitting,
     progress,

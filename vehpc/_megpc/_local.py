@@ -28,7 +28,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from .._basis import PolynomialBasis
-from .._collocation import ecm_design, gauss_design, rule_from_recurrence
+from .._collocation import ECM, TensorGauss, rule_from_recurrence
 from .._distributions import Uniform
 from .._multiindex import total_degree
 from .._polynomials import Legendre, Tabulated, stieltjes
@@ -114,9 +114,10 @@ def _conditional(dist, lo: np.ndarray, hi: np.ndarray, m: int):
 
 
 class LocalBuilder:
-    """Builds `Local`s of boxes of the unit cube for one problem, order and rule."""
+    """Builds `Local`s of boxes of the unit cube for one problem, order and rule
+    (`ECM()` or `TensorGauss()`)."""
 
-    def __init__(self, distributions, order: int, rule: str):
+    def __init__(self, distributions, order: int, rule: ECM | TensorGauss):
         self.distributions = tuple(distributions)
         self.order = order
         self.rule = rule
@@ -162,8 +163,7 @@ class LocalBuilder:
         key = (self.rule, self.order, keys)
         if key not in _DESIGNS:
             rules = [rule_from_recurrence(a, b, self.order) for a, b in families]
-            build = ecm_design if self.rule == "ecm" else gauss_design
-            design = build(rules, self.index)
+            design = self.rule.from_rules(rules, self.index)
             _remember(_DESIGNS, key, (design.nodes, design.projection))
         return _DESIGNS[key]
 

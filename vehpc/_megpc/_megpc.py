@@ -7,6 +7,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from .._basis import PolynomialBasis
+from .._collocation import ECM, AbstractCollocation, TensorGauss, collocation_of
 from .._ensemble import solve_ensemble
 from .._model import AbstractHostModel
 from .._polynomials import Legendre
@@ -16,8 +17,6 @@ from ._element import Element, partition
 from ._local import LocalBuilder
 from ._result import MEgPCResult
 from ._splitting import AdaptiveSplitting
-
-_RULES = ("ecm", "gauss")
 
 
 def _splitting(value) -> AdaptiveSplitting | None:
@@ -31,7 +30,18 @@ def _splitting(value) -> AdaptiveSplitting | None:
     return AdaptiveSplitting(theta1=float(value))
 
 
-def _fixed(problem: Problem, order: int, rule: str, elements):
+def _local_rule(nodes) -> ECM | TensorGauss:
+    rule = collocation_of(nodes)
+    if not isinstance(rule, (ECM, TensorGauss)):
+        raise ValueError(
+            "`nodes` of megpc must be vehpc.ECM() ('ecm') or vehpc.TensorGauss() "
+            "('gauss'): each element's nodes come from its own Gauss rules, which "
+            f"a sampled rule has none of; got {rule!r}"
+        )
+    return rule
+
+
+def _fixed(problem: Problem, order: int, rule: ECM | TensorGauss, elements):
     builder = LocalBuilder(problem.distributions, order, rule)
     low = np.stack([e.low for e in elements])
     high = np.stack([e.high for e in elements])
@@ -55,7 +65,7 @@ def megpc(
     splitting: AdaptiveSplitting | float | None = None,
     *,
     elements: Sequence[Element] | int | tuple[int, ...] = 1,
-    nodes: str = "ecm",
+    nodes: AbstractCollocation | str = "ecm",
     progress: bool = False,
 ) -> MEgPCResult:
     """Multi-element gPC of `problem`'s trajectories (paper section 3.2).
@@ -76,8 +86,9 @@ def megpc(
       fastest), or a sequence of `Element`s that tiles the cube
       (non-overlapping, probabilities summing to 1). Default 1: one element,
       plain gPC for uniform inputs.
-    - `nodes`: the local rule, `"ecm"` (default, one node per term) or `"gauss"`
-      (tensor Gauss projection), shared by every element.
+    - `nodes`: the local rule, shared by every element: `vehpc.ECM()` (one node
+      per term) or `vehpc.TensorGauss()` (tensor Gauss projection), or the
+      shorthand `"ecm"` (default) or `"gauss"`.
     - `progress`: adaptive only: show a progress bar of the time reached and the
       element count on stderr.
 
@@ -107,8 +118,7 @@ def megpc(
     """
     if not isinstance(problem, Problem):
         raise TypeError(f"`problem` must be a vehpc.Problem, got {type(problem)}")
-    if nodes not in _RULES:
-        raise ValueError(f"`nodes` must be one of {_RULES}, got {nodes!r}")
+    rule = _local_rule(nodes)
     split = _splitting(splitting)
     dim = problem.dim
     basis = PolynomialBasis((Legendre(),) * dim, order)
@@ -133,13 +143,13 @@ def megpc(
                 f"{len(elements)} initial elements"
             )
         low, high, born, local, coefficients, n_active, split_times, steps = adaptive(
-            problem, order, nodes, elements, split, progress
+            problem, order, rule, elements, split, progress
         )
         born = jnp.asarray(born)
         elements = tuple(Element(lo, hi) for lo, hi in zip(low, high, strict=True))
     else:
         local, coefficients, born, n_active, split_times = _fixed(
-            problem, order, nodes, elements
+            problem, order, rule, elements
         )
         steps = None
     return MEgPCResult(
@@ -158,5 +168,5 @@ def megpc(
         split_times=split_times,
         member_steps=steps,
         names=problem.names,
-        rule=nodes,
+        rule=rule,
     )

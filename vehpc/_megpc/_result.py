@@ -7,6 +7,7 @@ import numpy as np
 from jaxtyping import Array, ArrayLike, Float, Int
 
 from .._basis import PolynomialBasis
+from .._collocation import AbstractCollocation
 from .._statistics import DETERMINISTIC, safe_sqrt
 from ._element import Element
 from ._local import element_basis
@@ -34,8 +35,10 @@ class MEgPCResult(eqx.Module):
     - `member_steps`: adaptive only: the integrator steps taken summed over the
       nodes solved (a stacked step counts once per node); `None` for a fixed
       partition.
+    - `rule`: the local collocation rule, `ECM()` or `TensorGauss()` (an
+      object also when `nodes` was a string).
     - `basis`: the multi-index structure (degrees of the terms); `names`,
-      `distributions`, `ts`, `rule`.
+      `distributions`, `ts`.
 
     Before its split time an element's coefficients are its ancestor's expansion
     restricted to it (`restart="project"`: exact for polynomials, so eqs 18-20
@@ -59,7 +62,7 @@ class MEgPCResult(eqx.Module):
     split_times: Float[np.ndarray, " splits"]
     member_steps: int | None
     names: tuple[str, ...] = eqx.field(static=True)
-    rule: str = eqx.field(static=True)
+    rule: AbstractCollocation = eqx.field(static=True)
 
     @property
     def probabilities(self) -> Float[Array, " elements"]:
