@@ -214,6 +214,18 @@ def test_regression_options(oversampling):
     assert vp.Regression().sampler == vp.Sobol()
 
 
+@pytest.mark.parametrize("sampler", ["lhs", "sobol"])
+def test_regression_key_cannot_be_traced(sampler):
+    run = jax.jit(lambda k: vp.gpc(POLY, 2, vp.Regression(sampler=sampler), key=k).std)
+    with pytest.raises(TypeError, match="`key` cannot be traced"):
+        run(jax.random.key(0))
+    # A concrete key closed over is fine.
+    key = jax.random.key(0)
+    rule = vp.Regression(sampler=sampler)
+    jitted = jax.jit(lambda: vp.gpc(POLY, 2, rule, key=key).std)()
+    np.testing.assert_allclose(jitted, vp.gpc(POLY, 2, rule, key=key).std, rtol=1e-12)
+
+
 @pytest.mark.parametrize(
     "kwargs, error, match",
     [

@@ -261,7 +261,7 @@ def test_a_new_sampler_is_kept_off_the_faces_and_checked():
         (3, TypeError),
         (None, TypeError),
         (vp.Sobol, TypeError),  # the class, not an instance
-        (vp.Legendre(), TypeError),
+        (vp.ECM(), TypeError),  # a collocation rule, not a sampler
         ("Sobol", ValueError),
     ],
 )

@@ -26,6 +26,7 @@ import warnings
 from collections.abc import Callable
 
 import equinox as eqx
+import jax
 import numpy as np
 from jaxtyping import Array, Float, PRNGKeyArray
 
@@ -414,6 +415,12 @@ class Regression(AbstractCollocation):
                 "its points, e.g. key=jax.random.key(0)"
             )
         check_key(key)
+        if isinstance(key, jax.core.Tracer):
+            raise TypeError(
+                "nodes=vehpc.Regression() builds its design on the host from the "
+                "points of `key`, so `key` cannot be traced under jax.jit or "
+                "jax.vmap; close over a concrete key"
+            )
         n = int(np.ceil(self.oversampling * basis.n_terms))
         check_size(basis, n, "regression")
         u = self.sampler(key, n, basis.dim)
