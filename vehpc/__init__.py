@@ -7,7 +7,13 @@ jitted diffrax ensemble solve, differentiable end to end.
 
 from . import models as models, physics as physics, terrain as terrain
 from ._basis import PolynomialBasis as PolynomialBasis
-from ._collocation import Design as Design
+from ._collocation import (
+    ECM as ECM,
+    AbstractCollocation as AbstractCollocation,
+    Design as Design,
+    Regression as Regression,
+    TensorGauss as TensorGauss,
+)
 from ._design import with_design as with_design
 from ._distributions import (
     AbstractDistribution as AbstractDistribution,
@@ -49,6 +55,14 @@ from ._polynomials import (
     stieltjes as stieltjes,
 )
 from ._problem import Integrator as Integrator, Problem as Problem
-from ._sampling import SAMPLERS as SAMPLERS, sample_unit as sample_unit
+from ._sampling import (
+    SAMPLERS as SAMPLERS,
+    AbstractSampler as AbstractSampler,
+    LatinHypercube as LatinHypercube,
+    RandomSampler as RandomSampler,
+    Sobol as Sobol,
+    Stratified as Stratified,
+    sample_unit as sample_unit,
+)
 
 __version__ = "0.1.0"
