@@ -73,6 +73,14 @@ def test_beta_icdf_against_scipy(a, b):
     np.testing.assert_allclose(law.icdf(law.cdf(ref[inner])), ref[inner], rtol=1e-10)
 
 
+@pytest.mark.parametrize("a, b", [(0.01, 1.0), (0.02, 5.0), (0.05, 0.5)])
+def test_beta_icdf_upper_half_massed_near_zero(a, b):
+    # u > 1/2 with the quantile far below 1/2: not computed as 1 - (1 - s).
+    u = np.array([0.55, 0.7, 0.802, 0.9, 0.99, 1.0 - 1e-9, 1.0])
+    x = np.asarray(vp.Beta(a, b).icdf(u))
+    np.testing.assert_allclose(x, st.beta(a, b).ppf(u), rtol=1e-10)
+
+
 def test_reported_tail_values():
     # The reported cases: a negative Gamma quantile and a Beta one past 1.
     np.testing.assert_allclose(

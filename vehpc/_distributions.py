@@ -142,6 +142,9 @@ _R_MAX = float(np.sqrt(-np.log(2e-300)))
 _DEEP = -460.0  # log(1e-200)
 _HALLEY_ITERS = 40
 _MAX_STEP = 30.0
+# Halley steps of a re-solve started within rounding of the root, or from the
+# leading tail term where that start underflowed.
+_REFINE_ITERS = 4
 
 
 def _halley_table(tail, asymptote, guess, direction, log_v, r):
@@ -423,6 +426,23 @@ def _beta_quantile(a, b, u):
 
     upper, y = _solve_tail(tail_fn, asymptote_fn, guess_fn, direction_fn, u_)
     z = jax.nn.sigmoid(y)
+    # An upper-tail point whose quantile `1 - z` is small (a law massed near 0,
+    # e.g. Beta(0.01, 1) at u = 0.8) would keep only the digits of `z`'s distance
+    # from 1: below 2**-10 (relative error past 1e-13) it is solved again on the
+    # lower tail from there.
+    below = upper & (z > 1.0 - 2.0**-10) & (u_ < 1.0)
+
+    def lower_tail(z):
+        lower, log_u = jnp.zeros_like(upper), jnp.log(jnp.where(below, u_, 0.5))
+        start = jnp.log1p(-z) - jnp.log(z)  # logit(1 - z)
+        guess = asymptote_fn(lower, log_u)
+        y = jnp.where(jnp.isfinite(start), jnp.maximum(start, guess), guess)
+        for _ in range(_REFINE_ITERS):
+            y = y + _halley_step(*tail_fn(lower, log_u, y))
+        return jnp.where(below, jax.nn.sigmoid(y), z)
+
+    z = jax.lax.cond(jnp.any(below), lower_tail, lambda z: z, z)
+    upper = upper & ~below
     z = jnp.where(u_ <= 0.0, jnp.where(upper, 1.0, 0.0), z)
     z = jnp.where(u_ >= 1.0, 0.0, z)
     s = jnp.where(upper, 1.0 - z, z)
