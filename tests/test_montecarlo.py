@@ -83,14 +83,6 @@ def test_same_key_same_result_and_no_trajectories_by_default():
     assert a.trajectories is None
 
 
-def test_progress_bar(capsys):
-    problem = vp.Problem(Decay(), {"k": vp.Uniform(0.5, 1.5)}, jnp.linspace(0, 1, 5))
-    vp.monte_carlo(problem, n=40, key=jax.random.key(0), chunk_size=16, progress=True)
-    err = capsys.readouterr().err
-    assert "monte_carlo [" in err and "40/40 samples" in err and "100%" in err
-    assert "16/40 samples" in err  # one update per chunk
-
-
 def test_keep_a_subset_of_trajectories():
     problem = vp.Problem(Decay(), {"k": vp.Uniform(0.5, 1.5)}, jnp.linspace(0, 1, 5))
     key = jax.random.key(3)

@@ -5,6 +5,8 @@ polynomial chaos by collocation (ECM, Gauss, regression), on one vmapped and
 jitted diffrax ensemble solve, differentiable end to end.
 """
 
+import importlib.metadata
+
 from . import models as models, physics as physics, terrain as terrain
 from ._basis import PolynomialBasis as PolynomialBasis
 from ._collocation import (
@@ -55,6 +57,12 @@ from ._polynomials import (
     stieltjes as stieltjes,
 )
 from ._problem import Integrator as Integrator, Problem as Problem
+from ._progress import (
+    AbstractProgressMeter as AbstractProgressMeter,
+    NoProgressMeter as NoProgressMeter,
+    TextProgressMeter as TextProgressMeter,
+    TqdmProgressMeter as TqdmProgressMeter,
+)
 from ._sampling import (
     SAMPLERS as SAMPLERS,
     AbstractSampler as AbstractSampler,
@@ -65,4 +73,7 @@ from ._sampling import (
     sample_unit as sample_unit,
 )
 
-__version__ = "0.1.0"
+try:
+    __version__ = importlib.metadata.version("vehpc")
+except importlib.metadata.PackageNotFoundError:  # a source tree, not installed
+    __version__ = "unknown"

@@ -11,7 +11,7 @@ from jaxtyping import Array, Float, PRNGKeyArray
 from ._ensemble import SolveError, save_each, solve_ensemble
 from ._model import AbstractModel
 from ._problem import Problem, check_int
-from ._progress import ProgressBar
+from ._progress import AbstractProgressMeter, progress_meter_of
 from ._sampling import AbstractSampler, check_key, sampler_of
 from ._statistics import Histogram, Moments, safe_sqrt
 
@@ -181,6 +181,49 @@ def _check_memory(problem: Problem, n: int, keep: int) -> None:
         )
 
 
+def _solve_chunks(problem, columns, n, chunk, keep, hist, mesh, meter, bar):
+    """This process's chunks of the samples `columns`: merged moments and
+    histogram counts, and the kept trajectories' blocks."""
+    processes, rank = jax.process_count(), jax.process_index()
+    moments, counts, kept = None, None, []
+    for index, start in enumerate(range(0, n, chunk)):
+        stop = min(start + chunk, n)
+        if not mesh and index % processes != rank:
+            continue  # another process's chunk
+        block = tuple(c[start:stop] for c in columns)
+        pad = chunk - (stop - start)
+        weights = jnp.ones(chunk)
+        if pad:
+            block = tuple(jnp.pad(c, (0, pad), mode="edge") for c in block)
+            weights = weights.at[chunk - pad :].set(0.0)
+        labels = [f"sample {min(start + k, stop - 1)}" for k in range(chunk)]
+        try:
+            if start < keep:
+                ys = solve_ensemble(problem, block, labels=labels)
+                m, h = _statistics_of(problem.ts, ys, (weights, hist))
+                kept.append(ys[: min(stop, keep) - start])
+            else:
+                stacked = solve_ensemble(
+                    problem,
+                    block,
+                    labels=labels,
+                    reduce=_statistics,
+                    reduce_args=(weights, hist),
+                    across_processes=mesh,
+                )
+                m, h = _chunk(stacked, hist)
+        except SolveError as err:
+            raise SolveError(
+                f"monte_carlo stopped at the first chunk with a failed solve "
+                f"(samples {start} to {stop - 1} of {n}; later chunks were not "
+                f"solved, so other samples may fail too): {err}"
+            ) from None
+        moments = m if moments is None else moments.merge(m)
+        counts = h if counts is None else counts.merge(h)
+        meter.update(bar, stop, f"{stop}/{n} samples")
+    return moments, counts, kept
+
+
 def monte_carlo(
     problem: Problem,
     n: int,
@@ -190,7 +233,7 @@ def monte_carlo(
     chunk_size: int | None = None,
     keep_trajectories: bool | int = False,
     histogram: tuple | None = None,
-    progress: bool = False,
+    progress: bool | AbstractProgressMeter = False,
     across_processes: str = "chunks",
 ) -> MonteCarloResult:
     """Monte Carlo estimate of the trajectories' mean and variance.
@@ -219,7 +262,9 @@ def monte_carlo(
       at those output times, with bin `edges` of shape `(bins + 1,)` (shared by
       the states) or `(states, bins + 1)`; values outside count in an underflow
       and an overflow bin.
-    - `progress`: show a progress bar of the solved samples on stderr.
+    - `progress`: a progress meter of the solved samples, e.g.
+      `TextProgressMeter()` (also `True`) or `TqdmProgressMeter()`; `False`
+      (default) shows nothing.
     - `across_processes`: how a run spans several processes (after
       `jax.distributed.initialize(...)`; ignored in one process), `"chunks"` or
       `"mesh"`, below.
@@ -258,12 +303,13 @@ def monte_carlo(
         keep = min(check_int("keep_trajectories", keep_trajectories, 0), n)
     hist = None if histogram is None else _check_histogram(problem, histogram)
     sampler = sampler_of(sampler)
+    meter = progress_meter_of(progress)
     check_key(key)
     _check_memory(problem, n, keep)
     u = sampler(key, n, problem.dim)
     columns = problem.from_standard_columns(problem.standard_icdf(u))
     chunk = min(chunk_size, n)
-    processes, rank = jax.process_count(), jax.process_index()
+    processes = jax.process_count()
     mesh = processes > 1 and across_processes == "mesh"
     if mesh and chunk % jax.device_count():
         raise ValueError(
@@ -280,44 +326,13 @@ def monte_carlo(
             "`keep_trajectories` is not available when the run spans several "
             "processes (jax.distributed); each process would hold only its chunks"
         )
-    moments, counts, kept = None, None, []
-    bar = ProgressBar("monte_carlo", n, progress)
-    for index, start in enumerate(range(0, n, chunk)):
-        stop = min(start + chunk, n)
-        if not mesh and index % processes != rank:
-            continue  # another process's chunk
-        block = tuple(c[start:stop] for c in columns)
-        pad = chunk - (stop - start)
-        weights = jnp.ones(chunk)
-        if pad:
-            block = tuple(jnp.pad(c, (0, pad), mode="edge") for c in block)
-            weights = weights.at[chunk - pad :].set(0.0)
-        labels = [f"sample {min(start + k, stop - 1)}" for k in range(chunk)]
-        try:
-            if start < keep:
-                ys = solve_ensemble(problem, block, labels=labels)
-                m, h = _statistics_of(problem.ts, ys, (weights, hist))
-                kept.append(ys[: min(stop, keep) - start])
-            else:
-                stacked = solve_ensemble(
-                    problem,
-                    block,
-                    labels=labels,
-                    reduce=_statistics,
-                    reduce_args=(weights, hist),
-                    across_processes=mesh,
-                )
-                m, h = _chunk(stacked, hist)
-        except SolveError as err:
-            raise SolveError(
-                f"monte_carlo stopped at the first chunk with a failed solve "
-                f"(samples {start} to {stop - 1} of {n}; later chunks were not "
-                f"solved, so other samples may fail too): {err}"
-            ) from None
-        moments = m if moments is None else moments.merge(m)
-        counts = h if counts is None else counts.merge(h)
-        bar.update(stop, f"{stop}/{n} samples")
-    bar.close()
+    bar = meter.start("monte_carlo", n)
+    try:
+        moments, counts, kept = _solve_chunks(
+            problem, columns, n, chunk, keep, hist, mesh, meter, bar
+        )
+    finally:
+        meter.close(bar)
     if processes > 1 and not mesh:
         moments, counts = _merge_processes(moments, counts, hist is not None)
     return MonteCarloResult(

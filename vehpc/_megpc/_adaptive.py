@@ -42,7 +42,7 @@ from .._ensemble import (
 )
 from .._multiindex import total_degree
 from .._problem import Problem
-from .._progress import ProgressBar
+from .._progress import NoProgressMeter
 from ._element import children
 from ._local import Local, LocalBuilder
 from ._splitting import AdaptiveSplitting, verdict
@@ -123,10 +123,12 @@ class _Run(NamedTuple):
 _ACTIVE: list = []  # the run in progress, for the callbacks
 
 
-def _report(t, count):
-    if _ACTIVE and _ACTIVE[0].bar.enabled:
-        bar = _ACTIVE[0].bar
-        bar.update(float(t) - bar.t0, f"t = {float(t):.4g}, {int(count)} elements")
+def _report(t, count, checking):
+    """The meter's update from the adaptive pass (not from re-solves)."""
+    if _ACTIVE and checking:
+        loop = _ACTIVE[0]
+        done = float(t) - loop.ts[0]
+        loop.meter.update(loop.bar, done, f"t = {float(t):.4g}, {int(count)} elements")
 
 
 def _host_split(*args):
@@ -297,7 +299,7 @@ def _advance(fixed, history, y):
         narrow_at = jnp.where((narrow_at < 0) & narrow, i, narrow_at)
         count_at = jnp.where((count_at < 0) & held, i, count_at)
         if progress:
-            jax.debug.callback(_report, ts_pad[i], slots.count)
+            jax.debug.callback(_report, ts_pad[i], slots.count, checking)
         return (i, slots, y, history, need, failed, ok, steps, narrow_at, count_at, dt)
 
     i, slots, y, history, need, failed, ok, steps, narrow_at, count_at, _ = (
@@ -339,7 +341,7 @@ class _Loop:
     """One adaptive run: its fixed inputs and its host bookkeeping."""
 
     def __init__(
-        self, problem: Problem, order: int, rule: ECM | TensorGauss, split, progress
+        self, problem: Problem, order: int, rule: ECM | TensorGauss, split, meter
     ):
         self.problem, self.order, self.split = problem, order, split
         self.ts = np.asarray(problem.ts)
@@ -353,7 +355,8 @@ class _Loop:
         self.loc = np.asarray([np.asarray(d.loc, dtype=float) for d in laws])
         self.scale = np.asarray([np.asarray(d.scale, dtype=float) for d in laws])
         self.inline = split.restart != "resolve"
-        self.progress = progress
+        self.meter = meter
+        self.progress = not isinstance(meter, NoProgressMeter)
         self.builder = LocalBuilder(problem.distributions, order, rule)
         # Traced, so that other thresholds reuse the compiled loop.
         self.criterion = _Criterion(
@@ -366,8 +369,7 @@ class _Loop:
         self.steps = 0
         self.events: dict = {}  # (i, parent slot) -> (children's slots, restrictions)
         self.counts: dict = {}  # output index of a split -> elements after it
-        self.bar = ProgressBar("megpc", self.ts[-1] - self.ts[0], progress)
-        self.bar.t0 = self.ts[0]
+        self.bar = meter.start("megpc", self.ts[-1] - self.ts[0])
 
     def slots(self, low, high, born, capacity: int) -> _Slots:
         """Host arrays of the elements `low`, `high` padded to `capacity`."""
@@ -594,7 +596,7 @@ def adaptive(
     rule: ECM | TensorGauss,
     elements,
     split: AdaptiveSplitting,
-    progress,
+    meter,
 ):
     """Integrate window by window, splitting elements between windows.
 
@@ -602,7 +604,7 @@ def adaptive(
     coefficient histories `(elements, terms, times, states)`, the active count
     per output time, the split times and the member-steps taken.
     """
-    loop = _Loop(problem, order, rule, split, progress)
+    loop = _Loop(problem, order, rule, split, meter)
     ts = loop.ts
     n_times = ts.shape[0]
     low = np.stack([e.low for e in elements])
@@ -656,7 +658,7 @@ def adaptive(
                 slots, fresh, y, 0, n_times - 1, check_first=False, checking=False
             )
     finally:
-        loop.bar.close()
+        loop.meter.close(loop.bar)
         _ACTIVE.clear()
     low, high, born = _real(slots)
     count = low.shape[0]

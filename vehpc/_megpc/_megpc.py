@@ -12,6 +12,7 @@ from .._ensemble import solve_ensemble
 from .._model import AbstractHostModel
 from .._polynomials import Legendre
 from .._problem import Problem
+from .._progress import AbstractProgressMeter, progress_meter_of
 from ._adaptive import adaptive
 from ._element import Element, partition
 from ._local import LocalBuilder
@@ -66,7 +67,7 @@ def megpc(
     *,
     elements: Sequence[Element] | int | tuple[int, ...] = 1,
     nodes: AbstractCollocation | str = "ecm",
-    progress: bool = False,
+    progress: bool | AbstractProgressMeter = False,
 ) -> MEgPCResult:
     """Multi-element gPC of `problem`'s trajectories (paper section 3.2).
 
@@ -89,8 +90,9 @@ def megpc(
     - `nodes`: the local rule, shared by every element: `vehpc.ECM()` (one node
       per term) or `vehpc.TensorGauss()` (tensor Gauss projection), or the
       shorthand `"ecm"` (default) or `"gauss"`.
-    - `progress`: adaptive only: show a progress bar of the time reached and the
-      element count on stderr.
+    - `progress`: adaptive only: a progress meter of the time reached and the
+      element count, e.g. `TextProgressMeter()` (also `True`) or
+      `TqdmProgressMeter()`; `False` (default) shows nothing.
 
     **Returns:** a `MEgPCResult`.
 
@@ -120,6 +122,7 @@ def megpc(
         raise TypeError(f"`problem` must be a vehpc.Problem, got {type(problem)}")
     rule = _local_rule(nodes)
     split = _splitting(splitting)
+    meter = progress_meter_of(progress)
     dim = problem.dim
     basis = PolynomialBasis((Legendre(),) * dim, order)
     elements = partition(elements, dim)
@@ -143,7 +146,7 @@ def megpc(
                 f"{len(elements)} initial elements"
             )
         low, high, born, local, coefficients, n_active, split_times, steps = adaptive(
-            problem, order, rule, elements, split, progress
+            problem, order, rule, elements, split, meter
         )
         born = jnp.asarray(born)
         elements = tuple(Element(lo, hi) for lo, hi in zip(low, high, strict=True))
