@@ -148,3 +148,79 @@ def test_cli_dispatch(argv, out, samples, options, tmp_path, monkeypatch, capsys
     captured = capsys.readouterr()
     assert captured.out == "# done\n"
     assert f"wrote {out}/report.md" in captured.err
+
+
+def _core_modules():
+    """`(module, is_package, source)` of every module of `vehpc` but studies."""
+    for path in sorted(PACKAGE.rglob("*.py")):
+        if path.is_relative_to(PACKAGE / "studies"):
+            continue
+        parts = path.relative_to(ROOT).with_suffix("").parts
+        is_package = parts[-1] == "__init__"
+        module = ".".join(parts[:-1] if is_package else parts)
+        yield module, is_package, path.read_text()
+
+
+def _top(module: str) -> str:
+    """The top-level module or package of `vehpc` that `module` belongs to."""
+    return ".".join(module.split(".")[:2])
+
+
+def _private_crossings(module: str, is_package: bool, source: str) -> list[str]:
+    """The private names (`_y`, not private modules) that `module` imports from
+    another top-level module of `vehpc`."""
+    crossing = []
+    for name in _imported_modules(source, module, is_package):
+        home, _, last = name.rpartition(".")
+        private = last.startswith("_") and not last.startswith("__")
+        if private and home.startswith("vehpc.") and _top(home) != _top(module):
+            crossing.append(name)
+    return crossing
+
+
+@pytest.mark.parametrize(
+    "source, module, flagged",
+    [
+        ("from .._ensemble import _check", "vehpc._megpc._adaptive", True),
+        ("from vehpc._problem import _floats", "vehpc._gpc", True),
+        ("from ._local import _remember", "vehpc._megpc._adaptive", False),
+        ("from . import _collocation", "vehpc._gpc", False),
+        ("from ._ensemble import check_solved", "vehpc._gpc", False),
+    ],
+)
+def test_private_name_check(source, module, flagged):
+    assert bool(_private_crossings(module, False, source)) is flagged
+
+
+def test_no_private_name_crosses_top_level_modules():
+    """`from vehpc._x import _y` only inside `vehpc._x` (docs/architecture.md)."""
+    crossing = [
+        (module, name)
+        for module, is_package, source in _core_modules()
+        for name in _private_crossings(module, is_package, source)
+    ]
+    assert crossing == []
+
+
+def test_no_import_cycle():
+    graph = {}
+    modules = {m for m, _, _ in _core_modules()}
+    for module, is_package, source in _core_modules():
+        found = _imported_modules(source, module, is_package) & modules
+        graph[module] = {m for m in found if m != module and not module.startswith(m)}
+    seen, path = set(), []
+
+    def visit(m):
+        if m in path:
+            raise AssertionError(" -> ".join(path[path.index(m) :] + [m]))
+        if m in seen:
+            return
+        path.append(m)
+        for n in sorted(graph[m]):
+            visit(n)
+        path.pop()
+        seen.add(m)
+
+    for m in sorted(graph):
+        visit(m)
+    assert "vehpc._model" in graph and "vehpc._problem" not in graph["vehpc._model"]

@@ -15,7 +15,8 @@ import jax.numpy as jnp
 import numpy as np
 from jaxtyping import ArrayLike, Float
 
-from ._problem import Problem, get_path
+from ._model import get_path
+from ._problem import Problem
 
 
 def _check_design_field(problem: Problem, name: str) -> None:

@@ -18,8 +18,8 @@ import numpy as np
 import optimistix as optx
 from jaxtyping import Array, Bool, Float, PyTree
 
-from ._model import AbstractHostModel
-from ._problem import Integrator, Problem, substitute
+from ._model import AbstractHostModel, substitute
+from ._problem import Integrator, Problem
 from ._solver import is_small, straight_line
 
 

@@ -6,8 +6,8 @@ import jax.numpy as jnp
 import numpy as np
 from jaxtyping import Array, ArrayLike, Float, PRNGKeyArray
 
-from . import _collocation
 from ._basis import PolynomialBasis
+from ._collocation import AbstractCollocation, Design, collocation_of
 from ._ensemble import solve_ensemble
 from ._problem import Problem
 from ._sampling import AbstractSampler, check_key, sampler_of
@@ -48,7 +48,7 @@ class GPCResult(eqx.Module):
     distributions: tuple
     ts: Float[Array, " times"]
     names: tuple[str, ...] = eqx.field(static=True)
-    rule: _collocation.AbstractCollocation = eqx.field(static=True)
+    rule: AbstractCollocation = eqx.field(static=True)
 
     @property
     def mean(self) -> Float[Array, "times states"]:
@@ -116,15 +116,15 @@ class GPCResult(eqx.Module):
 def gpc_design(
     problem: Problem,
     order: int,
-    nodes: _collocation.AbstractCollocation | str = "ecm",
+    nodes: AbstractCollocation | str = "ecm",
     *,
     key: PRNGKeyArray | None = None,
-) -> tuple[PolynomialBasis, _collocation.Design]:
+) -> tuple[PolynomialBasis, Design]:
     """The basis and collocation design of `gpc` (no model solves); the
     arguments are `gpc`'s."""
     if not isinstance(problem, Problem):
         raise TypeError(f"`problem` must be a vehpc.Problem, got {type(problem)}")
-    rule = _collocation.collocation_of(nodes)
+    rule = collocation_of(nodes)
     # Setup arithmetic on the families' concrete parameters: evaluated now even
     # under an outer `jax.jit`, where JAX operations would otherwise be staged.
     with jax.ensure_compile_time_eval():
@@ -142,7 +142,7 @@ def _project(ys: Float[Array, "nodes times states"], projection):
 def gpc(
     problem: Problem,
     order: int,
-    nodes: _collocation.AbstractCollocation | str = "ecm",
+    nodes: AbstractCollocation | str = "ecm",
     *,
     key: PRNGKeyArray | None = None,
 ) -> GPCResult:
@@ -166,7 +166,7 @@ def gpc(
     All nodes go through one `solve_ensemble` call.
     """
     basis, des = gpc_design(problem, order, nodes, key=key)
-    rule = _collocation.collocation_of(nodes)
+    rule = collocation_of(nodes)
     xi = jnp.asarray(des.nodes)
     labels = [f"collocation node {k}" for k in range(xi.shape[0])]
     ys, coefficients = solve_ensemble(

@@ -70,6 +70,22 @@ class AbstractHostModel(eqx.Module):
 
     def with_values(self, names: tuple[str, ...], values) -> "AbstractHostModel":
         """This model with the (dotted) fields `names` set to the floats `values`."""
-        from ._problem import substitute
-
         return substitute(self, tuple(names), [float(v) for v in values])
+
+
+def get_path(model: eqx.Module, path: str):
+    """The value of the (dotted) field `path` of `model`."""
+    node = model
+    for part in path.split("."):
+        node = getattr(node, part)
+    return node
+
+
+def substitute(model: eqx.Module, names: tuple[str, ...], values):
+    """`model` with the fields `names` replaced by the entries of `values` (an
+    array or a tuple, one entry per name)."""
+    return eqx.tree_at(
+        lambda m: [get_path(m, name) for name in names],
+        model,
+        [values[i] for i in range(len(names))],
+    )

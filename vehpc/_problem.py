@@ -116,24 +116,6 @@ def check_int(name: str, value, minimum: int) -> int:
     return int(value)
 
 
-def get_path(model: eqx.Module, path: str):
-    """The value of the (dotted) field `path` of `model`."""
-    node = model
-    for part in path.split("."):
-        node = getattr(node, part)
-    return node
-
-
-def substitute(model: AbstractModel, names: tuple[str, ...], values):
-    """`model` with the fields `names` replaced by the entries of `values` (an
-    array or a tuple, one entry per name)."""
-    return eqx.tree_at(
-        lambda m: [get_path(m, name) for name in names],
-        model,
-        [values[i] for i in range(len(names))],
-    )
-
-
 def _floats_to_arrays(tree):
     return jax.tree.map(
         lambda x: jnp.asarray(x, dtype=float) if isinstance(x, float) else x, tree
