@@ -461,13 +461,11 @@ def solve_ensemble(
       time `t` with the states `y` of all members, `(n_states, batch)`, inside
       the compiled solve (a module-level function, so it caches); e.g. the
       moments of a Monte Carlo chunk. `reduce_args` are traced. The stacked
-      solve calls it as it saves, so the trajectories are never stored: on the
-      quarter car this made a Monte Carlo chunk's forward-mode derivative 25%
-      cheaper than reducing stored trajectories.
+      solve calls it as it saves, so the trajectories are never stored (also
+      cheaper for forward-mode derivatives).
     - `reduce_at_times`: `False` calls `reduce(ys, reduce_args)` once on the
       stored trajectories `(batch, times, n_states)` instead, still inside the
-      compiled solve: cheaper for a handful of members (gPC's ~10 nodes, whose
-      per-save work cost 1 ms of a 3.7 ms call).
+      compiled solve: cheaper for a handful of members (gPC's nodes).
     - `y0`: optional state of every member at the first output time, shape
       `(batch, n_states)`; by default each member's `initial_state()`. MEgPC
       restarts the children of a split element from their projected states.

@@ -134,8 +134,8 @@ def gpc_design(
 
 def _project(ys: Float[Array, "nodes times states"], projection):
     """The trajectories and their gPC coefficients (projection onto the basis),
-    in the compiled solve. On the stored trajectories, not at each saved time:
-    with ~10 nodes the per-save work cost 1 ms of a 3.7 ms call."""
+    in the compiled solve. On the stored trajectories, not at each saved time,
+    which costs more than it saves for a handful of nodes."""
     return ys, jnp.tensordot(projection, ys, axes=1)
 
 

@@ -251,10 +251,8 @@ def monte_carlo(
       Every batch has this size (the last is padded), so repeated calls compile
       once; moments are merged across batches, so memory does not grow with the
       trajectories unless `keep_trajectories` (only the `(n, dim)` samples are
-      kept). On the quarter car (2 cores, one device) 512 gave ~25% more samples
-      per second than 4096, whose stage arrays no longer stay in cache; on two
-      devices 4096 did best (14,300 samples/s against 13,400 at 1024), and at
-      n = 2000 one sharded batch took 0.11 s against 0.24 s for two of 1024.
+      kept). The defaults keep a chunk's stage arrays in cache on one device
+      and give each of several devices enough work (`benchmarks/README.md`).
     - `keep_trajectories`: also return the trajectories: `True` for every
       sample, an int `m` for the first `m` samples only (memory grows with `m`,
       not `n`: the others are reduced to moments inside the solve).
@@ -282,10 +280,8 @@ def monte_carlo(
       all processes' devices (`chunk_size` must divide over
       `jax.device_count()`), and XLA's collectives sum the moments across
       processes. The stacked layout's shared step then needs one reduction
-      over all devices per step: with two CPU processes over gloo a chunk of
-      512 quarter cars took 0.4 s (~1.3 ms per step) against 18 ms in one
-      process, so `"mesh"` is for devices with a fast interconnect (GPUs),
-      `"chunks"` for CPU hosts.
+      over all devices per step, so `"mesh"` is for devices with a fast
+      interconnect (GPUs), `"chunks"` for CPU hosts (`benchmarks/README.md`).
     """
     if not isinstance(problem, Problem):
         raise TypeError(f"`problem` must be a vehpc.Problem, got {type(problem)}")

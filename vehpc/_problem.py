@@ -30,9 +30,9 @@ class Integrator(eqx.Module):
       stacks the members, with one shared step size and an error norm that is the
       maximum over members of each member's RMS norm, so every member meets the
       tolerances. `"vmap"` vmaps `diffeqsolve` so each member keeps its own steps.
-      Stacked is 4-5x faster on the quarter car on a CPU (see
-      `benchmarks/bench_monte_carlo.py`): the batched while-loop of `vmap` pays for
-      control flow per member. Per-member steps win when members differ so much
+      Stacked is the default because the batched while-loop of `vmap` pays for
+      control flow per member (figures in `benchmarks/README.md`, "Figures
+      behind the defaults"). Per-member steps win when members differ so much
       that one stiff or fast member would force small steps on all of them.
     - `stages`: how an explicit Runge-Kutta solver (`Tsit5`, `Dopri5`,
       `Dopri8`, `Bosh3`, ...) evaluates its stages. `"unrolled"` writes them
@@ -40,17 +40,14 @@ class Integrator(eqx.Module):
       stacked layout then stores the batch as `(states, batch)`; `"loop"` runs
       diffrax's generic stage loop. Both are the same method with the same
       dense output, equal to rounding. `"auto"` (default) unrolls vector fields
-      of at most 64 primitive operations: on the quarter car (26) unrolled is
-      1.3-1.5x faster (Monte Carlo and gPC, warm); on the roll-yaw vehicle over
-      the rolling terrain (230) it is 2.3x slower and compiles 2-3 s longer.
-      Other solvers always run as given.
+      of at most 64 primitive operations: small fields run faster unrolled,
+      large ones slower and compile longer (`benchmarks/README.md`). Other
+      solvers always run as given.
     - `adjoint`: diffrax adjoint for gradients. The default
       `RecursiveCheckpointAdjoint()` differentiates the discrete solve in
       reverse mode (`jax.grad`, `jax.jacrev`); for `jax.jacfwd` use
       `diffrax.ForwardMode()`, which is also the cheaper choice for a few
-      parameters: value and gradient of 2 parameters cost 2.2-2.4x the value
-      on gPC and ~4x (3.75-4.03x) on 2000-sample Monte Carlo, against 6-9x in
-      reverse mode (`benchmarks/bench_gradients.py`). `BacksolveAdjoint` needs
+      parameters (`benchmarks/bench_gradients.py`). `BacksolveAdjoint` needs
       `layout="vmap"`.
     """
 
