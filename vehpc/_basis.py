@@ -7,6 +7,7 @@ import jax.numpy as jnp
 import numpy as np
 from jaxtyping import Array, ArrayLike, Float
 
+from ._misc import check_int
 from ._multiindex import total_degree
 from ._polynomials import AbstractPolynomials
 
@@ -25,12 +26,8 @@ class PolynomialBasis(eqx.Module):
     _indices: tuple[tuple[int, ...], ...] = eqx.field(static=True)
 
     def __init__(self, families: Sequence[AbstractPolynomials], order: int):
-        if isinstance(order, bool) or not isinstance(order, (int, np.integer)):
-            raise TypeError(f"`order` must be an integer, got {order!r}")
-        if order < 0:
-            raise ValueError(f"`order` must be >= 0, got {order}")
         self.families = tuple(families)
-        self.order = int(order)
+        self.order = check_int("order", order, 0)
         self._indices = tuple(
             map(tuple, total_degree(len(self.families), self.order).tolist())
         )

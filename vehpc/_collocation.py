@@ -26,11 +26,11 @@ import warnings
 from collections.abc import Callable
 
 import equinox as eqx
-import jax
 import numpy as np
 from jaxtyping import Array, Float, PRNGKeyArray
 
 from ._basis import PolynomialBasis
+from ._misc import is_traced
 from ._sampling import AbstractSampler, Sobol, check_key, sampler_of
 
 # Above this condition number the coefficients lose too many digits to trust.
@@ -415,7 +415,7 @@ class Regression(AbstractCollocation):
                 "its points, e.g. key=jax.random.key(0)"
             )
         check_key(key)
-        if isinstance(key, jax.core.Tracer):
+        if is_traced(key):
             raise TypeError(
                 "nodes=vehpc.Regression() builds its design on the host from the "
                 "points of `key`, so `key` cannot be traced under jax.jit or "

@@ -10,11 +10,11 @@ import dataclasses
 from collections.abc import Mapping
 
 import equinox as eqx
-import jax
 import jax.numpy as jnp
 import numpy as np
 from jaxtyping import ArrayLike, Float
 
+from ._misc import check_value, is_traced
 from ._model import get_path
 from ._problem import Problem
 
@@ -46,10 +46,7 @@ def _check_design_field(problem: Problem, name: str) -> None:
             f"design parameter {name!r} must name a scalar field, got "
             f"{type(node).__name__}{shape}"
         )
-    if not (
-        isinstance(node, jax.core.Tracer)
-        or jnp.issubdtype(jnp.result_type(node), jnp.floating)
-    ):
+    if not (is_traced(node) or jnp.issubdtype(jnp.result_type(node), jnp.floating)):
         raise ValueError(
             f"design parameter {name!r} holds {node!r} of dtype "
             f"{jnp.result_type(node)}, not a floating-point value, so it is not "
@@ -97,8 +94,10 @@ def with_design(
             raise ValueError(
                 f"design value for {name!r} must be a scalar, got shape {v.shape}"
             )
-        if not isinstance(v, jax.core.Tracer) and not np.isfinite(float(v)):
-            raise ValueError(f"design value for {name!r} must be finite, got {v}")
+    new = [
+        check_value(lambda v: True, v, f"design value for {name!r} must be finite")
+        for name, v in zip(names, new, strict=True)
+    ]
     return eqx.tree_at(
         lambda q: [get_path(q.model, name) for name in names], problem, new
     )

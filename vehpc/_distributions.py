@@ -25,28 +25,8 @@ import jax.scipy.special as jsp
 import numpy as np
 from jaxtyping import Array, ArrayLike, Float, PRNGKeyArray
 
+from ._misc import check_value, is_traced
 from ._polynomials import AbstractPolynomials, Hermite, Jacobi, Laguerre, Legendre
-
-
-def _is_concrete(x) -> bool:
-    return not isinstance(x, jax.core.Tracer)
-
-
-def _check(condition_fn, value, message: str):
-    """`value`, after a `ValueError(message)` if it is concrete and not finite
-    or fails `condition_fn`; a traced `value` (a law built under `jax.jit`,
-    `jax.grad` or `jax.vmap`) gets the same check staged with `eqx.error_if`,
-    which raises when the computation runs."""
-    if _is_concrete(value):
-        v = np.asarray(value)
-        if not np.all(np.isfinite(v)):
-            raise ValueError(f"{message}; got a non-finite value {v!r}")
-        if not np.all(condition_fn(v)):
-            raise ValueError(f"{message}; got {v!r}")
-        return value
-    bad = ~jnp.isfinite(value) | ~jnp.asarray(condition_fn(value), dtype=bool)
-    return eqx.error_if(value, bad, f"vehpc: {message} (a traced value)")
-
 
 # Shape parameters of Gamma and Beta: outside this range JAX's regularised
 # incomplete gamma and beta functions lose the accuracy the inverse CDF needs
@@ -57,7 +37,7 @@ SHAPE_RANGE = (1e-2, 1e4)
 
 def _check_shape(name: str, value):
     lo, hi = SHAPE_RANGE
-    return _check(
+    return check_value(
         lambda v: (v >= lo) & (v <= hi), value, f"{name} must lie in [{lo:g}, {hi:g}]"
     )
 
@@ -75,9 +55,9 @@ def _interval(law: str, low, high) -> tuple[Array, Array]:
     are stored, so that with float32 arrays (x64 off) a narrow interval far
     from 0, e.g. `[1e6, 1e6 + 0.05]`, keeps its width and std."""
     low_, high_ = _scalar("low", low), _scalar("high", high)
-    low_ = _check(lambda v: True, low_, f"{law} `low` must be finite")
-    high_ = _check(lambda v: True, high_, f"{law} `high` must be finite")
-    if _is_concrete(low_) and _is_concrete(high_):
+    low_ = check_value(lambda v: True, low_, f"{law} `low` must be finite")
+    high_ = check_value(lambda v: True, high_, f"{law} `high` must be finite")
+    if not is_traced(low_) and not is_traced(high_):
         with np.errstate(over="ignore"):
             width = np.float64(high) - np.float64(low)
         if not np.isfinite(width):
@@ -95,7 +75,7 @@ def _interval(law: str, low, high) -> tuple[Array, Array]:
 
 def _concrete_shape(law: str, name: str, value) -> float:
     """A shape parameter that fixes the polynomial family, as a float."""
-    if not _is_concrete(value):
+    if is_traced(value):
         raise TypeError(
             f"{law} `{name}` fixes the polynomial family of gpc and megpc, so it "
             "cannot be traced there (jax.grad, jax.jit or jax.vmap with respect to "
@@ -511,7 +491,7 @@ class AbstractDistribution(eqx.Module):
 
     def __check_init__(self):
         # What float64 cannot represent is refused here, not at first use.
-        if not all(_is_concrete(leaf) for leaf in jax.tree.leaves(self)):
+        if any(is_traced(leaf) for leaf in jax.tree.leaves(self)):
             return
         mean, std = float(self.mean), float(self.std)
         if not (np.isfinite(mean) and np.isfinite(std) and std > 0):
@@ -579,8 +559,8 @@ class Normal(AbstractDistribution):
     def __init__(self, mean: float, std: float):
         self.mu = _scalar("mean", mean)
         self.sigma = _scalar("std", std)
-        self.mu = _check(lambda v: True, self.mu, "Normal `mean` must be finite")
-        self.sigma = _check(
+        self.mu = check_value(lambda v: True, self.mu, "Normal `mean` must be finite")
+        self.sigma = check_value(
             lambda v: v > 0, self.sigma, "Normal `std` must be positive"
         )
 
@@ -616,7 +596,7 @@ class Gamma(AbstractDistribution):
         self.shape = _scalar("shape", shape)
         self.theta = _scalar("scale", scale)
         self.shape = _check_shape("Gamma `shape`", self.shape)
-        self.theta = _check(
+        self.theta = check_value(
             lambda v: v > 0, self.theta, "Gamma `scale` must be positive"
         )
 

@@ -18,6 +18,7 @@ import numpy as np
 import optimistix as optx
 from jaxtyping import Array, Bool, Float, PyTree
 
+from ._misc import is_traced
 from ._model import AbstractHostModel, substitute
 from ._problem import Integrator, Problem
 from ._solver import is_small, straight_line
@@ -276,7 +277,7 @@ def _shard(params: Array, *, across_processes: bool = False) -> Array:
     devices = jax.local_devices()
     if (
         len(devices) == 1
-        or isinstance(params, jax.core.Tracer)
+        or is_traced(params)
         or params.shape[0] % len(devices)
         or params.shape[0] < _MIN_PER_DEVICE * len(devices)
     ):
@@ -303,9 +304,7 @@ def failure_report(problem: Problem, columns: Columns, ok: np.ndarray, labels) -
     """`"k of n members: <the first five, named, with their values>"` (a value
     traced by `jax.grad` is shown as `traced`)."""
     bad = np.flatnonzero(~ok)
-    columns = [
-        None if isinstance(c, jax.core.Tracer) else np.asarray(c) for c in columns
-    ]
+    columns = [None if is_traced(c) else np.asarray(c) for c in columns]
     shown = "; ".join(_describe(problem.names, columns, i, labels) for i in bad[:5])
     more = f" and {len(bad) - 5} more" if len(bad) > 5 else ""
     return f"{len(bad)} of {len(ok)} members: {shown}{more}"
@@ -326,7 +325,7 @@ def check_solved(problem: Problem, columns: Columns, ok, ys, *, labels=None):
     Under a JAX transformation, where the flags are not concrete, the check is
     staged with `eqx.branched_error_if` instead, naming the first failed member.
     """
-    if isinstance(ok, jax.core.Tracer):
+    if is_traced(ok):
         # The message names the first failed member (labels are static; the
         # parameter values are not, so they need an eager rerun).
         n = ok.shape[0]
@@ -367,7 +366,7 @@ def _solve_host(
             "cannot be restarted from given states `y0` (adaptive megpc needs that; "
             "use gpc, monte_carlo, or megpc on a fixed partition)"
         )
-    if isinstance(params, jax.core.Tracer):
+    if is_traced(params):
         raise TypeError(
             f"{type(problem.model).__name__} is a host model (vehpc."
             "AbstractHostModel): it is simulated outside JAX, so its statistics "
@@ -519,14 +518,14 @@ def solve_ensemble(
         out, ok = _solve_batch(
             *args, integrator, reduce, reduce_args, y0, reduce_at_times
         )
-        if across_processes and not isinstance(ok, jax.core.Tracer):
+        if across_processes and not is_traced(ok):
             from jax.experimental import multihost_utils
 
             ok = multihost_utils.process_allgather(ok, tiled=True)
         return out, ok
 
     ys, ok = solve(integrator)
-    if integrator.layout == "stacked" and not isinstance(ok, jax.core.Tracer):
+    if integrator.layout == "stacked" and not is_traced(ok):
         if not np.asarray(ok).all():
             ys, ok = solve(dataclasses.replace(integrator, layout="vmap"))
             if np.asarray(ok).all():

@@ -9,8 +9,9 @@ import numpy as np
 from jaxtyping import Array, Float, PRNGKeyArray
 
 from ._ensemble import SolveError, save_each, solve_ensemble
+from ._misc import check_int
 from ._model import AbstractModel
-from ._problem import Problem, check_int
+from ._problem import Problem
 from ._progress import AbstractProgressMeter, progress_meter_of
 from ._sampling import AbstractSampler, check_key, sampler_of
 from ._statistics import Histogram, Moments, safe_sqrt

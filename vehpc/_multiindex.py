@@ -1,23 +1,10 @@
 """Multi-indices for multivariate polynomial chaos bases (host-side NumPy)."""
 
 import math
-import operator
 
 import numpy as np
 
-
-def _check(value, name: str, minimum: int) -> int:
-    if isinstance(value, bool):
-        raise TypeError(f"`{name}` must be an integer, got {value!r}.")
-    try:
-        value = operator.index(value)
-    except TypeError:
-        raise TypeError(
-            f"`{name}` must be an integer, got {type(value).__name__}."
-        ) from None
-    if value < minimum:
-        raise ValueError(f"`{name}` must be >= {minimum}, got {value}.")
-    return value
+from ._misc import check_int
 
 
 def n_terms(dim: int, order: int) -> int:
@@ -33,8 +20,8 @@ def n_terms(dim: int, order: int) -> int:
 
     $\\binom{\\text{dim} + \\text{order}}{\\text{order}}$, as a Python integer.
     """
-    dim = _check(dim, "dim", 1)
-    order = _check(order, "order", 0)
+    dim = check_int("dim", dim, 1)
+    order = check_int("order", order, 0)
     return math.comb(dim + order, order)
 
 
@@ -65,7 +52,7 @@ def total_degree(dim: int, order: int) -> np.ndarray:
 
     An integer array of shape `(n_terms(dim, order), dim)`.
     """
-    dim = _check(dim, "dim", 1)
-    order = _check(order, "order", 0)
+    dim = check_int("dim", dim, 1)
+    order = check_int("order", order, 0)
     rows = [row for degree in range(order + 1) for row in _compositions(degree, dim)]
     return np.array(rows, dtype=np.int64).reshape(len(rows), dim)

@@ -29,37 +29,21 @@ $\\sqrt{b_{k+1}} p_{k+1}(x) = (x - a_k) p_k(x) - \\sqrt{b_k} p_{k-1}(x)$.
 
 import abc
 import math
-import operator
 from typing import ClassVar
 
 import equinox as eqx
-import jax
 import jax.lax as lax
 import jax.numpy as jnp
 import numpy as np
 from jaxtyping import Array, ArrayLike, Float
 
-
-def _check_int(value, name: str, minimum: int) -> int:
-    if isinstance(value, bool):
-        raise TypeError(f"`{name}` must be an integer, got {value!r}.")
-    try:
-        value = operator.index(value)
-    except TypeError:
-        raise TypeError(
-            f"`{name}` must be an integer, got {type(value).__name__}."
-        ) from None
-    if value < minimum:
-        raise ValueError(f"`{name}` must be >= {minimum}, got {value}.")
-    return value
+from ._misc import check_int, check_value, is_traced
 
 
-def _check_exponent(value, name: str) -> None:
-    # Traced values (e.g. a module passed through `jax.jit`) cannot be checked.
-    if isinstance(value, jax.core.Tracer):
-        return
-    if not np.all(np.asarray(value) > -1):
-        raise ValueError(f"`{name}` must be > -1, got {value!r}.")
+def _exponent(value, name: str):
+    """`value`, checked `> -1`: now if concrete, when the computation runs if
+    traced (a family built under `jax.jit` with traced exponents)."""
+    return check_value(lambda v: v > -1, value, f"`{name}` must be > -1")
 
 
 def _k(n: int) -> Float[Array, " n"]:
@@ -108,7 +92,7 @@ class AbstractPolynomials(eqx.Module):
         An array of shape `x.shape + (degree + 1,)` whose last axis indexes the
         degree. Broadcasts over `x`, and is jit-able and differentiable in `x`.
         """
-        degree = _check_int(degree, "degree", 0)
+        degree = check_int("degree", degree, 0)
         x = jnp.asarray(x)
         if not jnp.issubdtype(x.dtype, jnp.inexact):
             x = x.astype(float)
@@ -149,7 +133,7 @@ class AbstractPolynomials(eqx.Module):
         ascending and the weights sum to one. The rule integrates polynomials of
         degree up to `2n - 1` exactly.
         """
-        n = _check_int(n, "n", 1)
+        n = check_int("n", n, 1)
         a, b = self.recurrence(n)
         off = jnp.sqrt(b[1:])
         jacobi = jnp.diag(a) + jnp.diag(off, 1) + jnp.diag(off, -1)
@@ -210,12 +194,13 @@ class Laguerre(AbstractPolynomials):
     support: ClassVar[tuple[float, float]] = (0.0, math.inf)
 
     def __check_init__(self):
-        _check_exponent(self.alpha, "alpha")
+        _exponent(self.alpha, "alpha")
 
     def recurrence(self, n: int) -> tuple[Float[Array, " n"], Float[Array, " n"]]:
         k = _k(n)
-        a = 2 * k + self.alpha + 1
-        b = jnp.where(k == 0, 1.0, k * (k + self.alpha))
+        alpha = _exponent(self.alpha, "alpha")
+        a = 2 * k + alpha + 1
+        b = jnp.where(k == 0, 1.0, k * (k + alpha))
         return a, b
 
 
@@ -239,11 +224,11 @@ class Jacobi(AbstractPolynomials):
     support: ClassVar[tuple[float, float]] = (-1.0, 1.0)
 
     def __check_init__(self):
-        _check_exponent(self.alpha, "alpha")
-        _check_exponent(self.beta, "beta")
+        _exponent(self.alpha, "alpha")
+        _exponent(self.beta, "beta")
 
     def recurrence(self, n: int) -> tuple[Float[Array, " n"], Float[Array, " n"]]:
-        alpha, beta = self.alpha, self.beta
+        alpha, beta = _exponent(self.alpha, "alpha"), _exponent(self.beta, "beta")
         ab = alpha + beta
         one = jnp.ones((1,))
         # The generic formulae are 0/0 for a_0 when alpha + beta = 0 and for b_1
@@ -280,7 +265,7 @@ class Tabulated(AbstractPolynomials):
     support: ClassVar[tuple[float, float]] = (-math.inf, math.inf)
 
     def __check_init__(self):
-        if isinstance(self.a, jax.core.Tracer) or isinstance(self.b, jax.core.Tracer):
+        if is_traced(self.a) or is_traced(self.b):
             return
         if np.shape(self.a) != np.shape(self.b) or np.ndim(self.a) != 1:
             raise ValueError(

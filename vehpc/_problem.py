@@ -11,6 +11,7 @@ import numpy as np
 from jaxtyping import Array, ArrayLike, Float
 
 from ._distributions import AbstractDistribution
+from ._misc import check_value, is_traced
 from ._model import AbstractHostModel, AbstractModel
 
 LAYOUTS = ("stacked", "vmap")
@@ -103,16 +104,6 @@ class Integrator(eqx.Module):
             )
 
 
-def check_int(name: str, value, minimum: int) -> int:
-    """`value` as an int, with a clear error for a non-integer or one below
-    `minimum` (the argument checks of `monte_carlo` and `megpc`)."""
-    if isinstance(value, bool) or not isinstance(value, (int, np.integer)):
-        raise TypeError(f"`{name}` must be an integer, got {value!r}")
-    if value < minimum:
-        raise ValueError(f"`{name}` must be >= {minimum}, got {value}")
-    return int(value)
-
-
 def _floats_to_arrays(tree):
     return jax.tree.map(
         lambda x: jnp.asarray(x, dtype=float) if isinstance(x, float) else x, tree
@@ -150,8 +141,7 @@ def _check_field(model: AbstractModel, name: str) -> None:
             f"{type(node).__name__}{shape}"
         )
     if isinstance(node, bool) or not (
-        isinstance(node, jax.core.Tracer)
-        or np.issubdtype(np.asarray(node).dtype, np.floating)
+        is_traced(node) or np.issubdtype(np.asarray(node).dtype, np.floating)
     ):
         raise ValueError(
             f"uncertain parameter {name!r} holds {node!r}, not a floating-point "
@@ -160,7 +150,7 @@ def _check_field(model: AbstractModel, name: str) -> None:
 
 
 def _check_ts(ts) -> Array:
-    if isinstance(ts, jax.core.Tracer):
+    if is_traced(ts):
         return ts
     arr = np.asarray(ts, dtype=float)
     if arr.ndim != 1 or arr.shape[0] < 2:
@@ -178,16 +168,16 @@ def _check_ts(ts) -> Array:
     return jnp.asarray(arr)
 
 
-def _check_finite_leaves(model: AbstractModel) -> None:
-    leaves, _ = jax.tree_util.tree_flatten_with_path(eqx.filter(model, eqx.is_array))
-    for path, leaf in leaves:
-        if isinstance(leaf, jax.core.Tracer):
-            continue
-        if not np.all(np.isfinite(np.asarray(leaf))):
-            raise ValueError(
-                f"model parameter {jax.tree_util.keystr(path)} is not finite: "
-                f"{np.asarray(leaf)!r}"
-            )
+def _check_finite_leaves(model: AbstractModel) -> AbstractModel:
+    """`model` with every array leaf checked finite: now if concrete, when the
+    computation runs if traced."""
+
+    def check(path, leaf):
+        message = f"model parameter {jax.tree_util.keystr(path)} must be finite"
+        return check_value(lambda v: True, leaf, message)
+
+    arrays, rest = eqx.partition(model, eqx.is_array)
+    return eqx.combine(jax.tree_util.tree_map_with_path(check, arrays), rest)
 
 
 @eqx.filter_jit
@@ -261,7 +251,7 @@ class Problem(eqx.Module):
             )
         if isinstance(model, AbstractModel):  # a host model keeps its floats
             model = _floats_to_arrays(model)
-        _check_finite_leaves(model)
+        model = _check_finite_leaves(model)
         self.model = model
         self.names = tuple(uncertain.keys())
         self.distributions = tuple(uncertain.values())

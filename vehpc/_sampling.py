@@ -20,6 +20,8 @@ import jax.numpy as jnp
 import numpy as np
 from jaxtyping import Array, Float, PRNGKeyArray
 
+from ._misc import check_int, is_traced
+
 # Keep points off the cube's faces, where inverse CDFs of unbounded laws diverge.
 _EPS = 1e-12
 
@@ -37,14 +39,6 @@ def check_key(key) -> None:
             f"`key` must be a single jax.random key such as jax.random.key(0), got "
             f"{key!r}"
         )
-
-
-def _check_size(name: str, value) -> int:
-    if isinstance(value, bool) or not isinstance(value, (int, np.integer)):
-        raise TypeError(f"`{name}` must be an integer, got {value!r}")
-    if value < 1:
-        raise ValueError(f"`{name}` must be >= 1, got {value}")
-    return int(value)
 
 
 def stratification(n: int, dim: int) -> tuple[int, ...]:
@@ -93,7 +87,7 @@ class AbstractSampler(eqx.Module):
 
     def __call__(self, key: PRNGKeyArray, n: int, dim: int) -> Float[Array, "n dim"]:
         """`draw(key, n, dim)`, clipped to `[1e-12, 1 - 1e-12]`."""
-        n, dim = _check_size("n", n), _check_size("dim", dim)
+        n, dim = check_int("n", n, 1), check_int("dim", dim, 1)
         return jnp.clip(self.draw(key, n, dim), _EPS, 1.0 - _EPS)
 
 
@@ -148,7 +142,7 @@ class Sobol(AbstractSampler):
 
         seed = None
         if self.scramble:
-            if isinstance(key, jax.core.Tracer):
+            if is_traced(key):
                 raise TypeError(
                     "sampler='sobol' (vehpc.Sobol()) draws its points on the host "
                     "(scipy's generator, seeded from `key`), so `key` cannot be "

@@ -40,9 +40,10 @@ from vehpc import _collocation
 from vehpc._basis import PolynomialBasis
 from vehpc._distributions import Normal, Uniform
 from vehpc._ensemble import solve_ensemble
+from vehpc._misc import check_int
 from vehpc._model import AbstractHostModel, substitute
 from vehpc._polynomials import Legendre, Tabulated, stieltjes
-from vehpc._problem import Problem, check_int
+from vehpc._problem import Problem
 from vehpc._progress import ProgressBar
 from vehpc._statistics import safe_sqrt
 

@@ -4,17 +4,17 @@ import itertools
 from collections.abc import Sequence
 
 import equinox as eqx
-import jax
 import numpy as np
 from jaxtyping import ArrayLike, Float
+
+from .._misc import require_concrete
 
 # Element probabilities must sum to one within this, and overlap by less.
 _TILE_TOL = 1e-12
 
 
 def _bounds(name: str, value) -> np.ndarray:
-    if isinstance(value, jax.core.Tracer):
-        raise TypeError(f"`{name}` of an Element must be concrete, not traced")
+    require_concrete(name, value, "an Element")
     arr = np.asarray(value, dtype=np.float64)
     if arr.ndim != 1 or arr.shape[0] < 1:
         raise ValueError(

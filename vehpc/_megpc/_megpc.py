@@ -9,6 +9,7 @@ import numpy as np
 from .._basis import PolynomialBasis
 from .._collocation import ECM, AbstractCollocation, TensorGauss, collocation_of
 from .._ensemble import solve_ensemble
+from .._misc import is_traced
 from .._model import AbstractHostModel
 from .._polynomials import Legendre
 from .._problem import Problem
@@ -127,7 +128,7 @@ def megpc(
     basis = PolynomialBasis((Legendre(),) * dim, order)
     elements = partition(elements, dim)
     if split is not None:
-        if any(isinstance(x, jax.core.Tracer) for x in jax.tree.leaves(problem)):
+        if any(is_traced(x) for x in jax.tree.leaves(problem)):
             raise TypeError(
                 "adaptive megpc chooses its elements on the host from concrete "
                 "values, so it cannot run under jax.grad, jax.jit or jax.vmap; run "

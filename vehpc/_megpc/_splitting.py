@@ -5,7 +5,7 @@ import jax.numpy as jnp
 import numpy as np
 from jaxtyping import Array, Bool, Float, Int
 
-from .._problem import check_int
+from .._misc import check_int
 from .._statistics import DETERMINISTIC
 
 _RESTARTS = ("deferred", "project", "resolve")

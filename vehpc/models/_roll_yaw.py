@@ -9,6 +9,7 @@ import jax.numpy as jnp
 import numpy as np
 from jaxtyping import Array, ArrayLike, Float, Real
 
+from .._misc import is_traced
 from .._model import AbstractModel
 from ..terrain import AbstractTerrain, RollingTerrain
 
@@ -153,7 +154,7 @@ class RollYawVehicle(AbstractModel):
             )
         for name in ("V", "yw", "m", "ms", "Ixx", "Izz", "lf", "lr"):
             value = getattr(self, name)
-            if isinstance(value, jax.core.Tracer):
+            if is_traced(value):
                 continue
             if not np.all(np.asarray(value) > 0):
                 raise ValueError(f"`{name}` must be positive, got {value!r}")

@@ -126,6 +126,25 @@ def minimise(fun, c0: float, *, steps: int = 60, learning_rate: float = 0.05):
     return path
 
 
+def _check_row(problem: Problem, label: str, c: float, lam: float, n_mc: int):
+    """One row of the results table: the design `c`'s nominal cost, its gPC
+    statistics and robust objective, and their Monte Carlo check."""
+    q = with_design(problem, {"car.c": c})
+    mean, std = ride_statistics(q)
+    mc = monte_carlo(q, n=n_mc, sampler="lhs", key=jax.random.key(0))
+    t1 = float(problem.ts[-1] - problem.ts[0])
+    return (
+        label,
+        c,
+        float(nominal_objective(c, problem)),
+        float(mean),
+        float(std),
+        float(mean + lam * std),
+        float(mc.mean[-1, 4]) / t1,
+        float(mc.std[-1, 4]) / t1,
+    )
+
+
 def design_quarter_car(
     out: str | pathlib.Path,
     *,
@@ -166,26 +185,10 @@ def design_quarter_car(
     rob_curve = np.array([float(robust_objective(c, problem, lam)) for c in grid])
     mean_curve = np.array([float(robust_objective(c, problem, 0.0)) for c in grid])
     c_det, c_rob = det_path[-1][0], rob_path[-1][0]
+    optima = (("deterministic", c_det), ("robust", c_rob))
 
     log(f"design: Monte Carlo check ({n_mc} samples) at both optima ...")
-    rows = []
-    for label, c in (("deterministic", c_det), ("robust", c_rob)):
-        q = with_design(problem, {"car.c": c})
-        mean, std = ride_statistics(q)
-        mc = monte_carlo(q, n=n_mc, sampler="lhs", key=jax.random.key(0))
-        t1 = float(problem.ts[-1] - problem.ts[0])
-        rows.append(
-            (
-                label,
-                c,
-                float(nominal_objective(c, problem)),
-                float(mean),
-                float(std),
-                float(mean + lam * std),
-                float(mc.mean[-1, 4]) / t1,
-                float(mc.std[-1, 4]) / t1,
-            )
-        )
+    rows = [_check_row(problem, label, c, lam, n_mc) for label, c in optima]
     figure = _figure(
         grid, det_curve, mean_curve, rob_curve, det_path, rob_path, lam, out
     )

@@ -6,6 +6,7 @@ import jax.numpy as jnp
 import numpy as np
 from jaxtyping import Array, ArrayLike, Float
 
+from .._misc import check_value, require_concrete
 from ._base import AbstractTerrain
 
 # Not-a-knot end conditions need two interior knots per axis.
@@ -13,8 +14,7 @@ _MIN_POINTS = 4
 
 
 def _axis(name: str, value) -> np.ndarray:
-    if isinstance(value, jax.core.Tracer):
-        raise TypeError(f"`{name}` of a GriddedTerrain must be concrete, not traced")
+    require_concrete(name, value, "a GriddedTerrain")
     arr = np.asarray(value, dtype=np.float64)
     if arr.ndim != 1:
         raise ValueError(
@@ -140,11 +140,11 @@ class GriddedTerrain(AbstractTerrain):
                 f"`elevation` must have shape (len(xs), len(ys)) = {expect}, got "
                 f"{shape}{hint}"
             )
-        if not isinstance(elevation, jax.core.Tracer) and not np.all(
-            np.isfinite(np.asarray(elevation))
-        ):
-            raise ValueError("`elevation` must be finite")
-        z = jnp.asarray(elevation, dtype=float)
+        z = check_value(
+            lambda v: True,
+            jnp.asarray(elevation, dtype=float),
+            "`elevation` must be finite",
+        )
         dx = jnp.asarray(knot_slopes(xs_np))
         dy = jnp.asarray(knot_slopes(ys_np))
         self.xs = jnp.asarray(xs_np)

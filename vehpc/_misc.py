@@ -1,0 +1,50 @@
+"""The one copy of the checks and small helpers that several modules share."""
+
+import operator
+
+import equinox as eqx
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+
+def is_traced(x) -> bool:
+    """Whether `x` is a JAX tracer (inside `jax.jit`, `jax.grad`, `jax.vmap`)."""
+    return isinstance(x, jax.core.Tracer)
+
+
+def check_int(name: str, value, minimum: int) -> int:
+    """`value` as an int, or a `TypeError` (not an integer; bools are refused)
+    or `ValueError` (below `minimum`) naming the argument `name`."""
+    if isinstance(value, bool):
+        raise TypeError(f"`{name}` must be an integer, got {value!r}")
+    try:
+        value = operator.index(value)
+    except TypeError:
+        raise TypeError(f"`{name}` must be an integer, got {value!r}") from None
+    if value < minimum:
+        raise ValueError(f"`{name}` must be >= {minimum}, got {value}")
+    return value
+
+
+def check_value(condition_fn, value, message: str):
+    """`value`, after a `ValueError(message)` if it is concrete and not finite
+    or fails `condition_fn`. A traced `value` gets the same check staged with
+    `eqx.error_if`, which raises when the computation runs, so no check is
+    skipped under `jax.jit`, `jax.grad` or `jax.vmap`."""
+    if not is_traced(value):
+        v = np.asarray(value)
+        if not np.all(np.isfinite(v)):
+            raise ValueError(f"{message}; got a non-finite value {v!r}")
+        if not np.all(condition_fn(v)):
+            raise ValueError(f"{message}; got {v!r}")
+        return value
+    bad = ~jnp.isfinite(value) | ~jnp.asarray(condition_fn(value), dtype=bool)
+    return eqx.error_if(value, bad, f"vehpc: {message} (a traced value)")
+
+
+def require_concrete(name: str, value, owner: str) -> None:
+    """A `TypeError` if `value` (the argument `name` of `owner`) is traced:
+    for what is computed on the host."""
+    if is_traced(value):
+        raise TypeError(f"`{name}` of {owner} must be concrete, not traced")
