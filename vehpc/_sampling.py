@@ -113,7 +113,8 @@ class LatinHypercube(AbstractSampler):
         perms = jax.vmap(lambda k: jax.random.permutation(k, n))(
             jax.random.split(kperm, dim)
         ).T
-        return (perms + jax.random.uniform(kjit, (n, dim))) / n
+        jitter = jax.random.uniform(kjit, (n, dim))
+        return (perms.astype(jitter.dtype) + jitter) / n
 
 
 class Stratified(AbstractSampler):
@@ -123,7 +124,10 @@ class Stratified(AbstractSampler):
     def draw(self, key: PRNGKeyArray, n: int, dim: int) -> Float[Array, "n dim"]:
         strata = np.asarray(stratification(n, dim))
         cells = np.indices(tuple(strata)).reshape(dim, -1).T
-        return (jnp.asarray(cells) + jax.random.uniform(key, (n, dim))) / strata
+        jitter = jax.random.uniform(key, (n, dim))
+        return (jnp.asarray(cells, jitter.dtype) + jitter) / jnp.asarray(
+            strata[None, :], jitter.dtype
+        )
 
 
 class Sobol(AbstractSampler):
