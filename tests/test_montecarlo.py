@@ -140,8 +140,8 @@ def test_streamed_histogram_and_quantiles(layout, stages):
         y = np.asarray(full.trajectories[:, i, 0])
         inside, _ = np.histogram(y, bins=edges)
         np.testing.assert_array_equal(h.counts[row, 0, 1:-1], inside)
-        assert h.counts[row, 0, 0] == np.sum(y < edges[0])
-        assert h.counts[row, 0, -1] == np.sum(y >= edges[-1])
+        assert float(h.counts[row, 0, 0]) == np.sum(y < edges[0])
+        assert float(h.counts[row, 0, -1]) == np.sum(y >= edges[-1])
         # Within a bin the CDF is interpolated linearly: exact to a bin width.
         for q in (0.1, 0.5, 0.9):
             assert abs(float(h.quantile(q)[row, 0]) - np.quantile(y, q)) < 0.05

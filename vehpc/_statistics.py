@@ -73,7 +73,8 @@ class Histogram(eqx.Module):
         rows (padding)."""
         # Bin 0 (underflow) to bins + 1 (overflow) of each value.
         index = jnp.sum(x[..., None] >= edges[None, None], axis=-1)
-        onehot = index[..., None] == jnp.arange(edges.shape[-1] + 1)
+        bins = jnp.arange(edges.shape[-1] + 1).reshape((1,) * index.ndim + (-1,))
+        onehot = (index[..., None] == bins).astype(weights.dtype)
         counts = jnp.sum(weights[:, None, None, None] * onehot, axis=0)
         return cls(times, edges, counts)
 
