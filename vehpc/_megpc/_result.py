@@ -132,7 +132,7 @@ def _moments(probabilities, coefficients):
     (eagerly, each of their operations is a compilation per shape)."""
     mean = jnp.tensordot(probabilities, coefficients[:, 0], axes=1)
     local_var = jnp.sum(coefficients[:, 1:] ** 2, axis=1)
-    spread = local_var + (coefficients[:, 0] - mean) ** 2
+    spread = local_var + (coefficients[:, 0] - mean[None]) ** 2
     var = jnp.tensordot(probabilities, spread, axes=1)
     return mean, var, safe_sqrt(var)
 
@@ -142,8 +142,9 @@ def _evaluate(result: "MEgPCResult", low, high, u, x):
     # Compiled: evaluated eagerly, the basis's `lax.scan` recompiles on every call.
     lead = (slice(None),) + (None,) * (u.ndim - 1)
     lo, hi = low[lead], high[lead]
-    upper = (u < hi) | ((hi == 1.0) & (u <= 1.0))
-    inside = jnp.all((u >= lo) & upper, axis=-1)
+    point = u[None]
+    upper = (point < hi) | ((hi == 1.0) & (point <= 1.0))
+    inside = jnp.all((point >= lo) & upper, axis=-1)
     k = jnp.argmax(inside, axis=0)
     found = jnp.any(inside, axis=0)
     z = (x - result.local_shift[k]) / result.local_scale[k]
