@@ -277,7 +277,7 @@ def _advance(fixed, history, y):
             dt0=dt if integrator.dt0 is None else None,
         )
         accepted = jnp.broadcast_to(stats["num_accepted_steps"], dt.shape)
-        dt = span / jnp.maximum(accepted, 1)
+        dt = span / jnp.maximum(accepted, 1).astype(span.dtype)
         members = jnp.repeat(jnp.arange(n_cap) < slots.count, n_nodes)
         ok = solved & jnp.all(jnp.isfinite(ys), axis=(1, 2))
         failed = jnp.any(~ok & members)
@@ -288,7 +288,8 @@ def _advance(fixed, history, y):
         history = jax.lax.dynamic_update_slice(history, block, (0, 0, i + 1, 0))
         y = jnp.where(failed, y, ys[:, :, -1])
         per_member = jnp.broadcast_to(stats["num_steps"], members.shape)
-        steps = steps + jnp.where(failed, 0, jnp.sum(per_member * members))
+        taken = jnp.sum(per_member * members.astype(per_member.dtype))
+        steps = steps + jnp.where(failed, 0, taken)
         i = jnp.where(failed, i, j)
         c = coefficients(slots, y)
         v, need, narrow, held = judge(slots, c, i)
@@ -686,9 +687,8 @@ def _grow(history, y, capacity: int):
 
 @eqx.filter_jit(donate="all-except-first")
 def _padded(capacity: int, *arrays):
-    rows = jnp.minimum(jnp.arange(capacity), arrays[0].shape[0]) * (
-        jnp.arange(capacity) < arrays[0].shape[0]
-    )
+    index = jnp.arange(capacity)
+    rows = jnp.where(index < arrays[0].shape[0], index, 0)
     return tuple(x[rows] for x in arrays)
 
 
