@@ -230,7 +230,7 @@ class MEgPCResult(eqx.Module):
 
     @property
     def var(self) -> Float[Array, "times states"]:
-        spread = self.local_var + (self.coefficients[:, 0] - self.mean) ** 2
+        spread = self.local_var + (self.coefficients[:, 0] - self.mean[None]) ** 2
         return jnp.tensordot(self.probabilities, spread, axes=1)
 
     @property
