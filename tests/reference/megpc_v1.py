@@ -44,7 +44,7 @@ from vehpc._misc import check_int
 from vehpc._model import AbstractHostModel, substitute
 from vehpc._polynomials import Legendre, Tabulated, stieltjes
 from vehpc._problem import Problem
-from vehpc._progress import ProgressBar
+from vehpc._progress import progress_meter_of
 from vehpc._statistics import safe_sqrt
 
 _RULES = ("ecm", "gauss")
@@ -553,7 +553,8 @@ def _adaptive(problem, basis, rule, elements, split: _Splitting, progress: bool)
     state = _State(low, high, np.full(low.shape[0], ts[0]), local, y, history)
     n_active = np.zeros(n_times, dtype=int)
     splits, warned = [], set()
-    bar = ProgressBar("megpc", ts[-1] - ts[0], progress)
+    meter = progress_meter_of(progress)
+    bar = meter.start("megpc", ts[-1] - ts[0])
     i = 0
     while True:
         # Split the elements whose criterion (eq 22) holds at ts[i] (not at the
@@ -600,8 +601,10 @@ def _adaptive(problem, basis, rule, elements, split: _Splitting, progress: bool)
         n_active[i + 1 : j] = state.low.shape[0]
         state = eqx.tree_at(lambda s: s.y, state, ys[:, :, j - i])
         i = j
-        bar.update(ts[i] - ts[0], f"t = {ts[i]:.4g}, {state.low.shape[0]} elements")
-    bar.close()
+        meter.update(
+            bar, ts[i] - ts[0], f"t = {ts[i]:.4g}, {state.low.shape[0]} elements"
+        )
+    meter.close(bar)
     return state, n_active, np.asarray(splits)
 
 

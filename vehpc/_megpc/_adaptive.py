@@ -169,6 +169,177 @@ def _unpack(like, real: Array, whole: Array):
     return jax.tree.unflatten(tree, out)
 
 
+class _Call(NamedTuple):
+    """What every window of one `_advance` call shares: the solve, the output
+    times padded by a window (`ts_pad`), where to stop, the traced flags and
+    thresholds, eq 9's `loc` and `scale` of the laws, and the multi-indices."""
+
+    model: object
+    names: tuple
+    integrator: object
+    order: int
+    noise: float
+    width: int
+    progress: bool
+    ts_pad: Float[Array, " times"]
+    stop: Int[Array, ""]
+    checking: Bool[Array, ""]
+    inline: Bool[Array, ""]
+    split: _Criterion
+    loc: Float[Array, " d"]
+    scale: Float[Array, " d"]
+    index: np.ndarray
+
+    @property
+    def n_times(self) -> int:
+        return self.ts_pad.shape[0] - self.width
+
+
+class _Carry(NamedTuple):
+    """The window loop's state: the output index reached, the elements, their
+    nodal states and coefficient history, whether a split is due that the call
+    did not make (`need`) or a window failed, the last window's members' `ok`
+    flags, member-steps, the first index where `min_width` or `max_elements`
+    held a split back (-1 if none), and each member's next first step."""
+
+    i: Int[Array, ""]
+    slots: _Slots
+    y: Float[Array, "C n S"]
+    history: Float[Array, "C terms times S"]
+    need: Bool[Array, ""]
+    failed: Bool[Array, ""]
+    ok: Bool[Array, " members"]
+    steps: Int[Array, ""]
+    narrow_at: Int[Array, ""]
+    count_at: Int[Array, ""]
+    dt: Float[Array, " members"]
+
+
+def _columns(call: _Call, slots: _Slots):
+    """The members' physical parameters: every law is an affine image of its
+    standard one (paper eq 9)."""
+    dim = slots.xi.shape[-1]
+    xi = slots.xi.reshape(-1, dim)
+    return tuple(call.loc[i] + call.scale[i] * xi[:, i] for i in range(dim))
+
+
+def _coefficients(slots: _Slots, y):
+    return jnp.einsum("kjn,kns->kjs", slots.projection, y)
+
+
+def _judge(call: _Call, slots: _Slots, c, i):
+    """Eqs 22-24 at `ts[i]`: the verdict, whether a split is due, whether an
+    element too narrow to halve asked for one, and whether `max_elements` held
+    one back."""
+    n_cap = slots.xi.shape[0]
+    width_u = slots.high - slots.low
+    volume = jnp.prod(width_u, axis=1)
+    split = call.split
+    v = verdict(split, call.index, call.order, c, volume, width_u, call.noise)
+    active = jnp.arange(n_cap) < slots.count
+    fits = v.fits(slots.count, split.max_elements) & active
+    candidate = v.candidate & active
+    on = call.checking & (i < call.n_times - 1)
+    narrow = on & jnp.any(candidate[:, None] & v.narrow)
+    left = jnp.any(v.dims & ~v.narrow, axis=1)
+    held = on & jnp.any(candidate & left & ~fits)
+    return v, on & jnp.any(fits), narrow, held
+
+
+def _divide(i, slots: _Slots, y, c, v):
+    """The host callback's split at `ts[i]`, children from eqs 25-27."""
+    n_cap, n_nodes, _ = slots.xi.shape
+    n_terms = slots.projection.shape[1]
+    shapes = _Split(
+        slots=jax.tree.map(lambda x: jax.ShapeDtypeStruct(x.shape, x.dtype), slots),
+        rows=jax.ShapeDtypeStruct((n_cap,), jnp.int32),
+        parents=jax.ShapeDtypeStruct((n_cap,), jnp.int32),
+        values=jax.ShapeDtypeStruct((n_cap, n_nodes, n_terms), y.dtype),
+        overflow=jax.ShapeDtypeStruct((), jnp.bool_),
+        held=jax.ShapeDtypeStruct((), jnp.bool_),
+    )
+    packed = jax.pure_callback(
+        _host_split, _packed(shapes), i, slots, v.score, v.dims, v.narrow
+    )
+    out = _unpack(shapes, *packed)
+    kids = jnp.einsum("cnl,cls->cns", out.values, c[out.parents])
+    y = y.at[out.rows].set(kids, mode="drop")
+    return out.slots, y, out.overflow, out.held
+
+
+def _split_here(call: _Call, i, slots: _Slots, y, c, v, need, held):
+    """Where a split is due and `inline`: split now; `need` stays set only if
+    the children did not fit. Otherwise `need` returns to the host."""
+    slots, y, overflow, held_host = jax.lax.cond(
+        need & call.inline,
+        lambda: _divide(i, slots, y, c, v),
+        lambda: (slots, y, jnp.asarray(False), jnp.asarray(False)),
+    )
+    return slots, y, jnp.where(call.inline, overflow, need), held | held_host
+
+
+def _solve_window(call: _Call, carry: _Carry) -> _Carry:
+    """One window from `ts[i]` for every member, committed unless a member
+    failed (then `i`, `y` and the history stay as they were)."""
+    i, slots, y, history = carry.i, carry.slots, carry.y, carry.history
+    n_cap, n_nodes, _ = slots.xi.shape
+    window = jax.lax.dynamic_slice(call.ts_pad, (i,), (call.width + 1,))
+    # Unless the integrator fixes `dt0`, each window starts with the mean step
+    # of the one before (a hundredth of the window in a call's first), not with
+    # diffrax's initial-step estimate.
+    span = window[-1] - window[0]
+    dt = jnp.where(carry.dt > 0, carry.dt, span / 100)
+    ys, solved, stats = trajectories(
+        call.model,
+        call.names,
+        _columns(call, slots),
+        window,
+        call.integrator,
+        y.reshape(-1, y.shape[-1]),
+        dt0=dt if call.integrator.dt0 is None else None,
+    )
+    accepted = jnp.broadcast_to(stats["num_accepted_steps"], dt.shape)
+    dt = span / jnp.maximum(accepted, 1).astype(span.dtype)
+    members = jnp.repeat(jnp.arange(n_cap) < slots.count, n_nodes)
+    ok = solved & jnp.all(jnp.isfinite(ys), axis=(1, 2))
+    failed = jnp.any(~ok & members)
+    ys = ys.reshape((n_cap, n_nodes) + ys.shape[1:])
+    block = jnp.einsum("kjn,knws->kjws", slots.projection, ys[:, :, 1:])
+    old = jax.lax.dynamic_slice(history, (0, 0, i + 1, 0), block.shape)
+    block = jnp.where(failed, old, block)
+    history = jax.lax.dynamic_update_slice(history, block, (0, 0, i + 1, 0))
+    per_member = jnp.broadcast_to(stats["num_steps"], members.shape)
+    taken = jnp.sum(per_member * members.astype(per_member.dtype))
+    return carry._replace(
+        i=jnp.where(failed, i, jnp.minimum(i + call.width, call.n_times - 1)),
+        y=jnp.where(failed, y, ys[:, :, -1]),
+        history=history,
+        failed=failed,
+        ok=ok,
+        steps=carry.steps + jnp.where(failed, 0, taken),
+        dt=dt,
+    )
+
+
+def _window(call: _Call, carry: _Carry) -> _Carry:
+    """The loop's body: one window, then eqs 22-24 and any split at its end."""
+    carry = _solve_window(call, carry)
+    i, slots, y, failed = carry.i, carry.slots, carry.y, carry.failed
+    c = _coefficients(slots, y)
+    v, need, narrow, held = _judge(call, slots, c, i)
+    need, narrow, held = need & ~failed, narrow & ~failed, held & ~failed
+    slots, y, need, held = _split_here(call, i, slots, y, c, v, need, held)
+    if call.progress:
+        jax.debug.callback(_report, call.ts_pad[i], slots.count, call.checking)
+    return carry._replace(
+        slots=slots,
+        y=y,
+        need=need,
+        narrow_at=jnp.where((carry.narrow_at < 0) & narrow, i, carry.narrow_at),
+        count_at=jnp.where((carry.count_at < 0) & held, i, carry.count_at),
+    )
+
+
 @eqx.filter_jit(donate="all-except-first")
 def _advance(fixed, history, y):
     """Integrate from output index `i0` window by window until `stop`, or until
@@ -180,148 +351,54 @@ def _advance(fixed, history, y):
     (model, names, integrator), order, noise, width, progress, slots, ts_pad = fixed[:7]
     i0, stop, check_first, checking, from_initial, inline, split, loc, scale = fixed[7]
     n_cap, n_nodes, dim = slots.xi.shape
-    n_times = ts_pad.shape[0] - width
     index = total_degree(dim, order)
-    n_terms = index.shape[0]
-
-    def columns(slots):
-        # Every law is an affine image of its standard one (paper eq 9).
-        xi = slots.xi.reshape(-1, dim)
-        return tuple(loc[i] + scale[i] * xi[:, i] for i in range(dim))
-
-    start = initial_states(model, names, columns(slots))
+    call = _Call(
+        model, names, integrator, order, noise, width, progress, ts_pad, stop,
+        checking, inline, split, loc, scale, index,
+    )  # fmt: skip
+    start = initial_states(model, names, _columns(call, slots))
     y = jnp.where(from_initial, start.reshape(y.shape), y)
-
-    def coefficients(slots, y):
-        return jnp.einsum("kjn,kns->kjs", slots.projection, y)
-
-    def judge(slots, c, i):
-        width_u = slots.high - slots.low
-        volume = jnp.prod(width_u, axis=1)
-        v = verdict(split, index, order, c, volume, width_u, noise)
-        active = jnp.arange(n_cap) < slots.count
-        fits = v.fits(slots.count, split.max_elements) & active
-        candidate = v.candidate & active
-        on = checking & (i < n_times - 1)
-        narrow = on & jnp.any(candidate[:, None] & v.narrow)
-        left = jnp.any(v.dims & ~v.narrow, axis=1)
-        held = on & jnp.any(candidate & left & ~fits)
-        return v, on & jnp.any(fits), narrow, held
-
-    def divide(i, slots, y, c, v):
-        """The host callback's split at `ts[i]`, children from eqs 25-27."""
-        shapes = _Split(
-            slots=jax.tree.map(lambda x: jax.ShapeDtypeStruct(x.shape, x.dtype), slots),
-            rows=jax.ShapeDtypeStruct((n_cap,), jnp.int32),
-            parents=jax.ShapeDtypeStruct((n_cap,), jnp.int32),
-            values=jax.ShapeDtypeStruct((n_cap, n_nodes, n_terms), y.dtype),
-            overflow=jax.ShapeDtypeStruct((), jnp.bool_),
-            held=jax.ShapeDtypeStruct((), jnp.bool_),
-        )
-        packed = jax.pure_callback(
-            _host_split, _packed(shapes), i, slots, v.score, v.dims, v.narrow
-        )
-        out = _unpack(shapes, *packed)
-        kids = jnp.einsum("cnl,cls->cns", out.values, c[out.parents])
-        y = y.at[out.rows].set(kids, mode="drop")
-        return out.slots, y, out.overflow, out.held
-
-    def split_here(i, slots, y, c, v, need, held):
-        """Where a split is due and `inline`: split now; `need` stays set only
-        if the children did not fit. Otherwise `need` returns to the host."""
-        slots, y, overflow, held_host = jax.lax.cond(
-            need & inline,
-            lambda: divide(i, slots, y, c, v),
-            lambda: (slots, y, jnp.asarray(False), jnp.asarray(False)),
-        )
-        return slots, y, jnp.where(inline, overflow, need), held | held_host
-
-    c = coefficients(slots, y)
+    c = _coefficients(slots, y)
     history = jax.lax.dynamic_update_slice(history, c[:, :, None], (0, 0, i0, 0))
-    v, need, narrow, held = judge(slots, c, i0)
+    v, need, narrow, held = _judge(call, slots, c, i0)
     need = need & check_first
-    slots, y, need, held = split_here(i0, slots, y, c, v, need, held)
+    slots, y, need, held = _split_here(call, i0, slots, y, c, v, need, held)
     none = jnp.asarray(-1)
-    carry = (
-        i0,
-        slots,
-        y,
-        history,
-        need,
-        jnp.asarray(False),
-        jnp.ones(n_cap * n_nodes, dtype=bool),
-        jnp.asarray(0),
-        jnp.where(narrow & check_first, i0, none),
-        jnp.where(held & check_first, i0, none),
-        jnp.zeros(n_cap * n_nodes, dtype=ts_pad.dtype),
+    carry = _Carry(
+        i=jnp.asarray(i0),
+        slots=slots,
+        y=y,
+        history=history,
+        need=need,
+        failed=jnp.asarray(False),
+        ok=jnp.ones(n_cap * n_nodes, dtype=bool),
+        steps=jnp.asarray(0),
+        narrow_at=jnp.where(narrow & check_first, i0, none),
+        count_at=jnp.where(held & check_first, i0, none),
+        dt=jnp.zeros(n_cap * n_nodes, dtype=ts_pad.dtype),
     )
-
-    def cond(carry):
-        i, _, _, _, need, failed = carry[:6]
-        return (i < stop) & ~need & ~failed
-
-    def body(carry):
-        i, slots, y, history, _, _, _, steps, narrow_at, count_at, dt = carry
-        j = jnp.minimum(i + width, n_times - 1)
-        window = jax.lax.dynamic_slice(ts_pad, (i,), (width + 1,))
-        # Unless the integrator fixes `dt0`, each window starts with the mean step
-        # of the one before (a hundredth of the window in a call's first), not
-        # with diffrax's initial-step estimate.
-        span = window[-1] - window[0]
-        dt = jnp.where(dt > 0, dt, span / 100)
-        ys, solved, stats = trajectories(
-            model,
-            names,
-            columns(slots),
-            window,
-            integrator,
-            y.reshape(-1, y.shape[-1]),
-            dt0=dt if integrator.dt0 is None else None,
-        )
-        accepted = jnp.broadcast_to(stats["num_accepted_steps"], dt.shape)
-        dt = span / jnp.maximum(accepted, 1).astype(span.dtype)
-        members = jnp.repeat(jnp.arange(n_cap) < slots.count, n_nodes)
-        ok = solved & jnp.all(jnp.isfinite(ys), axis=(1, 2))
-        failed = jnp.any(~ok & members)
-        ys = ys.reshape((n_cap, n_nodes) + ys.shape[1:])
-        block = jnp.einsum("kjn,knws->kjws", slots.projection, ys[:, :, 1:])
-        old = jax.lax.dynamic_slice(history, (0, 0, i + 1, 0), block.shape)
-        block = jnp.where(failed, old, block)
-        history = jax.lax.dynamic_update_slice(history, block, (0, 0, i + 1, 0))
-        y = jnp.where(failed, y, ys[:, :, -1])
-        per_member = jnp.broadcast_to(stats["num_steps"], members.shape)
-        taken = jnp.sum(per_member * members.astype(per_member.dtype))
-        steps = steps + jnp.where(failed, 0, taken)
-        i = jnp.where(failed, i, j)
-        c = coefficients(slots, y)
-        v, need, narrow, held = judge(slots, c, i)
-        need, narrow, held = need & ~failed, narrow & ~failed, held & ~failed
-        slots, y, need, held = split_here(i, slots, y, c, v, need, held)
-        narrow_at = jnp.where((narrow_at < 0) & narrow, i, narrow_at)
-        count_at = jnp.where((count_at < 0) & held, i, count_at)
-        if progress:
-            jax.debug.callback(_report, ts_pad[i], slots.count, checking)
-        return (i, slots, y, history, need, failed, ok, steps, narrow_at, count_at, dt)
-
-    i, slots, y, history, need, failed, ok, steps, narrow_at, count_at, _ = (
-        jax.lax.while_loop(cond, body, carry)
+    carry = jax.lax.while_loop(
+        lambda k: (k.i < stop) & ~k.need & ~k.failed,
+        lambda k: _window(call, k),
+        carry,
     )
-    v, _, _, _ = judge(slots, coefficients(slots, y), i)
+    c = _coefficients(carry.slots, carry.y)
+    v, _, _, _ = _judge(call, carry.slots, c, carry.i)
     run = _Run(
-        i,
-        slots,
-        need,
-        failed,
-        ok,
+        carry.i,
+        carry.slots,
+        carry.need,
+        carry.failed,
+        carry.ok,
         v.score,
         v.dims,
         v.narrow,
-        coefficients(slots, y),
-        steps,
-        narrow_at,
-        count_at,
+        c,
+        carry.steps,
+        carry.narrow_at,
+        carry.count_at,
     )
-    return run, history, y
+    return run, carry.history, carry.y
 
 
 @eqx.filter_jit(donate="all-except-first")
