@@ -2,6 +2,7 @@
 
 import dataclasses
 from collections.abc import Mapping
+from typing import Literal
 
 import diffrax
 import equinox as eqx
@@ -57,8 +58,10 @@ class Integrator(eqx.Module):
     atol: float = 1e-9
     dt0: float | None = None
     max_steps: int = eqx.field(default=100_000, static=True)
-    layout: str = eqx.field(default="stacked", static=True)
-    stages: str = eqx.field(default="auto", static=True)
+    # Plain flags of the compiled structure with no options of their own, so
+    # strings (checked below) rather than objects.
+    layout: Literal["stacked", "vmap"] = eqx.field(default="stacked", static=True)
+    stages: Literal["auto", "unrolled", "loop"] = eqx.field(default="auto", static=True)
     adjoint: diffrax.AbstractAdjoint = diffrax.RecursiveCheckpointAdjoint()
 
     def __check_init__(self):
