@@ -30,7 +30,7 @@ import numpy as np
 from jaxtyping import Array, Float, PRNGKeyArray
 
 from ._basis import PolynomialBasis
-from ._misc import is_traced
+from ._misc import instance_of, is_traced
 from ._sampling import AbstractSampler, Sobol, check_key, sampler_of
 
 # Above this condition number the coefficients lose too many digits to trust.
@@ -442,21 +442,6 @@ def collocation_of(nodes: AbstractCollocation | str) -> AbstractCollocation:
     **Raises:** `ValueError` for an unknown string, `TypeError` for anything else
     that is not a rule.
     """
-    if isinstance(nodes, AbstractCollocation):
-        return nodes
-    if isinstance(nodes, str):
-        if nodes not in _SHORTHANDS:
-            raise ValueError(
-                f"`nodes` must be one of {RULES} or a vehpc.AbstractCollocation "
-                f"such as vehpc.TensorGauss(), got {nodes!r}"
-            )
-        return _SHORTHANDS[nodes]()
-    hint = (
-        f"; use an instance, {nodes.__name__}()"
-        if isinstance(nodes, type) and issubclass(nodes, AbstractCollocation)
-        else ""
-    )
-    raise TypeError(
-        f"`nodes` must be a vehpc.AbstractCollocation such as vehpc.TensorGauss(), "
-        f"or one of the strings {RULES}, got {nodes!r}{hint}"
+    return instance_of(
+        nodes, AbstractCollocation, _SHORTHANDS, "nodes", "vehpc.TensorGauss()"
     )

@@ -48,3 +48,33 @@ def require_concrete(name: str, value, owner: str) -> None:
     for what is computed on the host."""
     if is_traced(value):
         raise TypeError(f"`{name}` of {owner} must be concrete, not traced")
+
+
+def instance_of(value, base: type, shorthands: dict, name: str, example: str):
+    """`value` if it is a `base`, else the default-configured instance its
+    string shorthand (a key of `shorthands`) names.
+
+    **Raises:** `ValueError` for an unknown string, `TypeError` for anything else
+    that is not a `base`; both name the argument `name` and an `example` of a
+    `base`.
+    """
+    if isinstance(value, base):
+        return value
+    names = tuple(shorthands)
+    kind = f"vehpc.{base.__name__}"
+    if isinstance(value, str):
+        if value not in shorthands:
+            raise ValueError(
+                f"`{name}` must be one of {names} or a {kind} such as {example}, "
+                f"got {value!r}"
+            )
+        return shorthands[value]()
+    hint = (
+        f"; use an instance, {value.__name__}()"
+        if isinstance(value, type) and issubclass(value, base)
+        else ""
+    )
+    raise TypeError(
+        f"`{name}` must be a {kind} such as {example}, or one of the strings "
+        f"{names}, got {value!r}{hint}"
+    )

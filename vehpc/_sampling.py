@@ -20,7 +20,7 @@ import jax.numpy as jnp
 import numpy as np
 from jaxtyping import Array, Float, PRNGKeyArray
 
-from ._misc import check_int, is_traced
+from ._misc import check_int, instance_of, is_traced
 
 # Keep points off the cube's faces, where inverse CDFs of unbounded laws diverge.
 _EPS = 1e-12
@@ -176,23 +176,8 @@ def sampler_of(sampler: AbstractSampler | str) -> AbstractSampler:
     **Raises:** `ValueError` for an unknown string, `TypeError` for anything else
     that is not a sampler.
     """
-    if isinstance(sampler, AbstractSampler):
-        return sampler
-    if isinstance(sampler, str):
-        if sampler not in _SHORTHANDS:
-            raise ValueError(
-                f"`sampler` must be one of {SAMPLERS} or a vehpc.AbstractSampler "
-                f"such as vehpc.LatinHypercube(), got {sampler!r}"
-            )
-        return _SHORTHANDS[sampler]()
-    hint = (
-        f"; use an instance, {sampler.__name__}()"
-        if isinstance(sampler, type) and issubclass(sampler, AbstractSampler)
-        else ""
-    )
-    raise TypeError(
-        f"`sampler` must be a vehpc.AbstractSampler such as vehpc.LatinHypercube(), "
-        f"or one of the strings {SAMPLERS}, got {sampler!r}{hint}"
+    return instance_of(
+        sampler, AbstractSampler, _SHORTHANDS, "sampler", "vehpc.LatinHypercube()"
     )
 
 
