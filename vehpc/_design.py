@@ -6,15 +6,13 @@ differentiable, and not overwritten by an uncertain input), so that
 A design study built on it is `vehpc.studies.design_quarter_car`.
 """
 
-import dataclasses
 from collections.abc import Mapping
 
 import equinox as eqx
 import jax.numpy as jnp
-import numpy as np
 from jaxtyping import ArrayLike, Float
 
-from ._misc import check_value, is_traced
+from ._misc import check_field, check_scalar_field, check_value, is_traced
 from ._model import get_path
 from ._problem import Problem
 
@@ -28,24 +26,11 @@ def _check_design_field(problem: Problem, name: str) -> None:
             raise ValueError(
                 f"design parameter {name!r}: {where!r} is not a module with fields"
             )
-        fields = {f.name: f for f in dataclasses.fields(node)}
-        if part not in fields:
-            raise ValueError(
-                f"design parameter {name!r}: {where!r} has no field {part!r}; "
-                f"available fields: {sorted(fields)}"
-            )
-        if fields[part].metadata.get("static", False):
-            raise ValueError(
-                f"design parameter {name!r}: field {part!r} of {where!r} is static "
-                "(part of the compiled structure), so it is not differentiable"
-            )
-        node, where = getattr(node, part), f"{where}.{part}"
-    if isinstance(node, eqx.Module) or np.ndim(node) != 0:
-        shape = "" if isinstance(node, eqx.Module) else f" with shape {np.shape(node)}"
-        raise ValueError(
-            f"design parameter {name!r} must name a scalar field, got "
-            f"{type(node).__name__}{shape}"
+        check_field(
+            node, part, f"design parameter {name!r}", where, "is not differentiable"
         )
+        node, where = getattr(node, part), f"{where}.{part}"
+    check_scalar_field(node, f"design parameter {name!r}")
     if not (is_traced(node) or jnp.issubdtype(jnp.result_type(node), jnp.floating)):
         raise ValueError(
             f"design parameter {name!r} holds {node!r} of dtype "

@@ -1,5 +1,6 @@
 """The one copy of the checks and small helpers that several modules share."""
 
+import dataclasses
 import operator
 
 import equinox as eqx
@@ -78,3 +79,36 @@ def instance_of(value, base: type, shorthands: dict, name: str, example: str):
         f"`{name}` must be a {kind} such as {example}, or one of the strings "
         f"{names}, got {value!r}{hint}"
     )
+
+
+def check_field(node, part: str, label: str, where: str, static_why: str) -> None:
+    """A `ValueError` starting with `label` if `node` (called `where`) has no
+    dataclass field `part`, or if that field is static, in which case the
+    message ends with "so it " and `static_why`. A `node` that is not an
+    `eqx.Module` has no fields."""
+    fields = (
+        {f.name: f for f in dataclasses.fields(node)}
+        if isinstance(node, eqx.Module)
+        else {}
+    )
+    if part not in fields:
+        raise ValueError(
+            f"{label}: {where!r} has no field {part!r}; "
+            f"available fields: {sorted(fields)}"
+        )
+    if fields[part].metadata.get("static", False):
+        raise ValueError(
+            f"{label}: field {part!r} of {where!r} is static (part of the compiled "
+            f"structure), so it {static_why}"
+        )
+
+
+def check_scalar_field(node, label: str) -> None:
+    """A `ValueError` starting with `label` if `node`, the value a field name
+    reached, is a module or not a scalar."""
+    # np.shape, not jnp.shape: the latter warns (and will fail) on a Module.
+    if isinstance(node, eqx.Module) or np.ndim(node) != 0:
+        shape = "" if isinstance(node, eqx.Module) else f" with shape {np.shape(node)}"
+        raise ValueError(
+            f"{label} must name a scalar field, got {type(node).__name__}{shape}"
+        )

@@ -1,6 +1,5 @@
 """`Problem`: a model, its uncertain parameters, the output times, the integrator."""
 
-import dataclasses
 from collections.abc import Mapping
 
 import diffrax
@@ -11,7 +10,7 @@ import numpy as np
 from jaxtyping import Array, ArrayLike, Float
 
 from ._distributions import AbstractDistribution
-from ._misc import check_value, is_traced
+from ._misc import check_field, check_scalar_field, check_value, is_traced
 from ._model import AbstractHostModel, AbstractModel
 
 LAYOUTS = ("stacked", "vmap")
@@ -115,31 +114,16 @@ def _check_field(model: AbstractModel, name: str) -> None:
         raise TypeError(f"uncertain parameter names must be strings, got {name!r}")
     node = model
     for i, part in enumerate(name.split(".")):
-        fields = (
-            {f.name: f for f in dataclasses.fields(node)}
-            if isinstance(node, eqx.Module)
-            else {}
-        )
         where = ".".join(name.split(".")[:i]) or type(model).__name__
-        if part not in fields:
-            raise ValueError(
-                f"uncertain parameter {name!r}: {where!r} has no field {part!r}; "
-                f"available fields: {sorted(fields)}"
-            )
-        if fields[part].metadata.get("static", False):
-            raise ValueError(
-                f"uncertain parameter {name!r}: field {part!r} of {where!r} is "
-                "static (part of the compiled structure), so it cannot vary per "
-                "sample or node"
-            )
-        node = getattr(node, part)
-    # np.shape, not jnp.shape: the latter warns (and will fail) on a Module.
-    if isinstance(node, eqx.Module) or np.ndim(node) != 0:
-        shape = "" if isinstance(node, eqx.Module) else f" with shape {np.shape(node)}"
-        raise ValueError(
-            f"uncertain parameter {name!r} must name a scalar field, got "
-            f"{type(node).__name__}{shape}"
+        check_field(
+            node,
+            part,
+            f"uncertain parameter {name!r}",
+            where,
+            "cannot vary per sample or node",
         )
+        node = getattr(node, part)
+    check_scalar_field(node, f"uncertain parameter {name!r}")
     if isinstance(node, bool) or not (
         is_traced(node) or np.issubdtype(np.asarray(node).dtype, np.floating)
     ):
