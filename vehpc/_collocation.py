@@ -33,6 +33,9 @@ from ._basis import PolynomialBasis
 from ._misc import instance_of, is_traced
 from ._sampling import AbstractSampler, Sobol, check_key, sampler_of
 
+# A map from points of the unit cube `(n, dim)` to standard points.
+Icdf = Callable[[Float[Array, "n dim"]], Float[Array, "n dim"]]
+
 # Above this condition number the coefficients lose too many digits to trust.
 MAX_CONDITION = 1e12
 WARN_CONDITION = 1e8
@@ -322,10 +325,7 @@ class AbstractCollocation(eqx.Module):
 
     @abc.abstractmethod
     def design(
-        self,
-        basis: PolynomialBasis,
-        standard_icdf: Callable[[Float[Array, "n dim"]], Float[Array, "n dim"]],
-        key: PRNGKeyArray | None,
+        self, basis: PolynomialBasis, standard_icdf: Icdf, key: PRNGKeyArray | None
     ) -> Design:
         """The `Design` of this rule for `basis`.
 
@@ -340,42 +340,48 @@ class AbstractCollocation(eqx.Module):
         """
 
 
-class ECM(AbstractCollocation):
+class AbstractTensorRule(AbstractCollocation):
+    """A collocation rule built from one Gauss rule per dimension: its design
+    depends on the basis alone, and MEgPC builds its local design on an element
+    from the element's per-dimension rules (`from_rules`)."""
+
+    def design(
+        self, basis: PolynomialBasis, standard_icdf: Icdf, key: PRNGKeyArray | None
+    ) -> Design:
+        return self.basis_design(basis)
+
+    @abc.abstractmethod
+    def basis_design(self, basis: PolynomialBasis) -> Design:
+        """The `Design` of this rule for `basis` (cached)."""
+
+    @abc.abstractmethod
+    def from_rules(self, rules: list[Rule], index: np.ndarray) -> Design:
+        """The design from each dimension's `Rule` and the basis's
+        multi-indices (MEgPC's local rule)."""
+
+
+class ECM(AbstractTensorRule):
     """The efficient collocation method (Isukapalli et al. 1998): one node per
     basis term, chosen from the tensor Gauss grid (see `ecm`); the square design
     matrix is inverted (paper eq 11). Shorthand `"ecm"`, the default of `gpc`
     and `megpc`."""
 
-    def design(
-        self,
-        basis: PolynomialBasis,
-        standard_icdf: Callable[[Float[Array, "n dim"]], Float[Array, "n dim"]],
-        key: PRNGKeyArray | None,
-    ) -> Design:
+    def basis_design(self, basis: PolynomialBasis) -> Design:
         return ecm(basis)
 
     def from_rules(self, rules: list[Rule], index: np.ndarray) -> Design:
-        """The design from each dimension's `Rule` and the basis's
-        multi-indices (MEgPC's local rule)."""
         return ecm_design(rules, index)
 
 
-class TensorGauss(AbstractCollocation):
+class TensorGauss(AbstractTensorRule):
     """The tensor Gauss rule with `order + 1` points per dimension,
     `(order + 1)^dim` nodes, and discrete projection (see `gauss`). Shorthand
     `"gauss"`."""
 
-    def design(
-        self,
-        basis: PolynomialBasis,
-        standard_icdf: Callable[[Float[Array, "n dim"]], Float[Array, "n dim"]],
-        key: PRNGKeyArray | None,
-    ) -> Design:
+    def basis_design(self, basis: PolynomialBasis) -> Design:
         return gauss(basis)
 
     def from_rules(self, rules: list[Rule], index: np.ndarray) -> Design:
-        """The design from each dimension's `Rule` and the basis's
-        multi-indices (MEgPC's local rule)."""
         return gauss_design(rules, index)
 
 
@@ -404,10 +410,7 @@ class Regression(AbstractCollocation):
             raise ValueError(f"`oversampling` must be a finite number >= 1, got {x!r}")
 
     def design(
-        self,
-        basis: PolynomialBasis,
-        standard_icdf: Callable[[Float[Array, "n dim"]], Float[Array, "n dim"]],
-        key: PRNGKeyArray | None,
+        self, basis: PolynomialBasis, standard_icdf: Icdf, key: PRNGKeyArray | None
     ) -> Design:
         if key is None:
             raise ValueError(
