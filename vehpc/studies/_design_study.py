@@ -25,12 +25,11 @@ from .. import (
 from ..models import QuarterCar, StepRoad
 from ._report import (
     Report,
-    figure_links,
+    finish_report,
     log,
     pyplot,
     save_figure,
     start_study,
-    write_report,
 )
 
 # The ride cost's scales: accelerations in g, suspension travel in 0.1 m.
@@ -228,8 +227,7 @@ def design_quarter_car(
         "",
     ]
     figures = [] if figure is None else [figure]
-    lines += figure_links(figures)
-    return write_report(out, "\n".join(lines) + "\n", "\n".join(table), figures)
+    return finish_report(out, lines, "\n".join(table), figures)
 
 
 def _figure(grid, det, mean, rob, det_path, rob_path, lam, out) -> pathlib.Path | None:

@@ -17,13 +17,12 @@ from .. import gpc, gpc_design, monte_carlo
 from ..physics import obstacle_problem
 from ._report import (
     Report,
-    figure_links,
+    draw_figures,
+    finish_report,
     log,
-    pyplot,
     save_figure,
     start_study,
     timed,
-    write_report,
 )
 
 OUTPUTS = ("roll [deg]", "x [m]", "y [m]")
@@ -138,10 +137,7 @@ def _tables(results: list[dict]) -> str:
     return "\n".join(lines)
 
 
-def _figures(results: list[dict], out: pathlib.Path) -> list[pathlib.Path]:
-    plt = pyplot()
-    if plt is None:
-        return []
+def _figures(plt, results: list[dict], out: pathlib.Path) -> list[pathlib.Path]:
     names = []
     styles = {
         "ecm": ("C1", "--", "gPC P=3, ECM"),
@@ -199,9 +195,10 @@ def reproduce_obstacle(out: str | pathlib.Path, n_mc: int = 500) -> Report:
     out = start_study(out)
 
     results = [_study(s, n_mc, log) for s in (1, 2)]
-    figures = _figures(results, out)
+    figures = draw_figures(_figures, results, out)
     body = _tables(results)
-    markdown = "\n".join(
+    return finish_report(
+        out,
         [
             "# Obstacle traversal under uncertainty (paper section 5, simulation)",
             "",
@@ -233,7 +230,7 @@ def reproduce_obstacle(out: str | pathlib.Path, n_mc: int = 500) -> Report:
             "friction leaves the robot unable to climb: those runs stall, a "
             "discontinuity that gPC cannot represent.",
             "",
-            *figure_links(figures),
-        ]
+        ],
+        body,
+        figures,
     )
-    return write_report(out, markdown + "\n", body, figures)

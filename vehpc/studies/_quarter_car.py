@@ -28,13 +28,12 @@ from ..models import QuarterCar, SineRoad, StepRoad
 from ._report import (
     Report,
     at,
-    figure_links,
+    draw_figures,
+    finish_report,
     log,
-    pyplot,
     save_figure,
     start_study,
     timed,
-    write_report,
 )
 
 ROADS = {
@@ -200,10 +199,7 @@ def _tables(results: list[dict]) -> str:
     return "\n".join(lines)
 
 
-def _figures(results: list[dict], out: pathlib.Path) -> list[pathlib.Path]:
-    plt = pyplot()
-    if plt is None:
-        return []
+def _figures(plt, results: list[dict], out: pathlib.Path) -> list[pathlib.Path]:
     names = []
     for variant in dict.fromkeys(r["variant"] for r in results):
         rows = [r for r in results if r["variant"] == variant]
@@ -294,7 +290,7 @@ def reproduce_quarter_car(
         for road in roads
         for law in laws
     ]
-    figures = _figures(results, out)
+    figures = draw_figures(_figures, results, out)
     sections = [
         "# Quarter car under uncertainty (paper section 4.1)",
         "",
@@ -345,6 +341,4 @@ def reproduce_quarter_car(
                 "time, largest on the step road's free oscillation: "
                 + _sobol_summary(rows)
             )
-    sections += ["", *figure_links(figures)]
-    markdown = "\n".join(sections) + "\n"
-    return write_report(out, markdown, "\n\n".join(tables), figures)
+    return finish_report(out, [*sections, ""], "\n\n".join(tables), figures)

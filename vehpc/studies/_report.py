@@ -121,3 +121,23 @@ def save_figure(fig, path: pathlib.Path, dpi: int) -> pathlib.Path:
 def figure_links(figures: Sequence[pathlib.Path]) -> list[str]:
     """The report's markdown lines that show `figures` (relative links)."""
     return [f"![{f.name}]({f.name})" for f in figures]
+
+
+def draw_figures(draw: Callable[..., list[pathlib.Path]], *args) -> list[pathlib.Path]:
+    """`draw(plt, *args)`, the paths of the figures it wrote, with `plt`
+    matplotlib's pyplot; none without the `plot` extra."""
+    plt = pyplot()
+    if plt is None:
+        return []
+    return draw(plt, *args)
+
+
+def finish_report(
+    out: pathlib.Path,
+    lines: Sequence[str],
+    tables: str,
+    figures: Sequence[pathlib.Path],
+) -> Report:
+    """Write `lines`, then the links to `figures`, one a line, as the report."""
+    markdown = "\n".join([*lines, *figure_links(figures)]) + "\n"
+    return write_report(out, markdown, tables, figures)

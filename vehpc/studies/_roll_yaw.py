@@ -21,13 +21,12 @@ from ..models import RollYawVehicle
 from ._report import (
     Report,
     at,
-    figure_links,
+    draw_figures,
+    finish_report,
     log,
-    pyplot,
     save_figure,
     start_study,
     timed,
-    write_report,
 )
 
 # Table 7 of the paper: simulation time relative to gPC.
@@ -148,10 +147,7 @@ def _tables(results: list[dict]) -> str:
     return "\n".join(lines)
 
 
-def _figures(results: list[dict], out: pathlib.Path) -> list[pathlib.Path]:
-    plt = pyplot()
-    if plt is None:
-        return []
+def _figures(plt, results: list[dict], out: pathlib.Path) -> list[pathlib.Path]:
     names = []
     terrain = roll_yaw_problem().model.terrain
     r = results[0]
@@ -218,10 +214,11 @@ def reproduce_roll_yaw(out: str | pathlib.Path, n_mc: int = 2000) -> Report:
     out = start_study(out)
 
     results = [_study(dist, n_mc, log) for dist in ("uniform", "normal")]
-    figures = _figures(results, out)
+    figures = draw_figures(_figures, results, out)
     body = _tables(results)
     em_pc = max(_errors(r, "gPC")[1] for r in results)
-    markdown = "\n".join(
+    return finish_report(
+        out,
         [
             "# Roll/yaw vehicle on rolling terrain under uncertainty "
             "(paper section 4.2)",
@@ -257,7 +254,7 @@ def reproduce_roll_yaw(out: str | pathlib.Path, n_mc: int = 2000) -> Report:
             "tiny cornering stiffnesses let the terrain's lateral forces drive "
             "slip angles of tenths of a radian: the path drifts over the terrain.",
             "",
-            *figure_links(figures),
-        ]
+        ],
+        body,
+        figures,
     )
-    return write_report(out, markdown + "\n", body, figures)
