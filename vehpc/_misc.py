@@ -1,5 +1,6 @@
 """The one copy of the checks and small helpers that several modules share."""
 
+import dataclasses
 import operator
 
 import equinox as eqx
@@ -48,3 +49,66 @@ def require_concrete(name: str, value, owner: str) -> None:
     for what is computed on the host."""
     if is_traced(value):
         raise TypeError(f"`{name}` of {owner} must be concrete, not traced")
+
+
+def instance_of(value, base: type, shorthands: dict, name: str, example: str):
+    """`value` if it is a `base`, else the default-configured instance its
+    string shorthand (a key of `shorthands`) names.
+
+    **Raises:** `ValueError` for an unknown string, `TypeError` for anything else
+    that is not a `base`; both name the argument `name` and an `example` of a
+    `base`.
+    """
+    if isinstance(value, base):
+        return value
+    names = tuple(shorthands)
+    kind = f"vehpc.{base.__name__}"
+    if isinstance(value, str):
+        if value not in shorthands:
+            raise ValueError(
+                f"`{name}` must be one of {names} or a {kind} such as {example}, "
+                f"got {value!r}"
+            )
+        return shorthands[value]()
+    hint = (
+        f"; use an instance, {value.__name__}()"
+        if isinstance(value, type) and issubclass(value, base)
+        else ""
+    )
+    raise TypeError(
+        f"`{name}` must be a {kind} such as {example}, or one of the strings "
+        f"{names}, got {value!r}{hint}"
+    )
+
+
+def check_field(node, part: str, label: str, where: str, static_why: str) -> None:
+    """A `ValueError` starting with `label` if `node` (called `where`) has no
+    dataclass field `part`, or if that field is static, in which case the
+    message ends with "so it " and `static_why`. A `node` that is not an
+    `eqx.Module` has no fields."""
+    fields = (
+        {f.name: f for f in dataclasses.fields(node)}
+        if isinstance(node, eqx.Module)
+        else {}
+    )
+    if part not in fields:
+        raise ValueError(
+            f"{label}: {where!r} has no field {part!r}; "
+            f"available fields: {sorted(fields)}"
+        )
+    if fields[part].metadata.get("static", False):
+        raise ValueError(
+            f"{label}: field {part!r} of {where!r} is static (part of the compiled "
+            f"structure), so it {static_why}"
+        )
+
+
+def check_scalar_field(node, label: str) -> None:
+    """A `ValueError` starting with `label` if `node`, the value a field name
+    reached, is a module or not a scalar."""
+    # np.shape, not jnp.shape: the latter warns (and will fail) on a Module.
+    if isinstance(node, eqx.Module) or np.ndim(node) != 0:
+        shape = "" if isinstance(node, eqx.Module) else f" with shape {np.shape(node)}"
+        raise ValueError(
+            f"{label} must name a scalar field, got {type(node).__name__}{shape}"
+        )
