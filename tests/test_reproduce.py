@@ -36,3 +36,50 @@ def test_reproduce_quarter_car_one_case(tmp_path):
     # MEgPC against the order-11 Gauss reference: measured 5e-6 of the peak.
     # gPC P=3 is 8e-3 off.
     assert me < 1e-4 and me < pc / 10
+
+
+def _rows(text: str, heading: str) -> list[list[str]]:
+    """The cells of the markdown table under `## heading...`."""
+    block = text.split(f"## {heading}", 1)[1].split("\n## ", 1)[0]
+    lines = [line for line in block.splitlines() if line.startswith("|")][2:]
+    return [[c.strip() for c in line.strip("|").split("|")] for line in lines]
+
+
+@pytest.mark.slow
+def test_reproduce_roll_yaw_small(tmp_path):
+    pytest.importorskip("matplotlib")
+    from vehpc.studies import reproduce_roll_yaw
+
+    report = reproduce_roll_yaw(tmp_path, n_mc=20)
+    assert (tmp_path / "report.md").read_text() == report.markdown == str(report)
+    assert len(report.figures) == 3
+    assert all(path.stat().st_size > 10_000 for path in report.figures)
+    errors = {
+        (r[0], r[1]): (float(r[2]), float(r[3]))
+        for r in _rows(report.markdown, "Errors of the roll angle")
+    }
+    for law in ("uniform", "normal"):
+        # Against the study's tensor Gauss P = 9 reference: adaptive MEgPC is
+        # far closer than gPC P = 3 (measured 20x or more), which is closer
+        # than 20 Monte Carlo runs.
+        me, pc, smc = (errors[(law, m)] for m in ("MEgPC", "gPC", "SMC"))
+        assert me[0] < pc[0] / 10 < smc[0] / 10 and me[1] < pc[1] / 10
+
+
+@pytest.mark.slow
+def test_reproduce_obstacle_small(tmp_path):
+    pytest.importorskip("matplotlib")
+    pytest.importorskip("mujoco")
+    from vehpc.studies import reproduce_obstacle
+
+    report = reproduce_obstacle(tmp_path, n_mc=10)
+    assert (tmp_path / "report.md").read_text() == report.markdown == str(report)
+    assert len(report.figures) == 4
+    assert all(path.stat().st_size > 10_000 for path in report.figures)
+    rows = _rows(report.markdown, "gPC (P = 3) against Monte Carlo")
+    # Two scenarios x three outputs x two rules, every entry a finite number.
+    assert len(rows) == 12
+    assert {(r[0], r[2]) for r in rows} == {
+        (s, rule) for s in ("1", "2") for rule in ("ecm", "gauss")
+    }
+    assert all(float(c) >= 0 and float(c) < float("inf") for r in rows for c in r[3:])
