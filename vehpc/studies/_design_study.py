@@ -121,7 +121,10 @@ def minimise(fun, c0: float, *, steps: int = 60, learning_rate: float = 0.05):
         value, g = value_and_grad(s)
         c = float(c0 * jnp.exp(s))
         path.append((c, float(value), float(g) / c))
-        updates, state = opt.update(g, state)
+        # optax's bias correction raises a float to its int32 step count, an
+        # implicit promotion that strict dtype promotion refuses.
+        with jax.numpy_dtype_promotion("standard"):
+            updates, state = opt.update(g, state)
         s = optax.apply_updates(s, updates)
     return path
 
