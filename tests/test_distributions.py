@@ -366,3 +366,17 @@ def test_from_sigma_u_table_2():
     assert (float(n.mean), float(n.std)) == (400.0, 20.0)
     # sigma_U is the uniform's half width: std sigma_U / sqrt(3).
     assert float(u.std) == pytest.approx(40 / math.sqrt(3), rel=1e-14)
+
+
+@pytest.mark.parametrize(
+    "method",
+    ["pdf", "cdf", "icdf", "from_standard", "to_standard"]
+    + ["standard_pdf", "standard_cdf", "standard_icdf"],
+)
+def test_integer_arrays_are_taken_as_floats(name, method):
+    # What their float values give, also under strict dtype promotion (see
+    # conftest), which refuses int64 with float64 implicitly.
+    dist = CASES[name][0]
+    ints = np.array([0, 1]) if "icdf" in method else np.arange(-2, 3)
+    f = getattr(dist, method)
+    np.testing.assert_array_equal(f(ints), f(ints.astype(float)))

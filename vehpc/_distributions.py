@@ -25,6 +25,7 @@ import jax.scipy.special as jsp
 import numpy as np
 from jaxtyping import Array, ArrayLike, Float, PRNGKeyArray
 
+from ._dtypes import real_array
 from ._polynomials import AbstractPolynomials, Hermite, Jacobi, Laguerre, Legendre
 
 
@@ -486,11 +487,11 @@ class AbstractDistribution(eqx.Module):
 
     def from_standard(self, xi: Float[ArrayLike, "*shape"]) -> Float[Array, "*shape"]:
         """Map standard points to physical values (paper eq 9)."""
-        return self.loc + self.scale * jnp.asarray(xi)
+        return self.loc + self.scale * real_array(xi)
 
     def to_standard(self, x: Float[ArrayLike, "*shape"]) -> Float[Array, "*shape"]:
         """Map physical values to standard points (inverse of eq 9)."""
-        return (jnp.asarray(x) - self.loc) / self.scale
+        return (real_array(x) - self.loc) / self.scale
 
     def pdf(self, x: Float[ArrayLike, "*shape"]) -> Float[Array, "*shape"]:
         """Probability density of `X`."""
@@ -560,14 +561,14 @@ class Uniform(AbstractDistribution):
         return 0.5 * self.width
 
     def standard_icdf(self, u):
-        return 2.0 * jnp.asarray(u) - 1.0
+        return 2.0 * real_array(u) - 1.0
 
     def standard_pdf(self, xi):
-        xi = jnp.asarray(xi)
+        xi = real_array(xi)
         return jnp.where(jnp.abs(xi) <= 1.0, 0.5, 0.0)
 
     def standard_cdf(self, xi):
-        return jnp.clip(0.5 * (jnp.asarray(xi) + 1.0), 0.0, 1.0)
+        return jnp.clip(0.5 * (real_array(xi) + 1.0), 0.0, 1.0)
 
 
 class Normal(AbstractDistribution):
@@ -596,14 +597,14 @@ class Normal(AbstractDistribution):
         return self.sigma
 
     def standard_icdf(self, u):
-        return jsp.ndtri(jnp.asarray(u))
+        return jsp.ndtri(real_array(u))
 
     def standard_pdf(self, xi):
-        xi = jnp.asarray(xi)
+        xi = real_array(xi)
         return jnp.exp(-0.5 * xi**2) / jnp.sqrt(2.0 * jnp.pi)
 
     def standard_cdf(self, xi):
-        return jsp.ndtr(jnp.asarray(xi))
+        return jsp.ndtr(real_array(xi))
 
 
 class Gamma(AbstractDistribution):
@@ -642,16 +643,16 @@ class Gamma(AbstractDistribution):
         return self.shape * self.theta**2
 
     def standard_icdf(self, u):
-        return _compiled("_standard_icdf", self, jnp.asarray(u))
+        return _compiled("_standard_icdf", self, real_array(u))
 
     def _standard_icdf(self, u):
         return _gamma_icdf(self.shape, u)
 
     def standard_pdf(self, xi):
-        return _gamma_pdf(jnp.asarray(xi), self.shape)
+        return _gamma_pdf(real_array(xi), self.shape)
 
     def standard_cdf(self, xi):
-        return _gamma_cdf(jnp.asarray(xi), self.shape)
+        return _gamma_cdf(real_array(xi), self.shape)
 
 
 class Beta(AbstractDistribution):
@@ -698,11 +699,11 @@ class Beta(AbstractDistribution):
         return self.width**2 * self.a * self.b / (ab**2 * (ab + 1.0))
 
     def standard_icdf(self, u):
-        return _compiled("_standard_icdf", self, jnp.asarray(u))
+        return _compiled("_standard_icdf", self, real_array(u))
 
     def icdf(self, u):
         # From the nearer end of [low, high], so neither end loses digits.
-        return _compiled("_icdf", self, jnp.asarray(u))
+        return _compiled("_icdf", self, real_array(u))
 
     def _standard_icdf(self, u):
         upper, z, s = _beta_quantile(self.a, self.b, u)
@@ -721,18 +722,18 @@ class Beta(AbstractDistribution):
     def cdf(self, x):
         # From `low` directly: through the standard variable 2s - 1 a point
         # next to `low` would lose its digits.
-        s = (jnp.asarray(x) - self.low) / self.width
+        s = (real_array(x) - self.low) / self.width
         return _beta_cdf(s, (self.a, self.b))
 
     def pdf(self, x):
-        s = (jnp.asarray(x) - self.low) / self.width
+        s = (real_array(x) - self.low) / self.width
         return _beta_pdf(s, (self.a, self.b)) / self.width
 
     def standard_pdf(self, xi):
-        return 0.5 * _beta_pdf(0.5 * (jnp.asarray(xi) + 1.0), (self.a, self.b))
+        return 0.5 * _beta_pdf(0.5 * (real_array(xi) + 1.0), (self.a, self.b))
 
     def standard_cdf(self, xi):
-        return _beta_cdf(0.5 * (jnp.asarray(xi) + 1.0), (self.a, self.b))
+        return _beta_cdf(0.5 * (real_array(xi) + 1.0), (self.a, self.b))
 
 
 def from_sigma_u(
