@@ -65,6 +65,16 @@ def test_params_as_columns_and_reduce_at_each_time(layout):
     np.testing.assert_allclose(once, expected, rtol=1e-12, atol=1e-15)
 
 
+def test_integer_params_are_taken_as_floats():
+    # Also under strict dtype promotion (see conftest): as an array or columns.
+    problem = _quarter_car()
+    ints = np.array([[360, 1800], [440, 2200]])
+    ys = np.asarray(vp.solve_ensemble(problem, ints.astype(float)))
+    np.testing.assert_array_equal(vp.solve_ensemble(problem, ints), ys)
+    columns = (jnp.asarray(ints[:, 0]), jnp.asarray(ints[:, 1]))
+    np.testing.assert_array_equal(vp.solve_ensemble(problem, columns), ys)
+
+
 def test_params_of_the_wrong_shape_are_refused():
     problem = _quarter_car()
     with pytest.raises(ValueError, match=r"shape \(batch, 2\)"):

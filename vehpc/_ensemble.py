@@ -18,6 +18,7 @@ import numpy as np
 import optimistix as optx
 from jaxtyping import Array, Bool, Float, PyTree
 
+from ._dtypes import real_array
 from ._model import AbstractHostModel
 from ._problem import Integrator, Problem, substitute
 from ._solver import is_small, straight_line
@@ -503,6 +504,8 @@ def solve_ensemble(
             at_times=reduce_at_times,
         )
         return _solve_host(problem, _stack(columns), **kwargs, y0=y0, ts=ts)
+    # Integer values of the (float) uncertain parameters, as floats.
+    columns = tuple(real_array(c) for c in columns)
     batch = columns[0].shape[0]
     params = tuple(_shard(c, across_processes=across_processes) for c in columns)
     integrator = problem.integrator
