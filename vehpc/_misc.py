@@ -7,6 +7,7 @@ import equinox as eqx
 import jax
 import jax.numpy as jnp
 import numpy as np
+from jaxtyping import Array, ArrayLike
 
 
 def is_traced(x) -> bool:
@@ -112,3 +113,15 @@ def check_scalar_field(node, label: str) -> None:
         raise ValueError(
             f"{label} must name a scalar field, got {type(node).__name__}{shape}"
         )
+
+
+def real_array(x: ArrayLike) -> Array:
+    """`x` as a JAX array, an integer or boolean array converted to the default
+    float dtype: what arithmetic with the float parameters promotes it to,
+    written out so that `jax_numpy_dtype_promotion="strict"` accepts it too.
+    Floating and complex arrays, and weakly typed values (Python scalars, which
+    strict promotion accepts), are returned as they are."""
+    x = jnp.asarray(x)
+    if jnp.issubdtype(x.dtype, jnp.inexact) or x.weak_type:
+        return x
+    return x.astype(float)
