@@ -141,9 +141,9 @@ def trajectories(
     stacked solve calls it as it saves (diffrax's `SaveAt(fn=...)`), so a
     reduction over the members never stores the trajectories.
 
-    `dt0`, if given, replaces the integrator's first step: one for the stacked
-    layout, one per member for `vmap` (a solve continued from an earlier one
-    passes the step size that one ended with)."""
+    `dt0`, if given, replaces the integrator's first step: a scalar, or one per
+    member (the stacked layout's shared step starts from the smallest); a solve
+    continued from an earlier one passes the steps that one ended with."""
     if y0 is None:
         y0 = initial_states(model, names, params)
     member = substitute(model, names, [c[0] for c in params])
