@@ -164,7 +164,10 @@ def _check_finite_leaves(model: AbstractModel) -> AbstractModel:
         return check_value(lambda v: True, leaf, message)
 
     arrays, rest = eqx.partition(model, eqx.is_array)
-    return eqx.combine(jax.tree_util.tree_map_with_path(check, arrays), rest)
+    checked = jax.tree_util.tree_map_with_path(check, arrays)
+    if not any(is_traced(leaf) for leaf in jax.tree.leaves(arrays)):
+        return model  # checked now; the model itself, containers and all
+    return eqx.combine(checked, rest)
 
 
 @eqx.filter_jit
