@@ -73,16 +73,15 @@ def with_design(
     names = tuple(values)
     for name in names:
         _check_design_field(problem, name)
-    new = [jnp.asarray(values[name], dtype=float) for name in names]
-    for name, v in zip(names, new, strict=True):
+    new = []
+    for name in names:
+        v = jnp.asarray(values[name], dtype=float)
         if v.ndim != 0:
             raise ValueError(
                 f"design value for {name!r} must be a scalar, got shape {v.shape}"
             )
-    new = [
-        check_value(lambda v: True, v, f"design value for {name!r} must be finite")
-        for name, v in zip(names, new, strict=True)
-    ]
+        message = f"design value for {name!r} must be finite"
+        new.append(check_value(lambda v: True, v, message))
     return eqx.tree_at(
         lambda q: [get_path(q.model, name) for name in names], problem, new
     )

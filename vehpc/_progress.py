@@ -14,6 +14,8 @@ from typing import Any
 
 import equinox as eqx
 
+from ._misc import check_int
+
 
 class AbstractProgressMeter(eqx.Module):
     """Shows how far a run has got.
@@ -65,10 +67,7 @@ class TextProgressMeter(AbstractProgressMeter):
     width: int = eqx.field(default=30, static=True)
 
     def __check_init__(self):
-        if isinstance(self.width, bool) or not isinstance(self.width, int):
-            raise TypeError(f"`width` must be an integer, got {self.width!r}")
-        if self.width < 1:
-            raise ValueError(f"`width` must be >= 1, got {self.width}")
+        check_int("width", self.width, 1)
 
     def start(self, label: str, total: float) -> _Text:
         return _Text(label, total)
