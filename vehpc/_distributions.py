@@ -27,6 +27,7 @@ from jaxtyping import Array, ArrayLike, Float, PRNGKeyArray
 
 from ._misc import check_value, is_traced, real_array
 from ._polynomials import AbstractPolynomials, Hermite, Jacobi, Laguerre, Legendre
+from ._special import log_beta, log_betainc, log_gamma_tails
 
 # Shape parameters of Gamma and Beta: outside this range JAX's regularised
 # incomplete gamma and beta functions lose the accuracy the inverse CDF needs
@@ -108,7 +109,10 @@ def _scalar(name: str, value) -> Array:
 # 2. for each requested `u`, a cubic Hermite interpolant of that table (slopes
 #    `dy/dr` from the same solve) and one Halley step, whose cubic convergence
 #    takes the interpolant's ~1e-6 error to rounding. One evaluation of the
-#    regularised incomplete function per point.
+#    regularised incomplete function's logarithm per point (`_special.py`: the
+#    tail that point needs, by the series or fraction that converges there).
+#
+# Beta(1/2, 1/2), the arcsine law, is inverted in closed form instead.
 #
 # The tail probability `v = min(u, 1 - u)` is tabulated in `r = sqrt(-log 2v)`,
 # in which the quantile of a near-normal law is near linear. Where the leading
@@ -290,11 +294,6 @@ def _implicit_jvp(cdf, pdf, primals, tangents):
 _implicit.defjvp(_implicit_jvp, symbolic_zeros=True)
 
 
-def _betaln(a, b):
-    # Not `jax.scipy.special.betaln`: at (1, 10) it is off by 4e-7.
-    return jsp.gammaln(a) + jsp.gammaln(b) - jsp.gammaln(a + b)
-
-
 def _gamma_cdf(x, k):
     return jsp.gammainc(k, jnp.maximum(x, 0.0))
 
@@ -314,7 +313,7 @@ def _beta_pdf(s, ab):
     inside = (s > 0) & (s < 1)
     safe = jnp.where(inside, s, 0.5)
     log_pdf = (a - 1.0) * jnp.log(safe) + (b - 1.0) * jnp.log1p(-safe)
-    return jnp.where(inside, jnp.exp(log_pdf - _betaln(a, b)), 0.0)
+    return jnp.where(inside, jnp.exp(log_pdf - log_beta(a, b)), 0.0)
 
 
 def _gamma_icdf(k, u):
@@ -324,8 +323,8 @@ def _gamma_icdf(k, u):
 
     def tail_fn(upper, log_v, y):
         x = jnp.exp(y)
-        p = jnp.where(upper, jsp.gammaincc(k, x), jsp.gammainc(k, x))
-        log_p = jnp.log(p)
+        log_lower, log_upper = log_gamma_tails(k, x)
+        log_p = jnp.where(upper, log_upper, log_lower)
         sign = jnp.where(upper, -1.0, 1.0)
         # d log p / dy = sign * x f(x) / p, log(x f(x)) = k y - x - lgamma(k).
         g = sign * jnp.exp(k * y - x - lgk - log_p)
@@ -369,7 +368,7 @@ def _beta_quantile(a, b, u):
     implicit derivative in `u`, `a`, `b`; `z` none."""
     u = jnp.asarray(u, dtype=float)
     u_ = jax.lax.stop_gradient(u)
-    lb = _betaln(a, b)
+    lb = log_beta(a, b)
 
     def swap(upper):
         return jnp.where(upper, b, a), jnp.where(upper, a, b)
@@ -377,7 +376,7 @@ def _beta_quantile(a, b, u):
     def tail_fn(upper, log_v, y):
         p, q = swap(upper)
         z = jax.nn.sigmoid(y)
-        log_i = jnp.log(jsp.betainc(p, q, z))
+        log_i = log_betainc(p, q, z)
         log_z, log_1mz = -jax.nn.softplus(-y), -jax.nn.softplus(y)
         # d log I / dy = z (1 - z) f(z) / I, log(z (1 - z) f) = p log z + q
         # log(1 - z) - log B.
@@ -404,25 +403,34 @@ def _beta_quantile(a, b, u):
     def direction_fn(upper):
         return jnp.ones(upper.shape)
 
-    upper, y = _solve_tail(tail_fn, asymptote_fn, guess_fn, direction_fn, u_)
-    z = jax.nn.sigmoid(y)
-    # An upper-tail point whose quantile `1 - z` is small (a law massed near 0,
-    # e.g. Beta(0.01, 1) at u = 0.8) would keep only the digits of `z`'s distance
-    # from 1: below 2**-10 (relative error past 1e-13) it is solved again on the
-    # lower tail from there.
-    below = upper & (z > 1.0 - 2.0**-10) & (u_ < 1.0)
+    def solve(u_):
+        upper, y = _solve_tail(tail_fn, asymptote_fn, guess_fn, direction_fn, u_)
+        z = jax.nn.sigmoid(y)
+        # An upper-tail point whose quantile `1 - z` is small (a law massed near 0,
+        # e.g. Beta(0.01, 1) at u = 0.8) would keep only the digits of `z`'s distance
+        # from 1: below 2**-10 (relative error past 1e-13) it is solved again on the
+        # lower tail from there.
+        below = upper & (z > 1.0 - 2.0**-10) & (u_ < 1.0)
 
-    def lower_tail(z):
-        lower, log_u = jnp.zeros_like(upper), jnp.log(jnp.where(below, u_, 0.5))
-        start = jnp.log1p(-z) - jnp.log(z)  # logit(1 - z)
-        guess = asymptote_fn(lower, log_u)
-        y = jnp.where(jnp.isfinite(start), jnp.maximum(start, guess), guess)
-        for _ in range(_REFINE_ITERS):
-            y = y + _halley_step(*tail_fn(lower, log_u, y))
-        return jnp.where(below, jax.nn.sigmoid(y), z)
+        def lower_tail(z):
+            lower, log_u = jnp.zeros_like(upper), jnp.log(jnp.where(below, u_, 0.5))
+            start = jnp.log1p(-z) - jnp.log(z)  # logit(1 - z)
+            guess = asymptote_fn(lower, log_u)
+            y = jnp.where(jnp.isfinite(start), jnp.maximum(start, guess), guess)
+            for _ in range(_REFINE_ITERS):
+                y = y + _halley_step(*tail_fn(lower, log_u, y))
+            return jnp.where(below, jax.nn.sigmoid(y), z)
 
-    z = jax.lax.cond(jnp.any(below), lower_tail, lambda z: z, z)
-    upper = upper & ~below
+        z = jax.lax.cond(jnp.any(below), lower_tail, lambda z: z, z)
+        return upper & ~below, z
+
+    def arcsine(u_):
+        # Beta(1/2, 1/2): u = (2 / pi) asin(sqrt(s)), exactly invertible.
+        upper = u_ > 0.5
+        v = jnp.where(upper, 1.0 - u_, u_)
+        return upper, jnp.sin(0.5 * np.pi * v) ** 2
+
+    upper, z = jax.lax.cond((a == 0.5) & (b == 0.5), arcsine, solve, u_)
     z = jnp.where(u_ <= 0.0, jnp.where(upper, 1.0, 0.0), z)
     z = jnp.where(u_ >= 1.0, 0.0, z)
     s = jnp.where(upper, 1.0 - z, z)
