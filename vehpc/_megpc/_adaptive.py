@@ -24,6 +24,7 @@ cost, which the host callback would pay at every split).
 """
 
 import dataclasses
+import functools
 import warnings
 from typing import NamedTuple
 
@@ -131,41 +132,43 @@ def _report(t, count, checking):
         loop.meter.update(loop.bar, done, f"t = {float(t):.4g}, {int(count)} elements")
 
 
-def _host_split(*args):
+def _host_split(like, flat):
+    args = _unpack(like, np.asarray(flat))
     return _pack(_ACTIVE[0].split_in_place(*args))
 
 
-def _pack(tree) -> tuple[np.ndarray, np.ndarray]:
-    """`tree`'s floating leaves in one flat array and the others in one int32
-    array: a callback's result becomes two device arrays instead of one each."""
-    leaves = [np.asarray(x) for x in jax.tree.leaves(tree)]
-    real = [x.ravel() for x in leaves if np.issubdtype(x.dtype, np.floating)]
-    whole = [x.ravel() for x in leaves if not np.issubdtype(x.dtype, np.floating)]
-    return np.concatenate(real), np.concatenate(whole).astype(np.int32)
+# A callback's cost grows with its number of operands and results (each is
+# placed and converted on its own), so both directions travel as one flat
+# array of the floating dtype; integer and boolean leaves are small counts and
+# indices, exact in it.
 
 
-def _packed(like):
-    """The `jax.ShapeDtypeStruct`s of `_pack(tree)` for a `tree` shaped `like`."""
+def _pack(tree, xp=np):
+    """`tree`'s leaves in one flat array of its floating dtype, by `xp` (numpy
+    on the host, `jax.numpy` under tracing)."""
+    leaves = [xp.asarray(x) for x in jax.tree.leaves(tree)]
+    dtype = next(x.dtype for x in leaves if xp.issubdtype(x.dtype, xp.floating))
+    return xp.concatenate([x.ravel().astype(dtype) for x in leaves])
+
+
+def _packed(like) -> jax.ShapeDtypeStruct:
+    """The `jax.ShapeDtypeStruct` of `_pack(tree)` for a `tree` shaped `like`."""
     leaves = jax.tree.leaves(like)
-    real = [x for x in leaves if jnp.issubdtype(x.dtype, jnp.floating)]
-    n_real = sum(x.size for x in real)
-    n_whole = sum(x.size for x in leaves) - n_real
-    return (
-        jax.ShapeDtypeStruct((n_real,), real[0].dtype),
-        jax.ShapeDtypeStruct((n_whole,), jnp.int32),
-    )
+    dtype = next(x.dtype for x in leaves if jnp.issubdtype(x.dtype, jnp.floating))
+    return jax.ShapeDtypeStruct((sum(x.size for x in leaves),), dtype)
 
 
-def _unpack(like, real: Array, whole: Array):
-    """The inverse of `_pack` under tracing, to leaves shaped as `like`'s."""
+def _shapes(tree):
+    return jax.tree.map(lambda x: jax.ShapeDtypeStruct(x.shape, x.dtype), tree)
+
+
+def _unpack(like, flat):
+    """The inverse of `_pack`, to leaves shaped as `like`'s (numpy or traced)."""
     leaves, tree = jax.tree.flatten(like)
-    out, at = [], {True: 0, False: 0}
+    out, at = [], 0
     for x in leaves:
-        kind = bool(jnp.issubdtype(x.dtype, jnp.floating))
-        flat = real if kind else whole
-        piece = jax.lax.slice_in_dim(flat, at[kind], at[kind] + x.size)
-        out.append(piece.reshape(x.shape).astype(x.dtype))
-        at[kind] += x.size
+        out.append(flat[at : at + x.size].reshape(x.shape).astype(x.dtype))
+        at += x.size
     return jax.tree.unflatten(tree, out)
 
 
@@ -251,17 +254,17 @@ def _divide(i, slots: _Slots, y, c, v):
     n_cap, n_nodes, _ = slots.xi.shape
     n_terms = slots.projection.shape[1]
     shapes = _Split(
-        slots=jax.tree.map(lambda x: jax.ShapeDtypeStruct(x.shape, x.dtype), slots),
+        slots=_shapes(slots),
         rows=jax.ShapeDtypeStruct((n_cap,), jnp.int32),
         parents=jax.ShapeDtypeStruct((n_cap,), jnp.int32),
         values=jax.ShapeDtypeStruct((n_cap, n_nodes, n_terms), y.dtype),
         overflow=jax.ShapeDtypeStruct((), jnp.bool_),
         held=jax.ShapeDtypeStruct((), jnp.bool_),
     )
-    packed = jax.pure_callback(
-        _host_split, _packed(shapes), i, slots, v.score, v.dims, v.narrow
-    )
-    out = _unpack(shapes, *packed)
+    args = (i, slots, v.score, v.dims, v.narrow)
+    host = functools.partial(_host_split, _shapes(args))
+    packed = jax.pure_callback(host, _packed(shapes), _pack(args, jnp))
+    out = _unpack(shapes, packed)
     kids = jnp.einsum("cnl,cls->cns", out.values, c[out.parents])
     y = y.at[out.rows].set(kids, mode="drop")
     return out.slots, y, out.overflow, out.held
