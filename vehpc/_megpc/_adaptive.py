@@ -734,9 +734,9 @@ def adaptive(
             slots = loop.slots(low, high, born, cap)
             history, y = _resolve(loop, low[rows], high[rows], rows, i, history, y)
         if split.restart == "deferred":
-            fresh = jnp.zeros_like(history)
+            # Every slot's history is written again from the first output time.
             run, history, _ = loop.run(
-                slots, fresh, y, 0, n_times - 1, check_first=False, checking=False
+                slots, history, y, 0, n_times - 1, check_first=False, checking=False
             )
     finally:
         loop.meter.close(loop.bar)

@@ -79,6 +79,12 @@ def _remember(table: dict, key, value):
 
 
 @functools.cache
+def _legendre(m: int) -> tuple[np.ndarray, np.ndarray]:
+    with jax.ensure_compile_time_eval():
+        return tuple(np.asarray(v) for v in Legendre().recurrence(m))
+
+
+@functools.cache
 def _discrete_rule() -> tuple[np.ndarray, np.ndarray]:
     return np.polynomial.legendre.leggauss(_DISCRETE)
 
@@ -123,11 +129,12 @@ class LocalBuilder:
         self.rule = rule
         self.index = total_degree(len(self.distributions), order)
         self.rows: dict = {}  # box -> its local data
+        self.designs: dict = {}  # families' keys -> design (`_DESIGNS` by rule)
         m = order + 2
         self.m = m
+        self.legendre = _legendre(m)
         # Setup on concrete values, evaluated now even under an outer `jax.jit`.
         with jax.ensure_compile_time_eval():
-            self.legendre = tuple(np.asarray(v) for v in Legendre().recurrence(m))
             self.keys = tuple(
                 None if isinstance(d, Uniform) else _law_key(d)
                 for d in self.distributions
@@ -160,12 +167,16 @@ class LocalBuilder:
         return [(k,) + _FAMILIES[k] for k in keys]
 
     def _design(self, keys: tuple, families: list):
+        # The builder's own table first: its keys hash without the rule.
+        if keys in self.designs:
+            return self.designs[keys]
         key = (self.rule, self.order, keys)
         if key not in _DESIGNS:
             rules = [rule_from_recurrence(a, b, self.order) for a, b in families]
             design = self.rule.from_rules(rules, self.index)
             _remember(_DESIGNS, key, (design.nodes, design.projection))
-        return _DESIGNS[key]
+        self.designs[keys] = _DESIGNS[key]
+        return self.designs[keys]
 
     def _build(self, low: np.ndarray, high: np.ndarray) -> list[tuple]:
         """`(a, b, shift, scale, nodes, projection)` of each box."""

@@ -149,22 +149,25 @@ def megpc(
         low, high, born, local, coefficients, n_active, split_times, steps = adaptive(
             problem, order, rule, elements, split, meter
         )
-        born = jnp.asarray(born)
         elements = tuple(Element(lo, hi) for lo, hi in zip(low, high, strict=True))
     else:
         local, coefficients, born, n_active, split_times = _fixed(
             problem, order, rule, elements
         )
         steps = None
+    # One transfer for all the host arrays.
+    born, nodes, a, b, shift, scale = jax.device_put(
+        (born, local.nodes, local.a, local.b, local.shift, local.scale)
+    )
     return MEgPCResult(
         coefficients=coefficients,
         elements=elements,
         basis=basis,
-        nodes=jnp.asarray(local.nodes),
-        local_a=jnp.asarray(local.a),
-        local_b=jnp.asarray(local.b),
-        local_shift=jnp.asarray(local.shift),
-        local_scale=jnp.asarray(local.scale),
+        nodes=nodes,
+        local_a=a,
+        local_b=b,
+        local_shift=shift,
+        local_scale=scale,
         distributions=problem.distributions,
         ts=problem.ts,
         born=born,
