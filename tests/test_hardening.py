@@ -494,6 +494,10 @@ FLOAT32 = textwrap.dedent(
     assert len(said) == 1, [str(w.message) for w in caught]
     me = vp.megpc(problem, 3, elements=2)  # normal input: conditional laws in float32
     assert np.all(np.isfinite(np.asarray(me.std)))
+    # Adaptive: the split callback's packed arrays keep float32.
+    me = vp.megpc(problem, 3, vp.AdaptiveSplitting(theta1=1e-4))
+    assert me.std.dtype == jnp.float32 and len(me.elements) > 1
+    assert np.all(np.isfinite(np.asarray(me.std)))
     try:
         vp.gpc(vp.Problem(car, {"ks": vp.Uniform(360.0, 440.0)},
                           jnp.linspace(0.0, 1.0, 5), vp.Integrator(rtol=1e-10)), 2)

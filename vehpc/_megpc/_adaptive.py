@@ -133,8 +133,9 @@ def _report(t, count, checking):
 
 
 def _host_split(like, flat):
-    args = _unpack(like, np.asarray(flat))
-    return _pack(_ACTIVE[0].split_in_place(*args))
+    flat = np.asarray(flat)
+    args = _unpack(like, flat)
+    return _pack(_ACTIVE[0].split_in_place(*args), np, flat.dtype)
 
 
 # A callback's cost grows with its number of operands and results (each is
@@ -143,19 +144,18 @@ def _host_split(like, flat):
 # indices, exact in it.
 
 
-def _pack(tree, xp=np):
-    """`tree`'s leaves in one flat array of its floating dtype, by `xp` (numpy
+def _pack(tree, xp, dtype):
+    """`tree`'s leaves in one flat array of the floating `dtype`, by `xp` (numpy
     on the host, `jax.numpy` under tracing)."""
-    leaves = [xp.asarray(x) for x in jax.tree.leaves(tree)]
-    dtype = next(x.dtype for x in leaves if xp.issubdtype(x.dtype, xp.floating))
-    return xp.concatenate([x.ravel().astype(dtype) for x in leaves])
+    return xp.concatenate(
+        [xp.ravel(xp.asarray(x)).astype(dtype) for x in jax.tree.leaves(tree)]
+    )
 
 
-def _packed(like) -> jax.ShapeDtypeStruct:
-    """The `jax.ShapeDtypeStruct` of `_pack(tree)` for a `tree` shaped `like`."""
-    leaves = jax.tree.leaves(like)
-    dtype = next(x.dtype for x in leaves if jnp.issubdtype(x.dtype, jnp.floating))
-    return jax.ShapeDtypeStruct((sum(x.size for x in leaves),), dtype)
+def _packed(like, dtype) -> jax.ShapeDtypeStruct:
+    """The `jax.ShapeDtypeStruct` of `_pack(tree, xp, dtype)` for a `tree` shaped
+    `like`."""
+    return jax.ShapeDtypeStruct((sum(x.size for x in jax.tree.leaves(like)),), dtype)
 
 
 def _shapes(tree):
@@ -263,7 +263,9 @@ def _divide(i, slots: _Slots, y, c, v):
     )
     args = (i, slots, v.score, v.dims, v.narrow)
     host = functools.partial(_host_split, _shapes(args))
-    packed = jax.pure_callback(host, _packed(shapes), _pack(args, jnp))
+    packed = jax.pure_callback(
+        host, _packed(shapes, y.dtype), _pack(args, jnp, y.dtype)
+    )
     out = _unpack(shapes, packed)
     kids = jnp.einsum("cnl,cls->cns", out.values, c[out.parents])
     y = y.at[out.rows].set(kids, mode="drop")
