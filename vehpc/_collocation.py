@@ -50,20 +50,13 @@ class Design(eqx.Module):
     condition: float = eqx.field(static=True)
 
 
-@eqx.filter_jit
-def _evaluate(polynomials, x, degree: int):
-    # Compiled once per family type and shape: eagerly, the recurrence's
-    # `lax.scan` would be compiled again on every call (MEgPC builds a design
-    # per element).
-    return polynomials(x, degree)
-
-
 def _basis_matrix(basis: PolynomialBasis, xi: np.ndarray) -> np.ndarray:
     xi = np.asarray(xi, dtype=np.float64)
     out = np.ones((xi.shape[0], basis.n_terms))
     index = basis.multiindex
     for i, family in enumerate(basis.families):
-        values = np.asarray(_evaluate(family, xi[:, i], basis.order), np.float64)
+        a, b = family.numpy_recurrence(basis.order + 1)
+        values = orthonormal_values(a, b, xi[:, i], basis.order)
         out *= values[:, index[:, i]]
     return out
 
@@ -150,10 +143,8 @@ class Rule(eqx.Module):
 
 def rule_of(family, order: int) -> Rule:
     """The `Rule` of a family of `vehpc._polynomials.AbstractPolynomials`."""
-    roots, weights = (np.asarray(v, np.float64) for v in family.gauss(order + 1))
-    values = np.asarray(_evaluate(family, roots, order), dtype=np.float64)
-    spread = float(np.sqrt(family.recurrence(2)[1][1]))
-    return Rule(roots, weights, values, float(family.center), spread)
+    a, b = family.numpy_recurrence(order + 2)
+    return rule_from_recurrence(a, b, order)
 
 
 def orthonormal_values(

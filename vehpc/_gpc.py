@@ -56,11 +56,11 @@ class GPCResult(eqx.Module):
 
     @property
     def var(self) -> Float[Array, "times states"]:
-        return jnp.sum(self.coefficients[1:] ** 2, axis=0)
+        return _var_std(self.coefficients)[0]
 
     @property
     def std(self) -> Float[Array, "times states"]:
-        return safe_sqrt(self.var)
+        return _var_std(self.coefficients)[1]
 
     def sobol(self) -> SobolIndices:
         """First-order and total Sobol indices at every time and state."""
@@ -130,6 +130,15 @@ def gpc_design(
     with jax.ensure_compile_time_eval():
         basis = PolynomialBasis(problem.polynomials(), order)
         return basis, rule.design(basis, problem.standard_icdf, key)
+
+
+@eqx.filter_jit
+def _var_std(coefficients: Float[Array, "terms times states"]):
+    """The variance and standard deviation of an orthonormal expansion, in one
+    compiled call (eagerly, each of their operations is a compilation per
+    shape)."""
+    var = jnp.sum(coefficients[1:] ** 2, axis=0)
+    return var, safe_sqrt(var)
 
 
 def _project(ys: Float[Array, "nodes times states"], projection):

@@ -46,8 +46,13 @@ def _exponent(value, name: str):
     return check_value(lambda v: v > -1, value, f"`{name}` must be > -1")
 
 
-def _k(n: int) -> Float[Array, " n"]:
-    return jnp.arange(n, dtype=float)
+def _k(n: int, xp=jnp) -> Float[Array, " n"]:
+    return xp.arange(n, dtype=float)
+
+
+@eqx.filter_jit
+def _compiled_recurrence(family: "AbstractPolynomials", n: int):
+    return family.recurrence(n)
 
 
 class AbstractPolynomials(eqx.Module):
@@ -76,6 +81,12 @@ class AbstractPolynomials(eqx.Module):
         $\\pi_{k+1}(x) = (x - a_k) \\pi_k(x) - b_k \\pi_{k-1}(x)$. By convention
         $b_0 = 1$, the total mass of the probability measure.
         """
+
+    def numpy_recurrence(self, n: int) -> tuple[np.ndarray, np.ndarray]:
+        """`recurrence(n)` as numpy float64 arrays, for setup on the host (Gauss
+        rules, collocation designs). The built-in families evaluate their closed
+        forms in numpy; others, `recurrence` in one compiled call."""
+        return tuple(np.asarray(v, np.float64) for v in _compiled_recurrence(self, n))
 
     def __call__(
         self, x: Float[ArrayLike, "*shape"], degree: int
@@ -148,7 +159,22 @@ class AbstractPolynomials(eqx.Module):
         return a[0]
 
 
-class Hermite(AbstractPolynomials):
+class _ClosedForm(AbstractPolynomials):
+    """A family whose recurrence is a closed form, written once for `jax.numpy`
+    (`recurrence`) and numpy (`numpy_recurrence`)."""
+
+    @abc.abstractmethod
+    def _formula(self, n: int, xp) -> tuple[Array, Array]:
+        """`(a, b)` of length `n`, computed with the array module `xp`."""
+
+    def recurrence(self, n: int) -> tuple[Float[Array, " n"], Float[Array, " n"]]:
+        return self._formula(n, jnp)
+
+    def numpy_recurrence(self, n: int) -> tuple[np.ndarray, np.ndarray]:
+        return tuple(np.asarray(v, np.float64) for v in self._formula(n, np))
+
+
+class Hermite(_ClosedForm):
     """Probabilists' Hermite polynomials $\\mathrm{He}_n / \\sqrt{n!}$, orthonormal
     under the standard normal distribution $N(0, 1)$.
     """
@@ -156,12 +182,12 @@ class Hermite(AbstractPolynomials):
     name: ClassVar[str] = "hermite"
     support: ClassVar[tuple[float, float]] = (-math.inf, math.inf)
 
-    def recurrence(self, n: int) -> tuple[Float[Array, " n"], Float[Array, " n"]]:
-        k = _k(n)
-        return jnp.zeros_like(k), jnp.where(k == 0, 1.0, k)
+    def _formula(self, n: int, xp):
+        k = _k(n, xp)
+        return xp.zeros_like(k), xp.where(k == 0, 1.0, k)
 
 
-class Legendre(AbstractPolynomials):
+class Legendre(_ClosedForm):
     """Legendre polynomials $\\sqrt{2n + 1} P_n$, orthonormal under the uniform
     distribution on $[-1, 1]$ (density $1/2$).
     """
@@ -169,12 +195,12 @@ class Legendre(AbstractPolynomials):
     name: ClassVar[str] = "legendre"
     support: ClassVar[tuple[float, float]] = (-1.0, 1.0)
 
-    def recurrence(self, n: int) -> tuple[Float[Array, " n"], Float[Array, " n"]]:
-        k = _k(n)
-        return jnp.zeros_like(k), jnp.where(k == 0, 1.0, k**2 / (4 * k**2 - 1))
+    def _formula(self, n: int, xp):
+        k = _k(n, xp)
+        return xp.zeros_like(k), xp.where(k == 0, 1.0, k**2 / (4 * k**2 - 1))
 
 
-class Laguerre(AbstractPolynomials):
+class Laguerre(_ClosedForm):
     """Generalised Laguerre polynomials, orthonormal under the Gamma distribution
     with shape `alpha + 1` and unit scale, i.e. the density
     $x^\\alpha e^{-x} / \\Gamma(\\alpha + 1)$ on $(0, \\infty)$.
@@ -196,15 +222,15 @@ class Laguerre(AbstractPolynomials):
     def __check_init__(self):
         _exponent(self.alpha, "alpha")
 
-    def recurrence(self, n: int) -> tuple[Float[Array, " n"], Float[Array, " n"]]:
-        k = _k(n)
+    def _formula(self, n: int, xp):
+        k = _k(n, xp)
         alpha = _exponent(self.alpha, "alpha")
         a = 2 * k + alpha + 1
-        b = jnp.where(k == 0, 1.0, k * (k + alpha))
+        b = xp.where(k == 0, 1.0, k * (k + alpha))
         return a, b
 
 
-class Jacobi(AbstractPolynomials):
+class Jacobi(_ClosedForm):
     """Jacobi polynomials, orthonormal under the probability density proportional
     to $(1 - x)^\\alpha (1 + x)^\\beta$ on $[-1, 1]$, i.e. $(1 + x)/2$ follows a
     Beta distribution with parameters $(\\beta + 1, \\alpha + 1)$.
@@ -227,15 +253,15 @@ class Jacobi(AbstractPolynomials):
         _exponent(self.alpha, "alpha")
         _exponent(self.beta, "beta")
 
-    def recurrence(self, n: int) -> tuple[Float[Array, " n"], Float[Array, " n"]]:
+    def _formula(self, n: int, xp):
         alpha, beta = _exponent(self.alpha, "alpha"), _exponent(self.beta, "beta")
         ab = alpha + beta
-        one = jnp.ones((1,))
+        one = xp.ones((1,))
         # The generic formulae are 0/0 for a_0 when alpha + beta = 0 and for b_1
         # when alpha + beta = -1, so the first terms are written out separately.
         a0 = (beta - alpha) / (ab + 2) * one
         b1 = 4 * (alpha + 1) * (beta + 1) / ((ab + 2) ** 2 * (ab + 3)) * one
-        k = _k(n)[1:]
+        k = _k(n, xp)[1:]
         s = 2 * k + ab
         a_rest = (beta**2 - alpha**2) / (s * (s + 2))
         k = k[1:]
@@ -243,8 +269,8 @@ class Jacobi(AbstractPolynomials):
         b_rest = (
             4 * k * (k + alpha) * (k + beta) * (k + ab) / (s**2 * (s + 1) * (s - 1))
         )
-        a = jnp.concatenate([a0, a_rest])[:n]
-        b = jnp.concatenate([one, b1, b_rest])[:n]
+        a = xp.concatenate([a0, a_rest])[:n]
+        b = xp.concatenate([one, b1, b_rest])[:n]
         return a, b
 
 
@@ -275,13 +301,20 @@ class Tabulated(AbstractPolynomials):
         if not np.all(np.asarray(self.b) > 0):
             raise ValueError("the recurrence coefficients `b` must be positive")
 
-    def recurrence(self, n: int) -> tuple[Float[Array, " n"], Float[Array, " n"]]:
+    def _check_length(self, n: int) -> None:
         if n > self.a.shape[0]:
             raise ValueError(
                 f"this family holds {self.a.shape[0]} recurrence coefficients, "
                 f"{n} were asked for"
             )
+
+    def recurrence(self, n: int) -> tuple[Float[Array, " n"], Float[Array, " n"]]:
+        self._check_length(n)
         return jnp.asarray(self.a)[:n], jnp.asarray(self.b)[:n]
+
+    def numpy_recurrence(self, n: int) -> tuple[np.ndarray, np.ndarray]:
+        self._check_length(n)
+        return np.asarray(self.a, np.float64)[:n], np.asarray(self.b, np.float64)[:n]
 
 
 def stieltjes(

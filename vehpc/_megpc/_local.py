@@ -79,12 +79,6 @@ def _remember(table: dict, key, value):
 
 
 @functools.cache
-def _legendre(m: int) -> tuple[np.ndarray, np.ndarray]:
-    with jax.ensure_compile_time_eval():
-        return tuple(np.asarray(v) for v in Legendre().recurrence(m))
-
-
-@functools.cache
 def _discrete_rule() -> tuple[np.ndarray, np.ndarray]:
     return np.polynomial.legendre.leggauss(_DISCRETE)
 
@@ -132,7 +126,7 @@ class LocalBuilder:
         self.designs: dict = {}  # families' keys -> design (`_DESIGNS` by rule)
         m = order + 2
         self.m = m
-        self.legendre = _legendre(m)
+        self.legendre = Legendre().numpy_recurrence(m)
         # Setup on concrete values, evaluated now even under an outer `jax.jit`.
         with jax.ensure_compile_time_eval():
             self.keys = tuple(
