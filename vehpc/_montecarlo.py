@@ -9,7 +9,7 @@ import numpy as np
 from jaxtyping import Array, Float, PRNGKeyArray
 
 from ._ensemble import SolveError, save_each, solve_ensemble
-from ._misc import check_int
+from ._misc import check_int, is_traced
 from ._model import AbstractModel
 from ._problem import Problem
 from ._progress import AbstractProgressMeter, progress_meter_of
@@ -45,7 +45,7 @@ class MonteCarloResult(eqx.Module):
 
     @property
     def std(self) -> Float[Array, "times states"]:
-        return safe_sqrt(self.var)
+        return _std(self.var)
 
     @property
     def sem(self) -> Float[Array, "times states"]:
@@ -81,6 +81,14 @@ def _chunk(stacked, hist):
     index, times, edges = hist
     edges = jnp.broadcast_to(edges, (moments.mean.shape[-1], edges.shape[-1]))
     return moments, Histogram(times, edges, counts[index])
+
+
+# The chunk loop's small steps, each one compiled call (eagerly, each of their
+# operations is a compilation per shape).
+_std = eqx.filter_jit(safe_sqrt)
+_chunk_of = eqx.filter_jit(_chunk)
+_merged = eqx.filter_jit(lambda a, b: b if a is None else a.merge(b))
+_mean_var = eqx.filter_jit(lambda m: (m.mean, m.var))
 
 
 @eqx.filter_jit
@@ -187,16 +195,18 @@ def _solve_chunks(problem, columns, n, chunk, keep, hist, mesh, meter, bar):
     histogram counts, and the kept trajectories' blocks."""
     processes, rank = jax.process_count(), jax.process_index()
     moments, counts, kept = None, None, []
+    # Concrete samples are cut into chunks on the host.
+    xp = jnp if any(map(is_traced, columns)) else np
+    columns = tuple(xp.asarray(c) for c in columns)
     for index, start in enumerate(range(0, n, chunk)):
         stop = min(start + chunk, n)
         if not mesh and index % processes != rank:
             continue  # another process's chunk
         block = tuple(c[start:stop] for c in columns)
         pad = chunk - (stop - start)
-        weights = jnp.ones(chunk)
+        weights = (xp.arange(chunk) < stop - start).astype(columns[0].dtype)
         if pad:
-            block = tuple(jnp.pad(c, (0, pad), mode="edge") for c in block)
-            weights = weights.at[chunk - pad :].set(0.0)
+            block = tuple(xp.pad(c, (0, pad), mode="edge") for c in block)
         labels = [f"sample {min(start + k, stop - 1)}" for k in range(chunk)]
         try:
             if start < keep:
@@ -212,15 +222,14 @@ def _solve_chunks(problem, columns, n, chunk, keep, hist, mesh, meter, bar):
                     reduce_args=(weights, hist),
                     across_processes=mesh,
                 )
-                m, h = _chunk(stacked, hist)
+                m, h = _chunk_of(stacked, hist)
         except SolveError as err:
             raise SolveError(
                 f"monte_carlo stopped at the first chunk with a failed solve "
                 f"(samples {start} to {stop - 1} of {n}; later chunks were not "
                 f"solved, so other samples may fail too): {err}"
             ) from None
-        moments = m if moments is None else moments.merge(m)
-        counts = h if counts is None else counts.merge(h)
+        moments, counts = _merged(moments, m), _merged(counts, h)
         meter.update(bar, stop, f"{stop}/{n} samples")
     return moments, counts, kept
 
@@ -332,9 +341,10 @@ def monte_carlo(
         meter.close(bar)
     if processes > 1 and not mesh:
         moments, counts = _merge_processes(moments, counts, hist is not None)
+    mean, var = _mean_var(moments)
     return MonteCarloResult(
-        mean=moments.mean,
-        var=moments.var,
+        mean=mean,
+        var=var,
         samples=jnp.stack(columns, axis=-1),
         trajectories=jnp.concatenate(kept) if keep else None,
         histogram=counts,
