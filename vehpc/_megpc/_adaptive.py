@@ -14,6 +14,9 @@ must split:
   only when the children would not fit its capacity, or at the end. With
   `"deferred"` every final element's nodes are then solved again from the first
   output time by the same compiled call, so all trajectories are exact.
+- with `"deferred"` and every input uniform, every element has the same local
+  design, and the same split is made on the device instead (`_device_split`),
+  without a callback.
 - with `restart="resolve"` the call returns to the host, which splits, solves the
   children's nodes from the first output time (through the same compiled call),
   and starts it again.
@@ -44,6 +47,7 @@ from .._ensemble import (
 from .._multiindex import total_degree
 from .._problem import Problem
 from .._progress import NoProgressMeter
+from ._device_split import UniformDesign, divide as device_divide, uniform_design
 from ._element import children
 from ._local import Local, LocalBuilder
 from ._splitting import AdaptiveSplitting, verdict
@@ -53,6 +57,9 @@ from ._splitting import AdaptiveSplitting, verdict
 # compilation of the whole window loop, so the smallest is not small.
 _MIN_CAPACITY = 16
 _GROWTH = 2
+# Split on the device where the inputs allow it (`_device_split`); off, every
+# inline split goes through the host callback.
+_DEVICE_SPLIT = True
 
 
 def _capacity(n: int) -> int:
@@ -104,8 +111,9 @@ class _Run(NamedTuple):
     (`i`), whether a split is due there that it did not make (`need`: the
     children would not fit, or the host splits), whether a window failed
     (`failed`, with the members' `ok` flags), the verdict at `i`, member-steps
-    taken, and the first output index at which a split was held back by
-    `min_width` or `max_elements` (-1 if none)."""
+    taken, the first output index at which a split was held back by
+    `min_width` or `max_elements` (-1 if none), and the element count after
+    each split made inside, by output index (-1 where none was)."""
 
     i: Int[Array, ""]
     slots: _Slots
@@ -119,6 +127,7 @@ class _Run(NamedTuple):
     steps: Int[Array, ""]
     narrow_at: Int[Array, ""]
     count_at: Int[Array, ""]
+    counts: Int[Array, " times"]
 
 
 _ACTIVE: list = []  # the run in progress, for the callbacks
@@ -175,7 +184,9 @@ def _unpack(like, flat):
 class _Call(NamedTuple):
     """What every window of one `_advance` call shares: the solve, the output
     times padded by a window (`ts_pad`), where to stop, the traced flags and
-    thresholds, eq 9's `loc` and `scale` of the laws, and the multi-indices."""
+    thresholds, eq 9's `loc` and `scale` of the laws, the multi-indices, and
+    the elements' shared design where splits are made on the device (else
+    `None`)."""
 
     model: object
     names: tuple
@@ -192,6 +203,7 @@ class _Call(NamedTuple):
     loc: Float[Array, " d"]
     scale: Float[Array, " d"]
     index: np.ndarray
+    design: UniformDesign | None
 
     @property
     def n_times(self) -> int:
@@ -203,7 +215,8 @@ class _Carry(NamedTuple):
     nodal states and coefficient history, whether a split is due that the call
     did not make (`need`) or a window failed, the last window's members' `ok`
     flags, member-steps, the first index where `min_width` or `max_elements`
-    held a split back (-1 if none), and each member's next first step."""
+    held a split back (-1 if none), the element count after each split by
+    output index (-1 where none was), and each member's next first step."""
 
     i: Int[Array, ""]
     slots: _Slots
@@ -215,6 +228,7 @@ class _Carry(NamedTuple):
     steps: Int[Array, ""]
     narrow_at: Int[Array, ""]
     count_at: Int[Array, ""]
+    counts: Int[Array, " times"]
     dt: Float[Array, " members"]
 
 
@@ -272,15 +286,33 @@ def _divide(i, slots: _Slots, y, c, v):
     return out.slots, y, out.overflow, out.held
 
 
-def _split_here(call: _Call, i, slots: _Slots, y, c, v, need, held):
-    """Where a split is due and `inline`: split now; `need` stays set only if
-    the children did not fit. Otherwise `need` returns to the host."""
-    slots, y, overflow, held_host = jax.lax.cond(
+def _divide_here(call: _Call, i, slots: _Slots, y, c, v):
+    """The same split made on the device (`call.design`: uniform inputs)."""
+    t = call.ts_pad[i]
+    out = device_divide(call.design, call.index, call.order, t, slots, v, call.split)
+    kids = jnp.einsum("cnl,cls->cns", out.values, c[out.source])
+    # Only the children's states change (as the callback's `rows`).
+    y = jnp.where(out.changed[:, None, None], kids, y)
+    count = out.count.astype(slots.count.dtype)
+    new = slots._replace(low=out.low, high=out.high, born=out.born, xi=out.xi)
+    return new._replace(count=count), y, out.overflow, out.held
+
+
+def _split_here(call: _Call, i, slots: _Slots, y, c, v, need, held, counts):
+    """Where a split is due and `inline`: split now (on the device if
+    `call.design`, else by the host callback), recording the new count at `i`;
+    `need` stays set only if the children did not fit. Otherwise `need` returns
+    to the host."""
+    divide = _divide if call.design is None else functools.partial(_divide_here, call)
+    new, y, overflow, held_split = jax.lax.cond(
         need & call.inline,
-        lambda: _divide(i, slots, y, c, v),
+        lambda: divide(i, slots, y, c, v),
         lambda: (slots, y, jnp.asarray(False), jnp.asarray(False)),
     )
-    return slots, y, jnp.where(call.inline, overflow, need), held | held_host
+    grown = new.count != slots.count
+    counts = counts.at[i].set(jnp.where(grown, new.count, counts[i]))
+    need = jnp.where(call.inline, overflow, need)
+    return new, y, need, held | held_split, counts
 
 
 def _solve_window(call: _Call, carry: _Carry) -> _Carry:
@@ -333,7 +365,9 @@ def _window(call: _Call, carry: _Carry) -> _Carry:
     c = _coefficients(slots, y)
     v, need, narrow, held = _judge(call, slots, c, i)
     need, narrow, held = need & ~failed, narrow & ~failed, held & ~failed
-    slots, y, need, held = _split_here(call, i, slots, y, c, v, need, held)
+    slots, y, need, held, counts = _split_here(
+        call, i, slots, y, c, v, need, held, carry.counts
+    )
     if call.progress:
         jax.debug.callback(_report, call.ts_pad[i], slots.count, call.checking)
     return carry._replace(
@@ -342,6 +376,7 @@ def _window(call: _Call, carry: _Carry) -> _Carry:
         need=need,
         narrow_at=jnp.where((carry.narrow_at < 0) & narrow, i, carry.narrow_at),
         count_at=jnp.where((carry.count_at < 0) & held, i, carry.count_at),
+        counts=counts,
     )
 
 
@@ -352,14 +387,16 @@ def _advance(fixed, history, y):
     (all flags are traced: one compilation per capacity serves every use).
     `y` `(C, n, S)` are the nodal states at `ts[i0]`, or are replaced by the
     initial states if `from_initial`. Checks eqs 22-24 at `i0` only if
-    `check_first`, and at all only if `checking`."""
+    `check_first`, and at all only if `checking`. Splits on the device if the
+    shared design (`fixed[8]`) is not `None`."""
     (model, names, integrator), order, noise, width, progress, slots, ts_pad = fixed[:7]
     i0, stop, check_first, checking, from_initial, inline, split, loc, scale = fixed[7]
+    design = fixed[8]
     n_cap, n_nodes, dim = slots.xi.shape
     index = total_degree(dim, order)
     call = _Call(
         model, names, integrator, order, noise, width, progress, ts_pad, stop,
-        checking, inline, split, loc, scale, index,
+        checking, inline, split, loc, scale, index, design,
     )  # fmt: skip
     start = initial_states(model, names, _columns(call, slots))
     y = jnp.where(from_initial, start.reshape(y.shape), y)
@@ -367,7 +404,10 @@ def _advance(fixed, history, y):
     history = jax.lax.dynamic_update_slice(history, c[:, :, None], (0, 0, i0, 0))
     v, need, narrow, held = _judge(call, slots, c, i0)
     need = need & check_first
-    slots, y, need, held = _split_here(call, i0, slots, y, c, v, need, held)
+    counts = jnp.full(call.n_times, -1, dtype=slots.count.dtype)
+    slots, y, need, held, counts = _split_here(
+        call, i0, slots, y, c, v, need, held, counts
+    )
     none = jnp.asarray(-1)
     carry = _Carry(
         i=jnp.asarray(i0),
@@ -380,6 +420,7 @@ def _advance(fixed, history, y):
         steps=jnp.asarray(0),
         narrow_at=jnp.where(narrow & check_first, i0, none),
         count_at=jnp.where(held & check_first, i0, none),
+        counts=counts,
         dt=jnp.zeros(n_cap * n_nodes, dtype=ts_pad.dtype),
     )
     carry = jax.lax.while_loop(
@@ -402,6 +443,7 @@ def _advance(fixed, history, y):
         carry.steps,
         carry.narrow_at,
         carry.count_at,
+        carry.counts,
     )
     return run, carry.history, carry.y
 
@@ -441,6 +483,9 @@ class _Loop:
         self.meter = meter
         self.progress = not isinstance(meter, NoProgressMeter)
         self.builder = LocalBuilder(problem.distributions, order, rule)
+        # Uniform inputs share one local design: splits are made on the device.
+        device = _DEVICE_SPLIT and split.restart == "deferred"
+        self.design = uniform_design(self.builder) if device else None
         # Traced, so that other thresholds reuse the compiled loop.
         self.criterion = _Criterion(
             *(
@@ -477,10 +522,13 @@ class _Loop:
             self.ts_pad,
             tuple(np.asarray(v) for v in scalars)
             + (self.criterion, self.loc, self.scale),
+            self.design,
         )
         run, history, y = _advance(fixed, history, y)
         run = jax.device_get(run)
         self.steps += int(run.steps)
+        for i in np.flatnonzero(run.counts >= 0):
+            self.counts[int(i)] = int(run.counts[i])
         self._warn(run)
         return run, history, y
 
@@ -613,7 +661,6 @@ class _Loop:
         )
         if low.shape[0] > n_cap or rows.shape[0] == 0:
             return unchanged
-        self.counts[i] = low.shape[0]
         old = self.builder(slots.low[parents], slots.high[parents])
         kids = self.builder(low[rows], high[rows])
         # Only the children's slots change (the padding copies slot 0).

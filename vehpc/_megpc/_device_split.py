@@ -1,0 +1,201 @@
+"""The adaptive loop's split on the device, for uniform inputs (no host callback).
+
+For uniform inputs every element's local family is Legendre in the affine local
+variable of eq 16, so every element has the same local design: the nodes `N` in
+the local variables and the projection from nodal values to coefficients. A split
+then needs nothing from the host: the plan of eqs 22-24 (`_Loop.plan`), the
+children's boxes (`children`, with the same slots as `_Loop.divide`), their
+standard nodes `shift + scale * N` (`Local.standard`) and the parents' bases at
+them (`_Loop.parent_values`) are computed here with `jax.numpy`, inside the
+compiled window loop, and agree with the host's to rounding.
+"""
+
+from typing import NamedTuple
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+from jaxtyping import Array, Bool, Float, Int
+
+from .._distributions import Uniform
+from ._local import LocalBuilder
+
+
+class UniformDesign(NamedTuple):
+    """The local design every element of uniform inputs shares: the nodes `(n, d)`
+    in the local variables, and the monic recurrence `a`, `b` `(m,)` of the
+    orthonormal Legendre polynomials (every dimension's family)."""
+
+    nodes: Float[Array, "n d"]
+    a: Float[Array, " m"]
+    b: Float[Array, " m"]
+
+
+def uniform_design(builder: LocalBuilder) -> UniformDesign | None:
+    """The design of `builder`'s elements if every input is uniform (built on the
+    unit box, on the host), else `None`."""
+    if not all(isinstance(d, Uniform) for d in builder.distributions):
+        return None
+    dim = len(builder.distributions)
+    local = builder(np.zeros((1, dim)), np.ones((1, dim)))
+    a, b = builder.legendre
+    return UniformDesign(local.nodes[0], np.asarray(a), np.asarray(b))
+
+
+class Plan(NamedTuple):
+    """A split's plan over the slots in the order they were considered (`order`,
+    decreasing score): which were accepted, each one's first appended slot
+    (`start`) and number of appended children (`extra`), the element count after
+    the split, and whether `max_elements` held one back."""
+
+    order: Int[Array, " C"]
+    accept: Bool[Array, " C"]
+    start: Int[Array, " C"]
+    extra: Int[Array, " C"]
+    count: Int[Array, ""]
+    held: Bool[Array, ""]
+
+
+def plan(
+    score: Float[Array, " C"],
+    left: Bool[Array, "C d"],
+    count: Int[Array, ""],
+    theta1: Float[Array, ""],
+    max_elements: Int[Array, ""],
+) -> Plan:
+    """`_Loop.plan`: the first `count` slots by decreasing `score` (stable), up to
+    the first not above `theta1`; one with no dimension `left` to halve is
+    skipped, one whose children would exceed `max_elements` is held back."""
+    n_cap = score.shape[0]
+    slot = jnp.arange(n_cap)
+    order = jnp.argsort(jnp.where(slot < count, -score, jnp.inf), stable=True)
+    extra = 2 ** jnp.sum(left, axis=1) - 1
+    some = jnp.any(left, axis=1)
+
+    def step(carry, k):
+        total, stopped, held = carry
+        go = ~stopped & (k < count) & (score[k] > theta1)
+        fits = total + extra[k] <= max_elements
+        accept = go & some[k] & fits
+        held = held | (go & some[k] & ~fits)
+        carry = (total + jnp.where(accept, extra[k], 0), ~go, held)
+        return carry, (accept, total)
+
+    first = (count, jnp.asarray(False), jnp.asarray(False))
+    (total, _, held), (accept, start) = jax.lax.scan(step, first, order)
+    return Plan(order, accept, start, extra[order], total, held)
+
+
+def _assign(p: Plan, n_kids: int) -> tuple:
+    """Per slot after the split: the slot of its parent (`source`, itself if
+    unchanged), which child of it it is (`children`'s order) and whether it is a
+    new child. The first child keeps its parent's slot; the others follow in
+    plan order from the old count."""
+    n_cap = p.order.shape[0]
+    slot = jnp.arange(n_cap)
+    r = jnp.arange(1, n_kids + 1)
+    used = p.accept[:, None] & (r[None, :] <= p.extra[:, None])
+    target = jnp.where(used, p.start[:, None] + r[None, :] - 1, n_cap).ravel()
+    parent = (
+        jnp.full(n_cap, n_cap).at[target].set(jnp.repeat(p.order, n_kids), mode="drop")
+    )
+    which = (
+        jnp.zeros(n_cap, dtype=r.dtype).at[target].set(jnp.tile(r, n_cap), mode="drop")
+    )
+    first = jnp.zeros(n_cap, dtype=bool).at[p.order].set(p.accept)
+    appended = parent < n_cap
+    source = jnp.where(appended & ~first, parent, slot)
+    child = jnp.where(first, 0, which)
+    return source, child, first | appended
+
+
+def _halves(low, high, halve, child):
+    """The child boxes of `children` (`halve` `(C, d)`, child numbers `(C,)`):
+    child `r`'s bit for a halved dimension is 1 for its upper half, the last
+    halved dimension the lowest bit."""
+    h = halve.astype(child.dtype)
+    later = jnp.cumsum(h[:, ::-1], axis=1)[:, ::-1] - h  # halved dimensions after
+    bit = (child[:, None] // 2**later) % 2
+    mid = (low + high) / 2
+    lo = jnp.where(halve & (bit == 1), mid, low)
+    hi = jnp.where(halve & (bit == 0), mid, high)
+    return lo, hi
+
+
+def orthonormal(a, b, x, degree: int):
+    """`orthonormal_values` in `jax.numpy`: the orthonormal polynomials of degree
+    `0..degree` of the monic recurrence `a`, `b` at `x`, `x.shape + (degree+1,)`."""
+    out = [jnp.ones_like(x)]
+    for k in range(degree):
+        previous = out[k - 1] * jnp.sqrt(b[k]) if k else 0.0
+        step = (x - a[k]) * out[k] - previous
+        out.append(step / jnp.sqrt(b[k + 1]))
+    return jnp.stack(out, axis=-1)
+
+
+def standard(design: UniformDesign, low, high):
+    """The standard nodes `(C, n, d)` of the boxes `[low, high]` `(C, d)`."""
+    shift, scale = (low + high) - 1.0, high - low
+    return shift[:, None] + scale[:, None] * design.nodes[None]
+
+
+def parent_values(design: UniformDesign, index: np.ndarray, order: int, low, high, xi):
+    """`(C, n, terms)`: the bases of total degree `order` (multi-indices `index`)
+    of the boxes `[low, high]` `(C, d)` at the standard points `xi` `(C, n, d)`
+    (`_Loop.parent_values`)."""
+    shift, scale = (low + high) - 1.0, high - low
+    z = (xi - shift[:, None]) / scale[:, None]
+    values = jnp.ones(z.shape[:2] + (index.shape[0],), dtype=z.dtype)
+    for i in range(z.shape[-1]):
+        table = orthonormal(design.a, design.b, z[..., i], order)
+        values = values * table[..., index[:, i]]
+    return values
+
+
+class DeviceSplit(NamedTuple):
+    """A split made on the device: the new boxes, birth times, standard nodes and
+    count, the slots that hold new children (`changed`), their parents' slots
+    (`source`), the parents' bases at the children's nodes (`values`), whether
+    the children did not fit the capacity (then nothing changed) and whether
+    `max_elements` held one back."""
+
+    low: Float[Array, "C d"]
+    high: Float[Array, "C d"]
+    born: Float[Array, " C"]
+    xi: Float[Array, "C n d"]
+    count: Int[Array, ""]
+    changed: Bool[Array, " C"]
+    source: Int[Array, " C"]
+    values: Float[Array, "C n terms"]
+    overflow: Bool[Array, ""]
+    held: Bool[Array, ""]
+
+
+def divide(
+    design: UniformDesign, index: np.ndarray, order: int, t, slots, v, split
+) -> DeviceSplit:
+    """Split the elements of `slots` (`_Slots`) by the verdict `v` and the
+    thresholds `split` (`_Criterion`) at time `t`, as `_Loop.split_in_place`
+    (bases of total degree `order`, multi-indices `index`); padding slots stay
+    copies of slot 0."""
+    n_cap, dim = slots.low.shape
+    left = v.dims & ~v.narrow
+    p = plan(v.score, left, slots.count, split.theta1, split.max_elements)
+    overflow = p.count > n_cap
+    source, child, changed = _assign(p, 2**dim - 1)
+    changed = changed & ~overflow
+    lo_p, hi_p = slots.low[source], slots.high[source]
+    lo, hi = _halves(lo_p, hi_p, left[source], child)
+    xi = standard(design, lo, hi)
+    values = parent_values(design, index, order, lo_p, hi_p, xi)
+    count = jnp.where(overflow, slots.count, p.count)
+    slot = jnp.arange(n_cap)
+    keep = jnp.where(slot < count, slot, 0)  # padding: copies of slot 0
+    pick = changed[:, None]
+    low = jnp.where(pick, lo, slots.low)[keep]
+    high = jnp.where(pick, hi, slots.high)[keep]
+    born = jnp.where(changed, t, slots.born)[keep]
+    xi = jnp.where(pick[:, None], xi, slots.xi)[keep]
+    return DeviceSplit(
+        low, high, born, xi, count, changed, source, values, overflow, p.held
+    )
