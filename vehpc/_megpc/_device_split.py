@@ -66,46 +66,42 @@ def plan(
     """`_Loop.plan`: the first `count` slots by decreasing `score` (stable), up to
     the first not above `theta1`; one with no dimension `left` to halve is
     skipped, one whose children would exceed `max_elements` is held back."""
-    n_cap = score.shape[0]
-    slot = jnp.arange(n_cap)
+    slot = jnp.arange(score.shape[0])
     order = jnp.argsort(jnp.where(slot < count, -score, jnp.inf), stable=True)
-    extra = 2 ** jnp.sum(left, axis=1) - 1
-    some = jnp.any(left, axis=1)
+    extra = (2 ** jnp.sum(left, axis=1) - 1)[order]
+    some = jnp.any(left, axis=1)[order]
+    live = (order < count) & (score[order] > theta1)
 
-    def step(carry, k):
+    def step(carry, x):
         total, stopped, held = carry
-        go = ~stopped & (k < count) & (score[k] > theta1)
-        fits = total + extra[k] <= max_elements
-        accept = go & some[k] & fits
-        held = held | (go & some[k] & ~fits)
-        carry = (total + jnp.where(accept, extra[k], 0), ~go, held)
+        live, some, extra = x
+        go = ~stopped & live
+        fits = total + extra <= max_elements
+        accept = go & some & fits
+        held = held | (go & some & ~fits)
+        carry = (total + jnp.where(accept, extra, 0), ~go, held)
         return carry, (accept, total)
 
     first = (count, jnp.asarray(False), jnp.asarray(False))
-    (total, _, held), (accept, start) = jax.lax.scan(step, first, order)
-    return Plan(order, accept, start, extra[order], total, held)
+    (total, _, held), (accept, start) = jax.lax.scan(step, first, (live, some, extra))
+    return Plan(order, accept, start, extra, total, held)
 
 
-def _assign(p: Plan, n_kids: int) -> tuple:
-    """Per slot after the split: the slot of its parent (`source`, itself if
-    unchanged), which child of it it is (`children`'s order) and whether it is a
-    new child. The first child keeps its parent's slot; the others follow in
-    plan order from the old count."""
-    n_cap = p.order.shape[0]
-    slot = jnp.arange(n_cap)
-    r = jnp.arange(1, n_kids + 1)
-    used = p.accept[:, None] & (r[None, :] <= p.extra[:, None])
-    target = jnp.where(used, p.start[:, None] + r[None, :] - 1, n_cap).ravel()
-    parent = (
-        jnp.full(n_cap, n_cap).at[target].set(jnp.repeat(p.order, n_kids), mode="drop")
-    )
-    which = (
-        jnp.zeros(n_cap, dtype=r.dtype).at[target].set(jnp.tile(r, n_cap), mode="drop")
-    )
-    first = jnp.zeros(n_cap, dtype=bool).at[p.order].set(p.accept)
-    appended = parent < n_cap
-    source = jnp.where(appended & ~first, parent, slot)
-    child = jnp.where(first, 0, which)
+def _assign(p: Plan, count: Int[Array, ""]) -> tuple:
+    """Per slot after the split from `count` elements: the slot of its parent
+    (`source`, itself if unchanged), which child of it it is (`children`'s
+    order) and whether it is a new child. The first child keeps its parent's
+    slot; the others follow in plan order from `count`."""
+    slot = jnp.arange(p.order.shape[0])
+    # The count after each position of the plan: a slot appended by the plan
+    # belongs to the first position whose count exceeds it.
+    ends = p.start + jnp.where(p.accept, p.extra, 0)
+    at = jnp.sum(ends[None, :] <= slot[:, None], axis=1)
+    at = jnp.minimum(at, slot.shape[0] - 1)
+    appended = (slot >= count) & (slot < p.count)
+    first = jnp.any((p.order[None, :] == slot[:, None]) & p.accept[None, :], axis=1)
+    source = jnp.where(appended, p.order[at], slot)
+    child = jnp.where(appended, slot - p.start[at] + 1, 0)
     return source, child, first | appended
 
 
@@ -113,13 +109,15 @@ def _halves(low, high, halve, child):
     """The child boxes of `children` (`halve` `(C, d)`, child numbers `(C,)`):
     child `r`'s bit for a halved dimension is 1 for its upper half, the last
     halved dimension the lowest bit."""
-    h = halve.astype(child.dtype)
-    later = jnp.cumsum(h[:, ::-1], axis=1)[:, ::-1] - h  # halved dimensions after
-    bit = (child[:, None] // 2**later) % 2
     mid = (low + high) / 2
-    lo = jnp.where(halve & (bit == 1), mid, low)
-    hi = jnp.where(halve & (bit == 0), mid, high)
-    return lo, hi
+    lo, hi, rest = [], [], child
+    for i in reversed(range(low.shape[1])):
+        upper = halve[:, i] & (rest % 2 == 1)
+        lower = halve[:, i] & (rest % 2 == 0)
+        rest = jnp.where(halve[:, i], rest // 2, rest)
+        lo.append(jnp.where(upper, mid[:, i], low[:, i]))
+        hi.append(jnp.where(lower, mid[:, i], high[:, i]))
+    return jnp.stack(lo[::-1], axis=1), jnp.stack(hi[::-1], axis=1)
 
 
 def orthonormal(a, b, x, degree: int):
@@ -182,7 +180,7 @@ def divide(
     left = v.dims & ~v.narrow
     p = plan(v.score, left, slots.count, split.theta1, split.max_elements)
     overflow = p.count > n_cap
-    source, child, changed = _assign(p, 2**dim - 1)
+    source, child, changed = _assign(p, slots.count)
     changed = changed & ~overflow
     lo_p, hi_p = slots.low[source], slots.high[source]
     lo, hi = _halves(lo_p, hi_p, left[source], child)
