@@ -198,6 +198,7 @@ class _Call(NamedTuple):
     ts_pad: Float[Array, " times"]
     stop: Int[Array, ""]
     checking: Bool[Array, ""]
+    check_first: Bool[Array, ""]
     inline: Bool[Array, ""]
     split: _Criterion
     loc: Float[Array, " d"]
@@ -216,7 +217,9 @@ class _Carry(NamedTuple):
     did not make (`need`) or a window failed, the last window's members' `ok`
     flags, member-steps, the first index where `min_width` or `max_elements`
     held a split back (-1 if none), the element count after each split by
-    output index (-1 where none was), and each member's next first step."""
+    output index (-1 where none was), each member's next first step, and
+    whether no window was solved yet (`fresh`: the first pass only checks eqs
+    22-24 at the starting index)."""
 
     i: Int[Array, ""]
     slots: _Slots
@@ -230,6 +233,7 @@ class _Carry(NamedTuple):
     count_at: Int[Array, ""]
     counts: Int[Array, " times"]
     dt: Float[Array, " members"]
+    fresh: Bool[Array, ""]
 
 
 def _columns(call: _Call, slots: _Slots):
@@ -359,17 +363,22 @@ def _solve_window(call: _Call, carry: _Carry) -> _Carry:
 
 
 def _window(call: _Call, carry: _Carry) -> _Carry:
-    """The loop's body: one window, then eqs 22-24 and any split at its end."""
-    carry = _solve_window(call, carry)
+    """The loop's body: one window (none in the first pass, `fresh`), then eqs
+    22-24 and any split at its end (at the start only if `check_first`). The
+    split has this one place in the program, which compiles it once."""
+    fresh = carry.fresh
+    carry = jax.lax.cond(fresh, lambda k: k, lambda k: _solve_window(call, k), carry)
     i, slots, y, failed = carry.i, carry.slots, carry.y, carry.failed
     c = _coefficients(slots, y)
     v, need, narrow, held = _judge(call, slots, c, i)
-    need, narrow, held = need & ~failed, narrow & ~failed, held & ~failed
+    gate = ~failed & (~fresh | call.check_first)
+    need, narrow, held = need & gate, narrow & gate, held & gate
     slots, y, need, held, counts = _split_here(
         call, i, slots, y, c, v, need, held, carry.counts
     )
     if call.progress:
-        jax.debug.callback(_report, call.ts_pad[i], slots.count, call.checking)
+        report = call.checking & ~fresh
+        jax.debug.callback(_report, call.ts_pad[i], slots.count, report)
     return carry._replace(
         slots=slots,
         y=y,
@@ -377,6 +386,7 @@ def _window(call: _Call, carry: _Carry) -> _Carry:
         narrow_at=jnp.where((carry.narrow_at < 0) & narrow, i, carry.narrow_at),
         count_at=jnp.where((carry.count_at < 0) & held, i, carry.count_at),
         counts=counts,
+        fresh=jnp.asarray(False),
     )
 
 
@@ -396,35 +406,30 @@ def _advance(fixed, history, y):
     index = total_degree(dim, order)
     call = _Call(
         model, names, integrator, order, noise, width, progress, ts_pad, stop,
-        checking, inline, split, loc, scale, index, design,
+        checking, check_first, inline, split, loc, scale, index, design,
     )  # fmt: skip
     start = initial_states(model, names, _columns(call, slots))
     y = jnp.where(from_initial, start.reshape(y.shape), y)
     c = _coefficients(slots, y)
     history = jax.lax.dynamic_update_slice(history, c[:, :, None], (0, 0, i0, 0))
-    v, need, narrow, held = _judge(call, slots, c, i0)
-    need = need & check_first
-    counts = jnp.full(call.n_times, -1, dtype=slots.count.dtype)
-    slots, y, need, held, counts = _split_here(
-        call, i0, slots, y, c, v, need, held, counts
-    )
     none = jnp.asarray(-1)
     carry = _Carry(
         i=jnp.asarray(i0),
         slots=slots,
         y=y,
         history=history,
-        need=need,
+        need=jnp.asarray(False),
         failed=jnp.asarray(False),
         ok=jnp.ones(n_cap * n_nodes, dtype=bool),
         steps=jnp.asarray(0),
-        narrow_at=jnp.where(narrow & check_first, i0, none),
-        count_at=jnp.where(held & check_first, i0, none),
-        counts=counts,
+        narrow_at=none,
+        count_at=none,
+        counts=jnp.full(call.n_times, -1, dtype=slots.count.dtype),
         dt=jnp.zeros(n_cap * n_nodes, dtype=ts_pad.dtype),
+        fresh=jnp.asarray(True),
     )
     carry = jax.lax.while_loop(
-        lambda k: (k.i < stop) & ~k.need & ~k.failed,
+        lambda k: ((k.i < stop) | k.fresh) & ~k.need & ~k.failed,
         lambda k: _window(call, k),
         carry,
     )
