@@ -319,10 +319,12 @@ def _split_here(call: _Call, i, slots: _Slots, y, c, v, need, held, counts):
     return new, y, need, held | held_split, counts
 
 
-def _solve_window(call: _Call, carry: _Carry) -> _Carry:
-    """One window from `ts[i]` for every member, committed unless a member
-    failed (then `i`, `y` and the history stay as they were)."""
-    i, slots, y, history = carry.i, carry.slots, carry.y, carry.history
+def _solve(call: _Call, carry: _Carry, old):
+    """One window from `ts[i]` for every member: the states at its end, the
+    history block after `ts[i]`, whether a member failed (then the states and
+    `old`, the block there now, stay), the members' `ok` flags, the member-steps
+    and the next first steps."""
+    i, slots, y = carry.i, carry.slots, carry.y
     n_cap, n_nodes, _ = slots.xi.shape
     window = jax.lax.dynamic_slice(call.ts_pad, (i,), (call.width + 1,))
     # Unless the integrator fixes `dt0`, each window starts with the mean step
@@ -346,18 +348,34 @@ def _solve_window(call: _Call, carry: _Carry) -> _Carry:
     failed = jnp.any(~ok & members)
     ys = ys.reshape((n_cap, n_nodes) + ys.shape[1:])
     block = jnp.einsum("kjn,knws->kjws", slots.projection, ys[:, :, 1:])
-    old = jax.lax.dynamic_slice(history, (0, 0, i + 1, 0), block.shape)
-    block = jnp.where(failed, old, block)
-    history = jax.lax.dynamic_update_slice(history, block, (0, 0, i + 1, 0))
     per_member = jnp.broadcast_to(stats["num_steps"], members.shape)
     taken = jnp.sum(per_member * members.astype(per_member.dtype))
+    taken = jnp.where(failed, 0, taken).astype(carry.steps.dtype)
+    y = jnp.where(failed, y, ys[:, :, -1])
+    return y, jnp.where(failed, old, block), failed, ok, taken, dt
+
+
+def _solve_window(call: _Call, carry: _Carry) -> _Carry:
+    """One window from `ts[i]` for every member, committed unless a member
+    failed (then `i`, `y` and the history stay as they were); none in the
+    loop's first pass (`fresh`)."""
+    i, slots, history = carry.i, carry.slots, carry.history
+    shape = (slots.xi.shape[0], slots.projection.shape[1], call.width)
+    old = jax.lax.dynamic_slice(history, (0, 0, i + 1, 0), shape + history.shape[3:])
+    # Only the window's block passes through the branch, not the history.
+    skip = (carry.y, old, jnp.asarray(False), carry.ok, carry.steps * 0, carry.dt)
+    y, block, failed, ok, taken, dt = jax.lax.cond(
+        carry.fresh, lambda: skip, lambda: _solve(call, carry, old)
+    )
+    history = jax.lax.dynamic_update_slice(history, block, (0, 0, i + 1, 0))
+    moved = ~failed & ~carry.fresh
     return carry._replace(
-        i=jnp.where(failed, i, jnp.minimum(i + call.width, call.n_times - 1)),
-        y=jnp.where(failed, y, ys[:, :, -1]),
+        i=jnp.where(moved, jnp.minimum(i + call.width, call.n_times - 1), i),
+        y=y,
         history=history,
         failed=failed,
         ok=ok,
-        steps=carry.steps + jnp.where(failed, 0, taken),
+        steps=carry.steps + taken,
         dt=dt,
     )
 
@@ -367,7 +385,7 @@ def _window(call: _Call, carry: _Carry) -> _Carry:
     22-24 and any split at its end (at the start only if `check_first`). The
     split has this one place in the program, which compiles it once."""
     fresh = carry.fresh
-    carry = jax.lax.cond(fresh, lambda k: k, lambda k: _solve_window(call, k), carry)
+    carry = _solve_window(call, carry)
     i, slots, y, failed = carry.i, carry.slots, carry.y, carry.failed
     c = _coefficients(slots, y)
     v, need, narrow, held = _judge(call, slots, c, i)
