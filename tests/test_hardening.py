@@ -498,6 +498,15 @@ FLOAT32 = textwrap.dedent(
     me = vp.megpc(problem, 3, vp.AdaptiveSplitting(theta1=1e-4))
     assert me.std.dtype == jnp.float32 and len(me.elements) > 1
     assert np.all(np.isfinite(np.asarray(me.std)))
+    # Uniform inputs: the split is made on the device, in float32 too.
+    uniform = vp.Problem(
+        car,
+        {"ks": vp.Uniform(360.0, 440.0), "ku": vp.Uniform(1800.0, 2200.0)},
+        jnp.linspace(0.0, 2.0, 21),
+    )
+    me = vp.megpc(uniform, 3, vp.AdaptiveSplitting(theta1=1e-4))
+    assert me.std.dtype == jnp.float32 and len(me.elements) > 1
+    assert np.all(np.isfinite(np.asarray(me.std)))
     try:
         vp.gpc(vp.Problem(car, {"ks": vp.Uniform(360.0, 440.0)},
                           jnp.linspace(0.0, 1.0, 5), vp.Integrator(rtol=1e-10)), 2)
