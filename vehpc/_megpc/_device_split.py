@@ -45,8 +45,9 @@ def uniform_design(builder: LocalBuilder) -> UniformDesign | None:
 class Plan(NamedTuple):
     """A split's plan over the slots in the order they were considered (`order`,
     decreasing score): which were accepted, each one's first appended slot
-    (`start`) and number of appended children (`extra`), the element count after
-    the split, and whether `max_elements` held one back."""
+    (`start`, the count before it) and number of appended children (`extra`),
+    the element count after the split, and whether `max_elements` held one
+    back."""
 
     order: Int[Array, " C"]
     accept: Bool[Array, " C"]
@@ -176,7 +177,7 @@ def divide(
     thresholds `split` (`_Criterion`) at time `t`, as `_Loop.split_in_place`
     (bases of total degree `order`, multi-indices `index`); padding slots stay
     copies of slot 0."""
-    n_cap, dim = slots.low.shape
+    n_cap = slots.low.shape[0]
     left = v.dims & ~v.narrow
     p = plan(v.score, left, slots.count, split.theta1, split.max_elements)
     overflow = p.count > n_cap
