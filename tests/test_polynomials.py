@@ -10,6 +10,7 @@ import pytest
 import scipy.special as sp
 import scipy.stats as stats
 
+from vehpc._collocation import rule_of
 from vehpc._polynomials import (
     AbstractPolynomials,
     Hermite,
@@ -442,3 +443,47 @@ def test_stieltjes_against_hermite_and_truncated_normal():
     law = stats.truncnorm(lo, hi)
     np.testing.assert_allclose(a[0], law.mean(), rtol=1e-13)
     np.testing.assert_allclose(b[1], law.var(), rtol=1e-12)
+
+
+# ------------------------------------------------------------------ numpy setup
+
+
+@pytest.mark.parametrize("family", FAMILIES, ids=_id)
+def test_numpy_recurrence_is_the_recurrence(family):
+    # The closed forms written once for jax.numpy and numpy agree to rounding.
+    a, b = family.numpy_recurrence(12)
+    assert a.dtype == b.dtype == np.float64
+    ja, jb = _recurrence(family, 12)
+    np.testing.assert_allclose(a, ja, rtol=1e-14, atol=1e-15)
+    np.testing.assert_allclose(b, jb, rtol=1e-14, atol=1e-15)
+
+
+class _ShiftedLegendre(AbstractPolynomials):
+    """A user-defined family (only `recurrence`): Legendre on [0, 2]."""
+
+    name = "shifted"
+    support = (0.0, 2.0)
+
+    def recurrence(self, n):
+        k = jnp.arange(n, dtype=float)
+        return jnp.ones(n), jnp.where(k == 0, 1.0, k**2 / (4 * k**2 - 1))
+
+
+def test_numpy_recurrence_of_a_user_family():
+    # The default compiles `recurrence`; the Gauss rule built from it is
+    # Gauss-Legendre shifted to [0, 2].
+    a, b = _ShiftedLegendre().numpy_recurrence(6)
+    np.testing.assert_allclose(a, np.ones(6), rtol=1e-15)
+    rule = rule_of(_ShiftedLegendre(), 4)
+    x, w = legendre.leggauss(5)
+    np.testing.assert_allclose(rule.roots, x + 1.0, rtol=1e-13, atol=1e-14)
+    np.testing.assert_allclose(rule.weights, w / 2.0, rtol=1e-12)
+
+
+def test_numpy_recurrence_of_tabulated():
+    a, b = Legendre().numpy_recurrence(5)
+    ta, tb = Tabulated(jnp.asarray(a), jnp.asarray(b)).numpy_recurrence(4)
+    np.testing.assert_array_equal(ta, a[:4])
+    np.testing.assert_array_equal(tb, b[:4])
+    with pytest.raises(ValueError, match="holds 5 recurrence coefficients, 6"):
+        Tabulated(jnp.asarray(a), jnp.asarray(b)).numpy_recurrence(6)
