@@ -148,19 +148,21 @@ def rule_of(family, order: int) -> Rule:
 
 
 def orthonormal_values(
-    a: np.ndarray, b: np.ndarray, x: np.ndarray, degree: int
+    a: np.ndarray, b: np.ndarray, x: np.ndarray, degree: int, xp=np
 ) -> np.ndarray:
     """The orthonormal polynomials of degree `0..degree` of the monic recurrence
     `a`, `b` (last axis: the coefficients; leading axes broadcast against `x`) at
-    `x`, shape `x.shape + (degree + 1,)`, in numpy float64."""
-    x = np.asarray(x, np.float64)
-    a, b = np.asarray(a, np.float64), np.asarray(b, np.float64)
-    out = np.ones(x.shape + (degree + 1,))
+    `x`, shape `x.shape + (degree + 1,)`: in numpy float64, or with `xp=jax.numpy`
+    inside a compiled program."""
+    if xp is np:
+        x = np.asarray(x, np.float64)
+        a, b = np.asarray(a, np.float64), np.asarray(b, np.float64)
+    out = [xp.ones_like(x)]
     for k in range(degree):
-        previous = out[..., k - 1] * np.sqrt(b[..., k]) if k else 0.0
-        step = (x - a[..., k]) * out[..., k] - previous
-        out[..., k + 1] = step / np.sqrt(b[..., k + 1])
-    return out
+        previous = out[k - 1] * xp.sqrt(b[..., k]) if k else 0.0
+        step = (x - a[..., k]) * out[k] - previous
+        out.append(step / xp.sqrt(b[..., k + 1]))
+    return xp.stack(out, axis=-1)
 
 
 def rule_from_recurrence(a: np.ndarray, b: np.ndarray, order: int) -> Rule:

@@ -17,6 +17,7 @@ import jax.numpy as jnp
 import numpy as np
 from jaxtyping import Array, Bool, Float, Int
 
+from .._collocation import orthonormal_values
 from .._distributions import Uniform
 from ._local import LocalBuilder
 
@@ -121,17 +122,6 @@ def _halves(low, high, halve, child):
     return jnp.stack(lo[::-1], axis=1), jnp.stack(hi[::-1], axis=1)
 
 
-def orthonormal(a, b, x, degree: int):
-    """`orthonormal_values` in `jax.numpy`: the orthonormal polynomials of degree
-    `0..degree` of the monic recurrence `a`, `b` at `x`, `x.shape + (degree+1,)`."""
-    out = [jnp.ones_like(x)]
-    for k in range(degree):
-        previous = out[k - 1] * jnp.sqrt(b[k]) if k else 0.0
-        step = (x - a[k]) * out[k] - previous
-        out.append(step / jnp.sqrt(b[k + 1]))
-    return jnp.stack(out, axis=-1)
-
-
 def standard(design: UniformDesign, low, high):
     """The standard nodes `(C, n, d)` of the boxes `[low, high]` `(C, d)`."""
     shift, scale = (low + high) - 1.0, high - low
@@ -146,7 +136,7 @@ def parent_values(design: UniformDesign, index: np.ndarray, order: int, low, hig
     z = (xi - shift[:, None]) / scale[:, None]
     values = jnp.ones(z.shape[:2] + (index.shape[0],), dtype=z.dtype)
     for i in range(z.shape[-1]):
-        table = orthonormal(design.a, design.b, z[..., i], order)
+        table = orthonormal_values(design.a, design.b, z[..., i], order, jnp)
         values = values * table[..., index[:, i]]
     return values
 
