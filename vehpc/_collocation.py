@@ -51,14 +51,10 @@ class Design(eqx.Module):
 
 
 def _basis_matrix(basis: PolynomialBasis, xi: np.ndarray) -> np.ndarray:
+    m = basis.order + 1
+    recurrences = [family.numpy_recurrence(m) for family in basis.families]
     xi = np.asarray(xi, dtype=np.float64)
-    out = np.ones((xi.shape[0], basis.n_terms))
-    index = basis.multiindex
-    for i, family in enumerate(basis.families):
-        a, b = family.numpy_recurrence(basis.order + 1)
-        values = orthonormal_values(a, b, xi[:, i], basis.order)
-        out *= values[:, index[:, i]]
-    return out
+    return tensor_values(recurrences, xi, basis.order, basis.multiindex)
 
 
 def _check_condition(matrix: np.ndarray, rule: str) -> float:
@@ -163,6 +159,18 @@ def orthonormal_values(
         step = (x - a[..., k]) * out[k] - previous
         out.append(step / xp.sqrt(b[..., k + 1]))
     return xp.stack(out, axis=-1)
+
+
+def tensor_values(recurrences, z, degree: int, index: np.ndarray, xp=np):
+    """The tensor-product basis with multi-indices `index` `(terms, d)` at points
+    `z` `(..., d)`, shape `z.shape[:-1] + (terms,)`: dimension `i`'s orthonormal
+    polynomials from its monic recurrence `recurrences[i] = (a, b)`
+    (`orthonormal_values`, broadcasting against `z[..., i]`), by `xp`."""
+    values = None
+    for i, (a, b) in enumerate(recurrences):
+        table = orthonormal_values(a, b, z[..., i], degree, xp)[..., index[:, i]]
+        values = table if values is None else values * table
+    return values
 
 
 def rule_from_recurrence(a: np.ndarray, b: np.ndarray, order: int) -> Rule:

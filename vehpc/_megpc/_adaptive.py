@@ -37,7 +37,7 @@ import jax.numpy as jnp
 import numpy as np
 from jaxtyping import Array, Bool, Float, Int
 
-from .._collocation import ECM, TensorGauss, orthonormal_values
+from .._collocation import ECM, TensorGauss, tensor_values
 from .._ensemble import (
     STACKED_FAILED,
     check_solved,
@@ -725,12 +725,9 @@ class _Loop:
     def parent_values(self, parents: Local, local: Local) -> np.ndarray:
         """`(children, n, terms)`: each parent's basis at its child's nodes."""
         z = (local.standard() - parents.shift[:, None]) / parents.scale[:, None]
-        values = np.ones(z.shape[:2] + (self.builder.index.shape[0],))
-        for i in range(z.shape[-1]):
-            a, b = parents.a[:, i][:, None], parents.b[:, i][:, None]
-            table = orthonormal_values(a, b, z[..., i], self.order)
-            values *= table[..., self.builder.index[:, i]]
-        return values
+        dims = range(z.shape[-1])
+        recurrences = [(parents.a[:, i, None], parents.b[:, i, None]) for i in dims]
+        return tensor_values(recurrences, z, self.order, self.builder.index)
 
     def restrict(self, history: np.ndarray) -> np.ndarray:
         """`restart="project"`: each child's past (before its birth) as its

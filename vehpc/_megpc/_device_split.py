@@ -17,7 +17,7 @@ import jax.numpy as jnp
 import numpy as np
 from jaxtyping import Array, Bool, Float, Int
 
-from .._collocation import orthonormal_values
+from .._collocation import tensor_values
 from .._distributions import Uniform
 from ._local import LocalBuilder
 
@@ -134,11 +134,8 @@ def parent_values(design: UniformDesign, index: np.ndarray, order: int, low, hig
     (`_Loop.parent_values`)."""
     shift, scale = (low + high) - 1.0, high - low
     z = (xi - shift[:, None]) / scale[:, None]
-    values = jnp.ones(z.shape[:2] + (index.shape[0],), dtype=z.dtype)
-    for i in range(z.shape[-1]):
-        table = orthonormal_values(design.a, design.b, z[..., i], order, jnp)
-        values = values * table[..., index[:, i]]
-    return values
+    recurrences = [(design.a, design.b)] * z.shape[-1]
+    return tensor_values(recurrences, z, order, index, jnp)
 
 
 class DeviceSplit(NamedTuple):
