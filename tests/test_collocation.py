@@ -281,3 +281,39 @@ def test_a_new_rule_runs_through_gpc():
     np.testing.assert_allclose(pc.coefficients, expect, atol=1e-12)
     with pytest.raises(TypeError):
         vp.AbstractCollocation()
+
+
+@pytest.mark.parametrize(
+    "laws, order",
+    [
+        ((vp.Normal(0.0, 1.0),), 4),
+        ((vp.Normal(0.0, 1.0), vp.Gamma(2.5, 1.0)), 3),
+        ((vp.Beta(2.0, 5.0), vp.Uniform(0.0, 1.0), vp.Gamma(0.7, 2.0)), 2),
+        ((vp.Normal(0.0, 1.0),) * 4, 3),
+    ],
+)
+def test_ecm_select_is_ecm_design(laws, order):
+    """The compiled, batched choice equals `ecm_design`'s: the same nodes, and
+    its Gram-Schmidt inverse the design's `inv` to rounding (a batch of three
+    copies; the device split's tests batch different designs)."""
+    index = vp.PolynomialBasis([d.polynomials() for d in laws], order).multiindex
+    rules = [_collocation.rule_of(d.polynomials(), order) for d in laws]
+    design = _collocation.ecm_design(rules, index)
+    axes = [
+        _collocation.ecm_axis(
+            r.roots[None], r.weights[None], r.values[None], [r.centre], [r.spread]
+        )
+        for r in rules
+    ]
+    batch = [[np.repeat(x, 3, axis=0) for x in axis] for axis in axes]
+    select = jax.jit(lambda s, t: _collocation.ecm_select(s, t, index))
+    points, projection = select([b[1] for b in batch], [b[2] for b in batch])
+    for k in range(3):
+        nodes = np.stack(
+            [batch[i][0][k][np.asarray(points)[k, :, i]] for i in range(len(laws))],
+            axis=-1,
+        )
+        np.testing.assert_array_equal(nodes, design.nodes)
+        np.testing.assert_allclose(
+            projection[k], design.projection, rtol=0, atol=1e-13 * design.condition
+        )

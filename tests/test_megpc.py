@@ -655,3 +655,17 @@ def test_adaptive_failed_node_is_named(layout):
         match=r"element \d+ node \d+ \(window t = [\d.]+ to [\d.]+\) \(a=0\.[5-8]",
     ):
         vp.megpc(problem, 2, vp.AdaptiveSplitting(check_every=2))
+
+
+def test_boxes_are_elements():
+    from vehpc._megpc._element import boxes
+
+    low, high = np.array([[0.0, 0.5], [0.5, 0.5]]), np.array([[0.5, 1.0], [1.0, 1.0]])
+    made = boxes(low, high)
+    assert all(
+        eqx.tree_equal(e, vp.Element(lo, hi))
+        for e, lo, hi in zip(made, low, high, strict=True)
+    )
+    assert [e.probability for e in made] == [0.25, 0.25]
+    with pytest.raises(ValueError, match="low < high"):
+        boxes(low, high[::-1] - 0.5)

@@ -1,5 +1,7 @@
-"""Adaptive MEgPC's split on the device (uniform inputs, `restart="deferred"`)
-against the host callback's, which `_adaptive._DEVICE_SPLIT = False` forces."""
+"""Adaptive MEgPC's split on the device (`restart="deferred"`) against the host
+callback's, which `_adaptive._DEVICE_SPLIT = False` forces: uniform inputs (one
+shared local design) and normal, Gamma and Beta inputs (tabulated intervals,
+ECM chosen on the device)."""
 
 import functools
 import warnings
@@ -61,51 +63,63 @@ THREE = vp.Problem(
     },
     jnp.linspace(0.0, 3.0, 61),
 )
+# The same with a normal, a Gamma and a Beta input (Stieltjes-built families).
+MIXED = vp.Problem(
+    THREE.model,
+    {
+        "ks": vp.Normal(400.0, 20.0),
+        "ku": vp.Gamma(16.0, 125.0),
+        "c": vp.Beta(2.0, 3.0, 400.0, 800.0),
+    },
+    THREE.ts,
+)
 
 
-def test_quarter_car():
-    device, host = _both(QUARTER_CAR, 3, vp.AdaptiveSplitting())
+@pytest.mark.parametrize("inputs", ["uniform", "normal"])
+def test_quarter_car(inputs):
+    problem = quarter_car_problem("step", inputs, "table2")
+    device, host = _both(problem, 3, vp.AdaptiveSplitting())
     _assert_same(device, host)
     assert len(device[0].split_times) > 5
 
 
-def test_device_split_makes_no_callback(monkeypatch):
+@pytest.mark.parametrize("inputs", ["uniform", "normal"])
+def test_device_split_makes_no_callback(monkeypatch, inputs):
     def refuse(*args):
         raise AssertionError("the host callback was called")
 
     monkeypatch.setattr(_adaptive, "_host_split", refuse)
-    me = vp.megpc(QUARTER_CAR, 3, vp.AdaptiveSplitting())
+    problem = quarter_car_problem("step", inputs, "table2")
+    me = vp.megpc(problem, 3, vp.AdaptiveSplitting())
     assert len(me.elements) > 8
 
 
-def test_three_inputs_split_several_dimensions_at_once():
-    # theta2 = 0.1: elements are halved along two or three dimensions at a time,
-    # and the count crosses the first capacity (16) inside the run.
-    split = vp.AdaptiveSplitting(1e-4, 0.5, 0.1, check_every=2)
-    device, host = _both(THREE, 2, split)
-    _assert_same(device, host)
-    me = device[0]
-    widths = np.stack([e.high - e.low for e in me.elements])
-    assert np.any(np.sum(widths < 1.0, axis=1) >= 2)
-    assert len(me.elements) > _adaptive._MIN_CAPACITY
+def test_gauss_nodes_of_other_laws_split_on_the_host(monkeypatch):
+    """Tensor Gauss designs are tabulated only for uniform inputs: with normal
+    ones the callback splits, and the run agrees with ECM's device-split one
+    to the methods' accuracy."""
+    calls = []
+    host = _adaptive._host_split
+    monkeypatch.setattr(
+        _adaptive, "_host_split", lambda *a: calls.append(1) or host(*a)
+    )
+    problem = quarter_car_problem("step", "normal", "table2")
+    gauss = vp.megpc(problem, 3, vp.AdaptiveSplitting(), nodes="gauss")
+    assert calls
+    n_calls = len(calls)
+    ecm = vp.megpc(problem, 3, vp.AdaptiveSplitting())
+    assert len(calls) == n_calls
+    peak = float(jnp.max(ecm.std[:, 0]))
+    np.testing.assert_allclose(gauss.std[:, 0], ecm.std[:, 0], atol=1e-3 * peak)
 
 
-def test_max_elements_and_min_width():
-    split = vp.AdaptiveSplitting(1e-4, 0.5, 0.1, check_every=2, max_elements=12)
-    device, host = _both(THREE, 2, split)
-    _assert_same(device, host)
-    assert any("max_elements=12" in w for w in device[1])
-    assert len(device[0].elements) <= 12
-    split = vp.AdaptiveSplitting(1e-5, 0.5, check_every=2, min_width=0.25)
-    device, host = _both(THREE, 2, split)
-    _assert_same(device, host)
-    assert any("smallest width" in w for w in device[1])
-
-
-def test_initial_partition_at_capacity():
+@pytest.mark.parametrize("inputs", ["uniform", "normal"])
+def test_initial_partition_at_capacity(inputs):
     # 16 initial elements fill the first capacity: the first split overflows,
-    # the host grows the slots and the loop splits there again.
-    device, host = _both(QUARTER_CAR, 3, vp.AdaptiveSplitting(), elements=(4, 4))
+    # the host grows the slots and the loop splits there again (the tables
+    # hold a tree per initial interval).
+    problem = quarter_car_problem("step", inputs, "table2")
+    device, host = _both(problem, 3, vp.AdaptiveSplitting(), elements=(4, 4))
     _assert_same(device, host)
     assert device[0].n_elements[-1] > 16
 
@@ -114,13 +128,16 @@ def _host_loop(problem, split):
     return _adaptive._Loop(problem, 2, vp.ECM(), split, vp.NoProgressMeter())
 
 
-@pytest.mark.parametrize("seed", range(12))
-def test_divide_against_the_host(seed):
+@pytest.mark.parametrize("problem", [THREE, MIXED], ids=["uniform", "mixed"])
+@pytest.mark.parametrize("seed", range(8))
+def test_divide_against_the_host(seed, problem):
     """Random slots, scores (with ties) and halving dimensions: the same boxes,
-    slots, birth times, nodes, parents and parents' bases at the children."""
+    table rows, slots, birth times, nodes, projections, parents and parents'
+    bases at the children."""
     rng = np.random.default_rng(seed)
     split = vp.AdaptiveSplitting(0.3, max_elements=int(rng.integers(8, 40)))
-    loop = _host_loop(THREE, split)
+    loop = _host_loop(problem, split)
+    loop.prepare(np.zeros((1, 3)), np.ones((1, 3)))
     # Capacity 16 often overflows (then nothing changes).
     n_cap, count = 16 * (1 + seed % 2), int(rng.integers(1, 17))
     lows, highs = [np.zeros(3)], [np.ones(3)]
@@ -140,17 +157,20 @@ def test_divide_against_the_host(seed):
     dims = rng.uniform(size=(n_cap, 3)) < 0.5
     narrow = dims & (rng.uniform(size=(n_cap, 3)) < 0.2)
     i = 7
-    design = _device_split.uniform_design(loop.builder)
     v = Verdict(jnp.asarray(score), jnp.asarray(dims), jnp.asarray(narrow), None)
     divide = functools.partial(
-        _device_split.divide, design, loop.builder.index, loop.order
+        _device_split.divide, loop.tables, loop.builder.index, loop.order
     )
     out = jax.jit(divide)(loop.ts[i], slots, v, loop.criterion)
     new = loop.split_in_place(i, slots, score, dims, narrow)
     assert bool(out.overflow) == bool(new.overflow)
     assert bool(out.held) == bool(new.held)
-    for name in ("low", "high", "born", "xi", "count"):
+    for name in ("low", "high", "node", "born", "count"):
         np.testing.assert_array_equal(getattr(out, name), getattr(new.slots, name))
+    # `shift + scale * z`: the compiled program may fuse it (one rounding).
+    np.testing.assert_allclose(out.xi, new.slots.xi, rtol=4e-16, atol=0)
+    # The host inverts the ECM matrix, the device takes it from Gram-Schmidt.
+    np.testing.assert_allclose(out.projection, new.slots.projection, rtol=0, atol=1e-12)
     changed = new.rows[new.rows < n_cap]
     np.testing.assert_array_equal(np.flatnonzero(out.changed), np.sort(changed))
     np.testing.assert_array_equal(

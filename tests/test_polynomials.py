@@ -443,6 +443,13 @@ def test_stieltjes_against_hermite_and_truncated_normal():
     law = stats.truncnorm(lo, hi)
     np.testing.assert_allclose(a[0], law.mean(), rtol=1e-13)
     np.testing.assert_allclose(b[1], law.var(), rtol=1e-12)
+    # A batch of measures: each row's recurrence is the row's own.
+    batch = np.stack([x, xs[:40]]), np.stack([w / w.sum(), ws[:40] / ws[:40].sum()])
+    a, b = stieltjes(*batch, 5)
+    for k in range(2):
+        np.testing.assert_array_equal(
+            np.stack([a[k], b[k]]), np.stack(stieltjes(batch[0][k], batch[1][k], 5))
+        )
 
 
 # ------------------------------------------------------------------ numpy setup

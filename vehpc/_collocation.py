@@ -26,6 +26,8 @@ import warnings
 from collections.abc import Callable
 
 import equinox as eqx
+import jax
+import jax.numpy as jnp
 import numpy as np
 from jaxtyping import Array, Float, PRNGKeyArray
 
@@ -173,17 +175,30 @@ def tensor_values(recurrences, z, degree: int, index: np.ndarray, xp=np):
     return values
 
 
-def rule_from_recurrence(a: np.ndarray, b: np.ndarray, order: int) -> Rule:
-    """The `Rule` of the family with monic recurrence `a`, `b` (at least
-    `order + 1` of each), in numpy float64: Golub-Welsch and the three-term
-    recurrence, without a JAX call (MEgPC builds one per element)."""
+def gauss_rules(a: np.ndarray, b: np.ndarray, order: int) -> tuple:
+    """The Gauss rules with `order + 1` roots of the families with monic
+    recurrences `a`, `b` (`(..., m)`, `m >= order + 1`), in numpy float64:
+    `roots`, `weights` `(..., order + 1)` and the orthonormal polynomials of
+    degree `0..order` at the roots, `values` `(..., order + 1, order + 1)`, by
+    Golub-Welsch and the three-term recurrence."""
     a, b = np.asarray(a, np.float64), np.asarray(b, np.float64)
     n = order + 1
-    off = np.sqrt(b[1:n])
-    jacobi = np.diag(a[:n]) + np.diag(off, 1) + np.diag(off, -1)
+    jacobi = np.zeros(a.shape[:-1] + (n, n))
+    k = np.arange(n)
+    jacobi[..., k, k] = a[..., :n]
+    jacobi[..., k[1:], k[:-1]] = jacobi[..., k[:-1], k[1:]] = np.sqrt(b[..., 1:n])
     roots, vectors = np.linalg.eigh(jacobi)
-    values = orthonormal_values(a, b, roots, order)
-    return Rule(roots, vectors[0] ** 2, values, float(a[0]), float(np.sqrt(b[1])))
+    values = orthonormal_values(a[..., None, :], b[..., None, :], roots, order)
+    return roots, vectors[..., 0, :] ** 2, values
+
+
+def rule_from_recurrence(a: np.ndarray, b: np.ndarray, order: int) -> Rule:
+    """The `Rule` of the family with monic recurrence `a`, `b` (at least
+    `order + 1` of each), in numpy float64 (`gauss_rules`), without a JAX call
+    (MEgPC builds one per element)."""
+    a, b = np.asarray(a, np.float64), np.asarray(b, np.float64)
+    roots, weights, values = gauss_rules(a, b, order)
+    return Rule(roots, weights, values, float(a[0]), float(np.sqrt(b[1])))
 
 
 @_cached
@@ -214,27 +229,34 @@ def ecm(basis: PolynomialBasis) -> Design:
     return ecm_design(rules, basis.multiindex)
 
 
+def ecm_axis(roots, weights, values, centre, spread) -> tuple:
+    """One dimension's candidates in ECM's order (leading axes: a batch of
+    rules; `centre` and `spread` of the batch's shape): the roots, the anchor
+    (largest weight, then nearest the centre, then lowest) first and the others
+    nearest it first; their distances from the anchor in units of `spread`; and
+    the rule's `values` rows in that order."""
+    roots, weights = np.asarray(roots), np.asarray(weights)
+    centre = np.asarray(centre, np.float64)[..., None]
+    spread = np.asarray(spread, np.float64)[..., None]
+    keys = (roots, np.round(np.abs(roots - centre) / spread, 10), -weights.round(12))
+    anchor = np.take_along_axis(roots, np.lexsort(keys, axis=-1)[..., :1], axis=-1)
+    distance = np.round(np.abs(roots - anchor) / spread, 10)
+    perm = np.lexsort((roots, distance), axis=-1)
+    coords = np.take_along_axis(roots, perm, axis=-1)
+    scaled = (coords - coords[..., :1]) / spread
+    return coords, scaled, np.take_along_axis(np.asarray(values), perm[..., None], -2)
+
+
 def ecm_design(rules: list[Rule], index: np.ndarray) -> Design:
     """`ecm` from each dimension's `Rule` and the basis's multi-indices."""
     dim = len(rules)
     order = rules[0].roots.shape[0] - 1
     n_terms = index.shape[0]
     coords, scaled, tables = [], [], []
-    for rule in rules:
-        roots, weights, spread = rule.roots, rule.weights, rule.spread
-        # The anchor: largest weight, then nearest the centre, then lowest.
-        anchor = np.lexsort(
-            (
-                roots,
-                np.round(np.abs(roots - rule.centre) / spread, 10),
-                -weights.round(12),
-            )
-        )[0]
-        # Roots nearest the anchor first (index 0 is the anchor itself).
-        perm = np.lexsort((roots, np.round(np.abs(roots - roots[anchor]) / spread, 10)))
-        coords.append(roots[perm])
-        scaled.append((roots[perm] - roots[perm[0]]) / spread)
-        tables.append(rule.values[perm])
+    for r in rules:
+        axis = ecm_axis(r.roots, r.weights, r.values, r.centre, r.spread)
+        for out, x in zip((coords, scaled, tables), axis, strict=True):
+            out.append(x)
 
     def rows(points: np.ndarray) -> np.ndarray:
         out = np.ones((points.shape[0], n_terms))
@@ -294,6 +316,74 @@ def ecm_design(rules: list[Rule], index: np.ndarray) -> Design:
     matrix = rows(points)
     cond = _check_condition(matrix, "ecm")
     return Design(nodes, np.linalg.inv(matrix), "ecm", cond)
+
+
+def ecm_select(scaled: list, tables: list, index: np.ndarray):
+    """`ecm_design` for a batch of `K` designs at once, in `jax.numpy` (for
+    compiled use), from each dimension's candidates' distances from the anchor
+    `scaled[i]` `(K, n)` and values `tables[i]` `(K, n, n)` in ECM's order
+    (`ecm_axis`). Returns each design's root positions `(K, terms, d)` and
+    projection `(K, terms, terms)`, the inverse of its square matrix.
+
+    The same rule, term by term: of the candidates in the term's support not yet
+    taken (else, of every candidate), the nearest (rounded as `ecm_design`
+    rounds, ties to the lexicographically first) whose row keeps the rows
+    independent. The inverse comes with the rows' Gram-Schmidt basis `Q = S M`
+    (`S` triangular) as `Q^T S`, without a factorisation."""
+    dim, n = len(scaled), scaled[0].shape[-1]
+    grid = np.asarray(list(itertools.product(range(n), repeat=dim)))
+    rows = functools.reduce(
+        lambda x, y: x * y,
+        [tables[i][:, grid[:, i]][:, :, index[:, i]] for i in range(dim)],
+    )  # (K, candidates, terms)
+    d2 = jnp.round(sum(scaled[i][:, grid[:, i]] ** 2 for i in range(dim)), 10)
+    inside = np.stack([np.all(grid[:, t == 0] == 0, axis=1) for t in index])
+    n_terms = index.shape[0]
+    norms = jnp.sqrt(jnp.sum(rows**2, axis=-1))
+    terms = jnp.arange(n_terms)
+
+    # Modified Gram-Schmidt over all candidates at once, each new direction
+    # taken off twice: `resid` are the candidates' rows less their projections
+    # on the chosen directions, `along` those projections' coefficients.
+    # Elementwise (the batches are tiny): no batched matrix products.
+    def take(t, state):
+        resid, along, q, s, chosen, picks = state
+        length = jnp.sqrt(jnp.sum(resid**2, axis=-1))
+        ok = (length > _INDEPENDENT * norms) & ~chosen
+        mine = ok & jnp.asarray(inside)[t][None]
+        near = jnp.where(mine, d2, jnp.inf)
+        near = jnp.where(jnp.any(mine, axis=1, keepdims=True), near, d2)
+        pick = jnp.argmin(jnp.where(ok, near, jnp.inf), axis=1)
+        hot = jnp.arange(rows.shape[1])[None] == pick[:, None]  # (K, candidates)
+        weight = hot.astype(rows.dtype)[..., None]
+        size = jnp.sum(jnp.where(hot, length, 0.0), axis=1)[:, None]
+        direction = jnp.sum(weight * resid, axis=1) / size
+        # The new row of S: e_t less the chosen rows' share of the pick.
+        share = jnp.sum(jnp.sum(weight * along, axis=1)[..., None] * s, axis=1)
+        srow = (jnp.where(terms == t, 1.0, 0.0)[None] - share) / size
+        at = (terms == t)[None, None]
+        for _ in range(2):
+            p = jnp.sum(resid * direction[:, None], axis=-1, keepdims=True)
+            resid = resid - p * direction[:, None]
+            along = along + jnp.where(at, p, 0.0)
+        q = jnp.where(at.reshape(1, -1, 1), direction[:, None], q)
+        s = jnp.where(at.reshape(1, -1, 1), srow[:, None], s)
+        picks = jnp.where((terms == t)[None], pick[:, None], picks)
+        return resid, along, q, s, chosen | hot, picks
+
+    k = rows.shape[0]
+    square = jnp.zeros((k, n_terms, n_terms), rows.dtype)
+    state = (
+        rows,
+        jnp.zeros_like(rows),
+        square,
+        square,
+        jnp.zeros(rows.shape[:2], bool),
+    )
+    state += (jnp.zeros((k, n_terms), int),)
+    _, _, q, s, _, picks = jax.lax.fori_loop(0, n_terms, take, state)
+    projection = jnp.sum(q[:, :, :, None] * s[:, :, None, :], axis=1)
+    return jnp.asarray(grid)[picks], projection
 
 
 @_cached

@@ -318,23 +318,25 @@ class Tabulated(AbstractPolynomials):
 
 
 def stieltjes(
-    nodes: Float[np.ndarray, " q"], weights: Float[np.ndarray, " q"], n: int
+    nodes: Float[np.ndarray, "*batch q"], weights: Float[np.ndarray, "*batch q"], n: int
 ) -> tuple[np.ndarray, np.ndarray]:
-    """Monic recurrence coefficients `(a, b)`, `n` of each, of the discrete
-    measure `sum_j weights_j delta(x - nodes_j)` (weights summing to one), by the
-    discretised Stieltjes procedure, in numpy float64. Exact for the discrete
-    measure while `n` is well below the number of nodes."""
+    """Monic recurrence coefficients `(a, b)`, `(*batch, n)` each, of the discrete
+    measures `sum_j weights_j delta(x - nodes_j)` (weights summing to one along
+    the last axis), by the discretised Stieltjes procedure, in numpy float64.
+    Exact for the discrete measure while `n` is well below the number of nodes."""
     x, w = np.asarray(nodes, np.float64), np.asarray(weights, np.float64)
-    a, b = np.zeros(n), np.zeros(n)
-    b[0] = 1.0
+    batch = np.broadcast_shapes(x.shape, w.shape)[:-1]
+    a, b = np.zeros(batch + (n,)), np.zeros(batch + (n,))
+    b[..., 0] = 1.0
     p_prev, p = np.zeros_like(x), np.ones_like(x)
-    norm = np.sum(w * p * p)
+    norm = np.sum(w * p * p, axis=-1)
     for k in range(n):
-        a[k] = np.sum(w * x * p * p) / norm
+        a[..., k] = np.sum(w * x * p * p, axis=-1) / norm
         if k + 1 == n:
             break
-        p_prev, p = p, (x - a[k]) * p - (b[k] if k else 0.0) * p_prev
-        new_norm = np.sum(w * p * p)
-        b[k + 1] = new_norm / norm
+        previous = b[..., k, None] * p_prev if k else 0.0
+        p_prev, p = p, (x - a[..., k, None]) * p - previous
+        new_norm = np.sum(w * p * p, axis=-1)
+        b[..., k + 1] = new_norm / norm
         norm = new_norm
     return a, b

@@ -14,9 +14,10 @@ must split:
   only when the children would not fit its capacity, or at the end. With
   `"deferred"` every final element's nodes are then solved again from the first
   output time by the same compiled call, so all trajectories are exact.
-- with `"deferred"` and every input uniform, every element has the same local
-  design, and the same split is made on the device instead (`_device_split`),
-  without a callback.
+- with `"deferred"` the same split is made on the device instead, without a
+  callback, from tables of every interval an element can hold
+  (`_device_split`), wherever they can be built (ECM nodes, or uniform
+  inputs).
 - with `restart="resolve"` the call returns to the host, which splits, solves the
   children's nodes from the first output time (through the same compiled call),
   and starts it again.
@@ -47,7 +48,7 @@ from .._ensemble import (
 from .._multiindex import total_degree
 from .._problem import Problem
 from .._progress import NoProgressMeter
-from ._device_split import UniformDesign, divide as device_divide, uniform_design
+from ._device_split import Tables, divide as device_divide, rows_of, tables
 from ._element import children
 from ._local import Local, LocalBuilder
 from ._splitting import AdaptiveSplitting, verdict
@@ -70,12 +71,14 @@ def _capacity(n: int) -> int:
 
 
 class _Slots(NamedTuple):
-    """The elements of one capacity `C`: boxes in `u` `(C, d)`, birth times,
-    standard nodes `xi` `(C, n, d)` and projections `(C, terms, n)`; the first
-    `count` slots are real, the rest copies of slot 0."""
+    """The elements of one capacity `C`: boxes in `u` `(C, d)`, their intervals'
+    rows in the device split's tables (`node`, zeros without them), birth
+    times, standard nodes `xi` `(C, n, d)` and projections `(C, terms, n)`; the
+    first `count` slots are real, the rest copies of slot 0."""
 
     low: Float[Array, "C d"]
     high: Float[Array, "C d"]
+    node: Int[Array, "C d"]
     born: Float[Array, " C"]
     xi: Float[Array, "C n d"]
     projection: Float[Array, "C terms n"]
@@ -185,8 +188,7 @@ class _Call(NamedTuple):
     """What every window of one `_advance` call shares: the solve, the output
     times padded by a window (`ts_pad`), where to stop, the traced flags and
     thresholds, eq 9's `loc` and `scale` of the laws, the multi-indices, and
-    the elements' shared design where splits are made on the device (else
-    `None`)."""
+    the tables of the splits made on the device (else `None`)."""
 
     model: object
     names: tuple
@@ -204,7 +206,7 @@ class _Call(NamedTuple):
     loc: Float[Array, " d"]
     scale: Float[Array, " d"]
     index: np.ndarray
-    design: UniformDesign | None
+    tables: Tables | None
 
     @property
     def n_times(self) -> int:
@@ -291,23 +293,23 @@ def _divide(i, slots: _Slots, y, c, v):
 
 
 def _divide_here(call: _Call, i, slots: _Slots, y, c, v):
-    """The same split made on the device (`call.design`: uniform inputs)."""
+    """The same split made on the device (`call.tables`)."""
     t = call.ts_pad[i]
-    out = device_divide(call.design, call.index, call.order, t, slots, v, call.split)
+    out = device_divide(call.tables, call.index, call.order, t, slots, v, call.split)
     kids = jnp.einsum("cnl,cls->cns", out.values, c[out.source])
     # Only the children's states change (as the callback's `rows`).
     y = jnp.where(out.changed[:, None, None], kids, y)
     count = out.count.astype(slots.count.dtype)
-    new = slots._replace(low=out.low, high=out.high, born=out.born, xi=out.xi)
-    return new._replace(count=count), y, out.overflow, out.held
+    new = _Slots(out.low, out.high, out.node, out.born, out.xi, out.projection, count)
+    return new, y, out.overflow, out.held
 
 
 def _split_here(call: _Call, i, slots: _Slots, y, c, v, need, held, counts):
     """Where a split is due and `inline`: split now (on the device if
-    `call.design`, else by the host callback), recording the new count at `i`;
+    `call.tables`, else by the host callback), recording the new count at `i`;
     `need` stays set only if the children did not fit. Otherwise `need` returns
     to the host."""
-    divide = _divide if call.design is None else functools.partial(_divide_here, call)
+    divide = _divide if call.tables is None else functools.partial(_divide_here, call)
     new, y, overflow, held_split = jax.lax.cond(
         need & call.inline,
         lambda: divide(i, slots, y, c, v),
@@ -416,15 +418,15 @@ def _advance(fixed, history, y):
     `y` `(C, n, S)` are the nodal states at `ts[i0]`, or are replaced by the
     initial states if `from_initial`. Checks eqs 22-24 at `i0` only if
     `check_first`, and at all only if `checking`. Splits on the device if the
-    shared design (`fixed[8]`) is not `None`."""
+    tables (`fixed[8]`) are not `None`."""
     (model, names, integrator), order, noise, width, progress, slots, ts_pad = fixed[:7]
     i0, stop, check_first, checking, from_initial, inline, split, loc, scale = fixed[7]
-    design = fixed[8]
+    device = fixed[8]
     n_cap, n_nodes, dim = slots.xi.shape
     index = total_degree(dim, order)
     call = _Call(
         model, names, integrator, order, noise, width, progress, ts_pad, stop,
-        checking, check_first, inline, split, loc, scale, index, design,
+        checking, check_first, inline, split, loc, scale, index, device,
     )  # fmt: skip
     start = initial_states(model, names, _columns(call, slots))
     y = jnp.where(from_initial, start.reshape(y.shape), y)
@@ -506,9 +508,7 @@ class _Loop:
         self.meter = meter
         self.progress = not isinstance(meter, NoProgressMeter)
         self.builder = LocalBuilder(problem.distributions, order, rule)
-        # Uniform inputs share one local design: splits are made on the device.
-        device = _DEVICE_SPLIT and split.restart == "deferred"
-        self.design = uniform_design(self.builder) if device else None
+        self.tables, self.rows = None, None  # the device split's (`prepare`)
         # Traced, so that other thresholds reuse the compiled loop.
         self.criterion = _Criterion(
             *(
@@ -522,12 +522,28 @@ class _Loop:
         self.counts: dict = {}  # output index of a split -> elements after it
         self.bar = meter.start("megpc", self.ts[-1] - self.ts[0])
 
+    def prepare(self, low, high) -> None:
+        """Tabulate the intervals of the elements that split from the boxes
+        `low`, `high`, so that the splits are made on the device, where they
+        can be (`restart="deferred"`)."""
+        if _DEVICE_SPLIT and self.split.restart == "deferred":
+            built = tables(self.builder, low, high, self.split.min_width)
+            if built is not None:
+                self.tables, self.rows = built
+
+    def node(self, low, high) -> np.ndarray:
+        """The boxes' rows in the device split's tables (zeros without them)."""
+        if self.rows is None:
+            return np.zeros(low.shape, np.int32)
+        return rows_of(self.rows, low, high)
+
     def slots(self, low, high, born, capacity: int) -> _Slots:
         """Host arrays of the elements `low`, `high` padded to `capacity`."""
         local = self.builder(low, high)
         return _Slots(
             low=_pad_rows(low, capacity),
             high=_pad_rows(high, capacity),
+            node=_pad_rows(self.node(low, high), capacity),
             born=_pad_rows(born, capacity),
             xi=_pad_rows(local.standard(), capacity),
             projection=_pad_rows(local.projection, capacity),
@@ -545,7 +561,7 @@ class _Loop:
             self.ts_pad,
             tuple(np.asarray(v) for v in scalars)
             + (self.criterion, self.loc, self.scale),
-            self.design,
+            self.tables,
         )
         run, history, y = _advance(fixed, history, y)
         run = jax.device_get(run)
@@ -695,6 +711,7 @@ class _Loop:
         changed = {
             "low": low[rows],
             "high": high[rows],
+            "node": self.node(low[rows], high[rows]),
             "born": born[rows],
             "xi": kids.standard(),
             "projection": kids.projection,
@@ -760,6 +777,7 @@ def adaptive(
     low = np.stack([e.low for e in elements])
     high = np.stack([e.high for e in elements])
     cap = _capacity(low.shape[0])
+    loop.prepare(low, high)
     slots = loop.slots(low, high, np.full(low.shape[0], ts[0]), cap)
     n_nodes, n_terms = slots.xi.shape[1], slots.projection.shape[1]
     n_states = np.shape(problem.model.initial_state())[-1]

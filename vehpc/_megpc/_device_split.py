@@ -1,15 +1,23 @@
-"""The adaptive loop's split on the device, for uniform inputs (no host callback).
+"""The adaptive loop's split on the device (no host callback).
 
-For uniform inputs every element's local family is Legendre in the affine local
-variable of eq 16, so every element has the same local design: the nodes `N` in
-the local variables and the projection from nodal values to coefficients. A split
-then needs nothing from the host: the plan of eqs 22-24 (`_Loop.plan`), the
-children's boxes (`children`, with the same slots as `_Loop.divide`), their
-standard nodes `shift + scale * N` (`Local.standard`) and the parents' bases at
-them (`_Loop.parent_values`) are computed here with `jax.numpy`, inside the
+A split halves boxes of the unit cube of probabilities, so every interval an
+element can hold along a dimension is a dyadic part of an interval of the
+initial partition, at most as many halvings deep as `min_width` allows. Each
+dimension's intervals are tabulated once per run, in a binary tree (`Axis`):
+the local family of each interval (`LocalBuilder`'s, the same numbers), its
+Gauss rule in ECM's order (`ecm_axis`) and the rows of its two halves. A
+uniform input's family does not depend on the interval (Legendre in the affine
+local variable of eq 16): its axis has one row.
+
+A split then needs nothing from the host: the plan of eqs 22-24 (`_Loop.plan`),
+the children's boxes and rows (with the same slots as `_Loop.divide`), their
+local designs (`ecm_select`, or the one shared design when every input is
+uniform), standard nodes and the parents' bases at them
+(`_Loop.parent_values`) are computed here with `jax.numpy`, inside the
 compiled window loop, and agree with the host's to rounding.
 """
 
+import math
 from typing import NamedTuple
 
 import jax
@@ -17,30 +25,147 @@ import jax.numpy as jnp
 import numpy as np
 from jaxtyping import Array, Bool, Float, Int
 
-from .._collocation import tensor_values
-from .._distributions import Uniform
+from .._collocation import ECM, ecm_axis, ecm_select, gauss_rules, tensor_values
 from ._local import LocalBuilder
 
+# A dimension is tabulated only up to this many intervals (else the split goes
+# through the host callback): 2**14 is a `min_width` of about 2**-12 on a
+# whole initial interval.
+_MAX_ROWS = 1 << 14
+# ECM's choice on the device is made for this many children at a time.
+_BATCH = 8
+# Tables of recent runs, by problem and partition (a warm call builds none).
+_TABLES: dict = {}
+_TABLES_KEPT = 32
 
-class UniformDesign(NamedTuple):
-    """The local design every element of uniform inputs shares: the nodes `(n, d)`
-    in the local variables, and the monic recurrence `a`, `b` `(m,)` of the
-    orthonormal Legendre polynomials (every dimension's family)."""
 
-    nodes: Float[Array, "n d"]
-    a: Float[Array, " m"]
-    b: Float[Array, " m"]
+class Axis(NamedTuple):
+    """One dimension's tabulated intervals (rows `R`): the monic recurrence `a`,
+    `b` `(R, m)` of each one's local family, the local variable's `shift` and
+    `scale` `(R,)`, the Gauss rule's roots in ECM's order (`coords`, `(R, n)`),
+    their distances from the anchor (`scaled`) and the orthonormal values at
+    them (`values`, `(R, n, n)`), and the rows of the interval's lower and
+    upper halves (`halves`, `(R, 2)`; at the table's depth, its own)."""
+
+    a: Float[Array, "R m"]
+    b: Float[Array, "R m"]
+    shift: Float[Array, " R"]
+    scale: Float[Array, " R"]
+    coords: Float[Array, "R n"]
+    scaled: Float[Array, "R n"]
+    values: Float[Array, "R n n"]
+    halves: Int[Array, "R 2"]
 
 
-def uniform_design(builder: LocalBuilder) -> UniformDesign | None:
-    """The design of `builder`'s elements if every input is uniform (built on the
-    unit box, on the host), else `None`."""
-    if not all(isinstance(d, Uniform) for d in builder.distributions):
+class Tables(NamedTuple):
+    """The tabulated axes, which dimensions are uniform (`affine`: one row, the
+    local variable the box's affine image), and where every one is, the design
+    all elements share (`fixed`: nodes `(n, d)` and projection `(terms, n)`;
+    else `None`, and each child's is chosen by `ecm_select`)."""
+
+    axes: tuple
+    affine: tuple
+    fixed: tuple | None
+
+
+def _heap(lo: float, hi: float, depth: int) -> tuple[np.ndarray, np.ndarray]:
+    """The intervals of the binary tree of `[lo, hi]` to `depth` halvings, in
+    heap order (the halves of row `h` at `2h + 1`, `2h + 2`), halved as
+    `children` halves."""
+    los, his = [np.asarray([lo])], [np.asarray([hi])]
+    for _ in range(depth):
+        p, q = los[-1], his[-1]
+        mid = (p + q) / 2
+        los.append(np.stack([p, mid], axis=1).ravel())
+        his.append(np.stack([mid, q], axis=1).ravel())
+    return np.concatenate(los), np.concatenate(his)
+
+
+def _axis(a, b, shift, scale, order: int, halves) -> Axis:
+    roots, weights, values = gauss_rules(a, b, order)
+    coords, scaled, values = ecm_axis(roots, weights, values, a[:, 0], np.sqrt(b[:, 1]))
+    return Axis(a, b, shift, scale, coords, scaled, values, halves)
+
+
+def _tabulate(builder: LocalBuilder, i: int, roots, min_width: float):
+    """Dimension `i`'s `Axis` over the trees of its initial intervals `roots`,
+    and the row of each interval, or `None` past `_MAX_ROWS`."""
+    los, his, halves, at = [], [], [], 0
+    for lo, hi in roots:
+        # Halving stops below `min_width`; one level more absorbs rounding.
+        depth = max(0, math.floor(math.log2((hi - lo) / min_width))) + 1
+        size = 2 ** (depth + 1) - 1
+        if at + size > _MAX_ROWS:
+            return None
+        p, q = _heap(lo, hi, depth)
+        h = np.arange(size)
+        inner = h < 2**depth - 1
+        lower = np.where(inner, 2 * h + 1, h)
+        halves.append(at + np.stack([lower, np.where(inner, 2 * h + 2, h)], axis=1))
+        los.append(p)
+        his.append(q)
+        at += size
+    lo, hi = np.concatenate(los), np.concatenate(his)
+    families = builder._families(i, lo, hi)
+    a, b, shift, scale = (np.stack([f[k] for f in families]) for k in range(1, 5))
+    axis = _axis(a, b, shift, scale, builder.order, np.concatenate(halves))
+    rows = {key: r for r, key in enumerate(zip(lo.tolist(), hi.tolist(), strict=True))}
+    return axis, rows
+
+
+def tables(builder: LocalBuilder, low, high, min_width: float):
+    """The `Tables` of `builder`'s elements splitting from the boxes `low`,
+    `high` `(K, d)` down to `min_width`, and each dimension's interval rows
+    (`None` for a uniform one); `None` where the split stays on the host: a
+    rule other than ECM for non-uniform inputs, or too many intervals."""
+    affine = tuple(key is None for key in builder.keys)
+    if not all(affine) and not isinstance(builder.rule, ECM):
         return None
-    dim = len(builder.distributions)
-    local = builder(np.zeros((1, dim)), np.ones((1, dim)))
-    a, b = builder.legendre
-    return UniformDesign(local.nodes[0], np.asarray(a), np.asarray(b))
+    roots = [
+        None
+        if affine[i]
+        else sorted(set(zip(low[:, i].tolist(), high[:, i].tolist(), strict=True)))
+        for i in range(low.shape[1])
+    ]
+    key = (builder.keys, builder.order, builder.rule_key, min_width, str(roots))
+    if key not in _TABLES:
+        if len(_TABLES) >= _TABLES_KEPT:
+            _TABLES.clear()
+        _TABLES[key] = _build(builder, roots, affine, min_width)
+    return _TABLES[key]
+
+
+def _build(builder: LocalBuilder, roots, affine, min_width: float):
+    la, lb = (x[None] for x in builder.legendre)
+    legendre = _axis(la, lb, np.zeros(1), np.ones(1), builder.order, np.zeros((1, 2)))
+    axes, rows = [], []
+    for i, intervals in enumerate(roots):
+        if affine[i]:
+            axes.append(legendre)
+            rows.append(None)
+            continue
+        built = _tabulate(builder, i, intervals, min_width)
+        if built is None:
+            return None
+        axes.append(built[0])
+        rows.append(built[1])
+    fixed = None
+    if all(affine):
+        local = builder(np.zeros((1, len(affine))), np.ones((1, len(affine))))
+        fixed = (local.nodes[0], local.projection[0])
+    axes = jax.device_put([x._replace(halves=x.halves.astype(np.int32)) for x in axes])
+    return Tables(tuple(axes), affine, fixed), rows
+
+
+def rows_of(rows: list, low: np.ndarray, high: np.ndarray) -> np.ndarray:
+    """The table rows `(K, d)` of the boxes' intervals (0 for a uniform
+    dimension)."""
+    out = np.zeros(low.shape, np.int32)
+    for i, table in enumerate(rows):
+        if table is not None:
+            pairs = zip(low[:, i].tolist(), high[:, i].tolist(), strict=True)
+            out[:, i] = [table[pair] for pair in pairs]
+    return out
 
 
 class Plan(NamedTuple):
@@ -110,45 +235,99 @@ def _assign(p: Plan, count: Int[Array, ""]) -> tuple:
 def _halves(low, high, halve, child):
     """The child boxes of `children` (`halve` `(C, d)`, child numbers `(C,)`):
     child `r`'s bit for a halved dimension is 1 for its upper half, the last
-    halved dimension the lowest bit."""
+    halved dimension the lowest bit. Also which half each child took, `(C, d)`
+    (0 lower, 1 upper; 0 where not halved)."""
     mid = (low + high) / 2
-    lo, hi, rest = [], [], child
+    lo, hi, up, rest = [], [], [], child
     for i in reversed(range(low.shape[1])):
         upper = halve[:, i] & (rest % 2 == 1)
         lower = halve[:, i] & (rest % 2 == 0)
         rest = jnp.where(halve[:, i], rest // 2, rest)
         lo.append(jnp.where(upper, mid[:, i], low[:, i]))
         hi.append(jnp.where(lower, mid[:, i], high[:, i]))
-    return jnp.stack(lo[::-1], axis=1), jnp.stack(hi[::-1], axis=1)
+        up.append(upper.astype(jnp.int32))
+    return (jnp.stack(x[::-1], axis=1) for x in (lo, hi, up))
 
 
-def standard(design: UniformDesign, low, high):
-    """The standard nodes `(C, n, d)` of the boxes `[low, high]` `(C, d)`."""
-    shift, scale = (low + high) - 1.0, high - low
-    return shift[:, None] + scale[:, None] * design.nodes[None]
+def _families(t: Tables, low, high, node):
+    """Per dimension, the local family's `(a, b, shift, scale)` of the boxes
+    `[low, high]` `(C, d)` with table rows `node`."""
+    out = []
+    for i, axis in enumerate(t.axes):
+        if t.affine[i]:
+            n_el = low.shape[0]
+            a, b = (jnp.broadcast_to(x[0], (n_el,) + x.shape[1:]) for x in axis[:2])
+            out.append((a, b, (low[:, i] + high[:, i]) - 1.0, high[:, i] - low[:, i]))
+        else:
+            r = node[:, i]
+            out.append((axis.a[r], axis.b[r], axis.shift[r], axis.scale[r]))
+    return out
 
 
-def parent_values(design: UniformDesign, index: np.ndarray, order: int, low, high, xi):
-    """`(C, n, terms)`: the bases of total degree `order` (multi-indices `index`)
-    of the boxes `[low, high]` `(C, d)` at the standard points `xi` `(C, n, d)`
-    (`_Loop.parent_values`)."""
-    shift, scale = (low + high) - 1.0, high - low
-    z = (xi - shift[:, None]) / scale[:, None]
-    recurrences = [(design.a, design.b)] * z.shape[-1]
-    return tensor_values(recurrences, z, order, index, jnp)
+def _ecm(t: Tables, index: np.ndarray, node):
+    """The ECM nodes `(B, n, d)` and projections `(B, terms, n)` of the boxes
+    with table rows `node` `(B, d)`."""
+    rows = [
+        jnp.zeros_like(node[:, i]) if t.affine[i] else node[:, i]
+        for i in range(node.shape[1])
+    ]
+    pick = [
+        (axis.coords[r], axis.scaled[r], axis.values[r])
+        for axis, r in zip(t.axes, rows, strict=True)
+    ]
+    points, projection = ecm_select([p[1] for p in pick], [p[2] for p in pick], index)
+    nodes = [
+        jnp.take_along_axis(p[0], points[:, :, i], axis=1) for i, p in enumerate(pick)
+    ]
+    return jnp.stack(nodes, axis=-1), projection
+
+
+def _designs(t: Tables, index: np.ndarray, node, changed, nodes, projection):
+    """The local nodes `(C, n, d)` and projections `(C, terms, n)` of the boxes
+    with table rows `node` where `changed` (elsewhere `nodes`, `projection`).
+    ECM's choice is made for `_BATCH` changed boxes at a time: a split changes
+    few, and its cost grows faster than the batch."""
+    n_el = node.shape[0]
+    if t.fixed is not None:
+        nodes, projection = t.fixed
+        return (
+            jnp.broadcast_to(nodes, (n_el,) + nodes.shape),
+            jnp.broadcast_to(projection, (n_el,) + projection.shape),
+        )
+    batch = min(_BATCH, n_el)
+    slots = jnp.argsort(~changed, stable=True)  # the changed slots first
+    n_changed = jnp.sum(changed)
+
+    def step(state):
+        start, nodes, projection = state
+        # `dynamic_slice` would clamp the start: the last batch may overlap the
+        # one before (the same slots get the same designs again).
+        position = jnp.minimum(start, n_el - batch) + jnp.arange(batch)
+        # Slots past the changed ones are dropped (out of range).
+        at = jnp.where(position < n_changed, slots[position], n_el)
+        z, p = _ecm(t, index, node[jnp.minimum(at, n_el - 1)])
+        nodes = nodes.at[at].set(z, mode="drop")
+        projection = projection.at[at].set(p, mode="drop")
+        return start + batch, nodes, projection
+
+    first = (jnp.zeros((), n_changed.dtype), nodes, projection)
+    _, nodes, projection = jax.lax.while_loop(lambda s: s[0] < n_changed, step, first)
+    return nodes, projection
 
 
 class DeviceSplit(NamedTuple):
-    """A split made on the device: the new boxes, birth times, standard nodes and
-    count, the slots that hold new children (`changed`), their parents' slots
-    (`source`), the parents' bases at the children's nodes (`values`), whether
-    the children did not fit the capacity (then nothing changed) and whether
-    `max_elements` held one back."""
+    """A split made on the device: the new boxes, table rows, birth times,
+    standard nodes, projections and count, the slots that hold new children
+    (`changed`), their parents' slots (`source`), the parents' bases at the
+    children's nodes (`values`), whether the children did not fit the capacity
+    (then nothing changed) and whether `max_elements` held one back."""
 
     low: Float[Array, "C d"]
     high: Float[Array, "C d"]
+    node: Int[Array, "C d"]
     born: Float[Array, " C"]
     xi: Float[Array, "C n d"]
+    projection: Float[Array, "C terms n"]
     count: Int[Array, ""]
     changed: Bool[Array, " C"]
     source: Int[Array, " C"]
@@ -158,10 +337,10 @@ class DeviceSplit(NamedTuple):
 
 
 def divide(
-    design: UniformDesign, index: np.ndarray, order: int, t, slots, v, split
+    t: Tables, index: np.ndarray, order: int, time, slots, v, split
 ) -> DeviceSplit:
     """Split the elements of `slots` (`_Slots`) by the verdict `v` and the
-    thresholds `split` (`_Criterion`) at time `t`, as `_Loop.split_in_place`
+    thresholds `split` (`_Criterion`) at `time`, as `_Loop.split_in_place`
     (bases of total degree `order`, multi-indices `index`); padding slots stay
     copies of slot 0."""
     n_cap = slots.low.shape[0]
@@ -170,18 +349,41 @@ def divide(
     overflow = p.count > n_cap
     source, child, changed = _assign(p, slots.count)
     changed = changed & ~overflow
-    lo_p, hi_p = slots.low[source], slots.high[source]
-    lo, hi = _halves(lo_p, hi_p, left[source], child)
-    xi = standard(design, lo, hi)
-    values = parent_values(design, index, order, lo_p, hi_p, xi)
+    lo_p, hi_p, node_p = slots.low[source], slots.high[source], slots.node[source]
+    halve = left[source]
+    lo, hi, upper = _halves(lo_p, hi_p, halve, child)
+    node = jnp.stack(
+        [
+            jnp.where(halve[:, i], axis.halves[node_p[:, i], upper[:, i]], node_p[:, i])
+            for i, axis in enumerate(t.axes)
+        ],
+        axis=1,
+    )
+    kids = _families(t, lo, hi, node)
+    z, projection = _designs(
+        t, index, node, changed, jnp.zeros_like(slots.xi), slots.projection
+    )
+    shift = jnp.stack([f[2] for f in kids], axis=-1)
+    scale = jnp.stack([f[3] for f in kids], axis=-1)
+    xi = shift[:, None] + scale[:, None] * z
+    parents = _families(t, lo_p, hi_p, node_p)
+    shift_p = jnp.stack([f[2] for f in parents], axis=-1)
+    scale_p = jnp.stack([f[3] for f in parents], axis=-1)
+    z_p = (xi - shift_p[:, None]) / scale_p[:, None]
+    recurrences = [(f[0][:, None], f[1][:, None]) for f in parents]
+    values = tensor_values(recurrences, z_p, order, index, jnp)
     count = jnp.where(overflow, slots.count, p.count)
     slot = jnp.arange(n_cap)
     keep = jnp.where(slot < count, slot, 0)  # padding: copies of slot 0
-    pick = changed[:, None]
-    low = jnp.where(pick, lo, slots.low)[keep]
-    high = jnp.where(pick, hi, slots.high)[keep]
-    born = jnp.where(changed, t, slots.born)[keep]
-    xi = jnp.where(pick[:, None], xi, slots.xi)[keep]
-    return DeviceSplit(
-        low, high, born, xi, count, changed, source, values, overflow, p.held
-    )
+    new = [
+        jnp.where(changed.reshape((-1,) + (1,) * (x.ndim - 1)), x, old)[keep]
+        for x, old in (
+            (lo, slots.low),
+            (hi, slots.high),
+            (node, slots.node),
+            (jnp.broadcast_to(time, slots.born.shape), slots.born),
+            (xi, slots.xi),
+            (projection, slots.projection),
+        )
+    ]
+    return DeviceSplit(*new, count, changed, source, values, overflow, p.held)

@@ -67,6 +67,23 @@ class Element(eqx.Module):
         return float(np.prod(self.high - self.low))
 
 
+def boxes(low: np.ndarray, high: np.ndarray) -> tuple[Element, ...]:
+    """The `Element`s of the boxes `low`, `high` `(K, dim)`, checked at once
+    (`Element` checks each box alone, which costs more than building it: the
+    adaptive loop makes hundreds)."""
+    low, high = np.array(low, np.float64), np.array(high, np.float64)
+    ok = np.all(np.isfinite(low) & np.isfinite(high))
+    if not (ok and np.all(low >= 0.0) and np.all(high <= 1.0) and np.all(low < high)):
+        raise ValueError("element boxes must have 0 <= low < high <= 1")
+    out = []
+    for lo, hi in zip(low, high, strict=True):
+        element = object.__new__(Element)
+        object.__setattr__(element, "low", lo)
+        object.__setattr__(element, "high", hi)
+        out.append(element)
+    return tuple(out)
+
+
 def _grid(counts, dim: int) -> tuple[Element, ...]:
     """`prod(counts)` equal-probability boxes, the last dimension fastest."""
     given = counts

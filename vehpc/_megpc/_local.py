@@ -23,6 +23,7 @@ share most of their intervals, cost a lookup each.
 import functools
 from typing import NamedTuple
 
+import equinox as eqx
 import jax
 import jax.numpy as jnp
 import numpy as np
@@ -92,25 +93,35 @@ def _law_key(dist) -> tuple:
     )
 
 
+@eqx.filter_jit
+def _discretised(dist, u_lo, u_hi, gl_x):
+    """The points `x` `(K, q)` of the rule `gl_x` over the standard intervals
+    with probabilities `[u_lo, u_hi]`, and the standard density there."""
+    x_lo, x_hi = dist.standard_icdf(u_lo), dist.standard_icdf(u_hi)
+    x = (x_lo + x_hi)[:, None] / 2 + (x_hi - x_lo)[:, None] / 2 * gl_x[None]
+    return x, dist.standard_pdf(x)
+
+
 def _conditional(dist, lo: np.ndarray, hi: np.ndarray, m: int):
     """Recurrences `(K, m)` and local variables `(K,)` of `dist`'s standard law
     conditioned on the probability intervals `[lo, hi]`."""
     # In float32 (x64 off) 1 - 1e-14 rounds to 1, whose quantile is inf.
     tail = max(_TAIL, float(np.finfo(jnp.result_type(float)).eps))
     u_lo, u_hi = np.clip(lo, tail, 1 - tail), np.clip(hi, tail, 1 - tail)
-    x_lo = np.asarray(dist.standard_icdf(jnp.asarray(u_lo)), np.float64)
-    x_hi = np.asarray(dist.standard_icdf(jnp.asarray(u_hi)), np.float64)
+    # One compiled call, its batch padded to a power of two (few compilations).
+    n = lo.shape[0]
+    rows = np.zeros(max(16, 1 << (n - 1).bit_length()), dtype=int)
+    rows[:n] = np.arange(n)
     gl_x, gl_w = _discrete_rule()
-    x = (x_lo + x_hi)[:, None] / 2 + (x_hi - x_lo)[:, None] / 2 * gl_x
-    w = gl_w * np.asarray(dist.standard_pdf(jnp.asarray(x)), np.float64)
+    x, pdf = _discretised(dist, u_lo[rows], u_hi[rows], gl_x)
+    x, pdf = (np.asarray(v, np.float64)[:n] for v in (x, pdf))
+    w = gl_w * pdf
     w = w / w.sum(axis=1, keepdims=True)
-    out = []
-    for k in range(lo.shape[0]):
-        ak, bk = stieltjes(x[k], w[k], m)
-        centre, spread = ak[0], np.sqrt(bk[1])
-        b_local = np.concatenate([[1.0], bk[1:] / spread**2])
-        out.append(((ak - centre) / spread, b_local, centre, spread))
-    return out
+    a, b = stieltjes(x, w, m)
+    centre, spread = a[:, 0], np.sqrt(b[:, 1])
+    a_local = (a - centre[:, None]) / spread[:, None]
+    b_local = np.concatenate([b[:, :1], b[:, 1:] / spread[:, None] ** 2], axis=1)
+    return list(zip(a_local, b_local, centre.tolist(), spread.tolist(), strict=True))
 
 
 class LocalBuilder:
@@ -121,6 +132,9 @@ class LocalBuilder:
         self.distributions = tuple(distributions)
         self.order = order
         self.rule = rule
+        # ECM and TensorGauss have no fields: their type keys the tables (an
+        # `eqx.Module` compares slowly).
+        self.rule_key = type(rule)
         self.index = total_degree(len(self.distributions), order)
         self.rows: dict = {}  # box -> its local data
         self.designs: dict = {}  # families' keys -> design (`_DESIGNS` by rule)
@@ -164,7 +178,7 @@ class LocalBuilder:
         # The builder's own table first: its keys hash without the rule.
         if keys in self.designs:
             return self.designs[keys]
-        key = (self.rule, self.order, keys)
+        key = (self.rule_key, self.order, keys)
         if key not in _DESIGNS:
             rules = [rule_from_recurrence(a, b, self.order) for a, b in families]
             design = self.rule.from_rules(rules, self.index)

@@ -15,7 +15,7 @@ from .._polynomials import Legendre
 from .._problem import Problem
 from .._progress import AbstractProgressMeter, progress_meter_of
 from ._adaptive import adaptive
-from ._element import Element, partition
+from ._element import Element, boxes, partition
 from ._local import LocalBuilder
 from ._result import MEgPCResult
 from ._splitting import AdaptiveSplitting
@@ -149,7 +149,7 @@ def megpc(
         low, high, born, local, coefficients, n_active, split_times, steps = adaptive(
             problem, order, rule, elements, split, meter
         )
-        elements = tuple(Element(lo, hi) for lo, hi in zip(low, high, strict=True))
+        elements = boxes(low, high)
     else:
         local, coefficients, born, n_active, split_times = _fixed(
             problem, order, rule, elements
