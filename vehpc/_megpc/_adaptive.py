@@ -16,8 +16,8 @@ must split:
   output time by the same compiled call, so all trajectories are exact.
 - with `"deferred"` the same split is made on the device instead, without a
   callback, from tables of every interval an element can hold
-  (`_device_split`), wherever they can be built (ECM nodes, or uniform
-  inputs).
+  (`_device_split`), wherever they can be built (ECM nodes, or every input
+  uniform).
 - with `restart="resolve"` the call returns to the host, which splits, solves the
   children's nodes from the first output time (through the same compiled call),
   and starts it again.
