@@ -507,6 +507,15 @@ FLOAT32 = textwrap.dedent(
     me = vp.megpc(uniform, 3, vp.AdaptiveSplitting(theta1=1e-4))
     assert me.std.dtype == jnp.float32 and len(me.elements) > 1
     assert np.all(np.isfinite(np.asarray(me.std)))
+    # Table 2's normal inputs to 2 s: ECM's nodes chosen on the device, its rank
+    # test at float32's rounding (a float64 threshold took dependent rows).
+    from vehpc.studies import quarter_car_problem
+    t2 = quarter_car_problem("step", "normal", "table2")
+    laws = dict(zip(t2.names, t2.distributions))
+    me = vp.megpc(vp.Problem(t2.model, laws, t2.ts[:101], t2.integrator), 3,
+                  vp.AdaptiveSplitting())
+    assert me.std.dtype == jnp.float32 and len(me.elements) > 4
+    assert np.all(np.isfinite(np.asarray(me.std)))
     try:
         vp.gpc(vp.Problem(car, {"ks": vp.Uniform(360.0, 440.0)},
                           jnp.linspace(0.0, 1.0, 5), vp.Integrator(rtol=1e-10)), 2)

@@ -341,6 +341,9 @@ def ecm_select(scaled: list, tables: list, index: np.ndarray):
     n_terms = index.shape[0]
     norms = jnp.sqrt(jnp.sum(rows**2, axis=-1))
     terms = jnp.arange(n_terms)
+    # A dependent row keeps a residual of its rounding, a few eps: in float32
+    # that passes the host's float64 threshold, so it is at least 1000 eps.
+    independent = max(_INDEPENDENT, 1000 * float(jnp.finfo(rows.dtype).eps))
 
     # Modified Gram-Schmidt over all candidates at once, each new direction
     # taken off twice: `resid` are the candidates' rows less their projections
@@ -349,7 +352,7 @@ def ecm_select(scaled: list, tables: list, index: np.ndarray):
     def take(t, state):
         resid, along, q, s, chosen, picks = state
         length = jnp.sqrt(jnp.sum(resid**2, axis=-1))
-        ok = (length > _INDEPENDENT * norms) & ~chosen
+        ok = (length > independent * norms) & ~chosen
         mine = ok & jnp.asarray(inside)[t][None]
         near = jnp.where(mine, d2, jnp.inf)
         near = jnp.where(jnp.any(mine, axis=1, keepdims=True), near, d2)
