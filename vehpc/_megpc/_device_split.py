@@ -106,7 +106,7 @@ def _tabulate(builder: LocalBuilder, i: int, roots, min_width: float):
         his.append(q)
         at += size
     lo, hi = np.concatenate(los), np.concatenate(his)
-    families = builder._families(i, lo, hi)
+    families = builder.families(i, lo, hi)
     a, b, shift, scale = (np.stack([f[k] for f in families]) for k in range(1, 5))
     axis = _axis(a, b, shift, scale, builder.order, np.concatenate(halves))
     rows = {key: r for r, key in enumerate(zip(lo.tolist(), hi.tolist(), strict=True))}
@@ -153,7 +153,8 @@ def _build(builder: LocalBuilder, roots, affine, min_width: float):
     if all(affine):
         local = builder(np.zeros((1, len(affine))), np.ones((1, len(affine))))
         fixed = (local.nodes[0], local.projection[0])
-    axes = jax.device_put([x._replace(halves=x.halves.astype(np.int32)) for x in axes])
+    axes = [x._replace(halves=x.halves.astype(np.int32)) for x in axes]
+    axes, fixed = jax.device_put((axes, fixed))
     return Tables(tuple(axes), affine, fixed), rows
 
 

@@ -148,7 +148,7 @@ class LocalBuilder:
                 for d in self.distributions
             )
 
-    def _families(self, i: int, lo: np.ndarray, hi: np.ndarray) -> list:
+    def families(self, i: int, lo: np.ndarray, hi: np.ndarray) -> list:
         """`(key, a, b, shift, scale)` of dimension `i` for each interval."""
         if self.keys[i] is None:
             # Uniform: Legendre in the affine variable of eq 16.
@@ -189,7 +189,7 @@ class LocalBuilder:
     def _build(self, low: np.ndarray, high: np.ndarray) -> list[tuple]:
         """`(a, b, shift, scale, nodes, projection)` of each box."""
         n_el, dim = low.shape
-        per_dim = [self._families(i, low[:, i], high[:, i]) for i in range(dim)]
+        per_dim = [self.families(i, low[:, i], high[:, i]) for i in range(dim)]
         out = []
         for k in range(n_el):
             entries = [per_dim[i][k] for i in range(dim)]
