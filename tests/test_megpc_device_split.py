@@ -17,19 +17,33 @@ from vehpc._megpc._splitting import Verdict
 from vehpc.studies import quarter_car_problem
 
 
+def _counted(loop, split, calls, *args):
+    """`_Loop.split_in_place` (`split`), counted in `calls`."""
+    calls.append(1)
+    return split(loop, *args)
+
+
 def _both(problem, order, split, **kwargs):
     """The run with splits on the device and by the host callback, with the
-    warnings of each."""
-    out = []
+    warnings of each; `_both.calls` counts each run's callbacks (by the loop's
+    method, which the callback looks up when called: a compiled program keeps
+    the callback function it was traced with)."""
+    out, split_in_place, _both.calls = [], _adaptive._Loop.split_in_place, []
     for device in (True, False):
+        calls = []
         _adaptive._DEVICE_SPLIT = device
+        _adaptive._Loop.split_in_place = functools.partialmethod(
+            _counted, split_in_place, calls
+        )
         try:
             with warnings.catch_warnings(record=True) as caught:
                 warnings.simplefilter("always")
                 result = vp.megpc(problem, order, split, **kwargs)
         finally:
             _adaptive._DEVICE_SPLIT = True
+            _adaptive._Loop.split_in_place = split_in_place
         out.append((result, sorted(str(w.message) for w in caught)))
+        _both.calls.append(len(calls))
     return out
 
 
@@ -81,17 +95,8 @@ def test_quarter_car(inputs):
     device, host = _both(problem, 3, vp.AdaptiveSplitting())
     _assert_same(device, host)
     assert len(device[0].split_times) > 5
-
-
-@pytest.mark.parametrize("inputs", ["uniform", "normal"])
-def test_device_split_makes_no_callback(monkeypatch, inputs):
-    def refuse(*args):
-        raise AssertionError("the host callback was called")
-
-    monkeypatch.setattr(_adaptive, "_host_split", refuse)
-    problem = quarter_car_problem("step", inputs, "table2")
-    me = vp.megpc(problem, 3, vp.AdaptiveSplitting())
-    assert len(me.elements) > 8
+    # Every split of the device run stayed on the device.
+    assert _both.calls[0] == 0 and _both.calls[1] > 5
 
 
 def test_gauss_nodes_of_other_laws_split_on_the_host(monkeypatch):
@@ -99,10 +104,10 @@ def test_gauss_nodes_of_other_laws_split_on_the_host(monkeypatch):
     ones the callback splits, and the run agrees with ECM's device-split one
     to the methods' accuracy."""
     calls = []
-    host = _adaptive._host_split
-    monkeypatch.setattr(
-        _adaptive, "_host_split", lambda *a: calls.append(1) or host(*a)
+    split_in_place = functools.partialmethod(
+        _counted, _adaptive._Loop.split_in_place, calls
     )
+    monkeypatch.setattr(_adaptive._Loop, "split_in_place", split_in_place)
     problem = quarter_car_problem("step", "normal", "table2")
     gauss = vp.megpc(problem, 3, vp.AdaptiveSplitting(), nodes="gauss")
     assert calls
