@@ -118,6 +118,30 @@ def test_gauss_nodes_of_other_laws_split_on_the_host(monkeypatch):
     np.testing.assert_allclose(gauss.std[:, 0], ecm.std[:, 0], atol=1e-3 * peak)
 
 
+def test_three_inputs_split_several_dimensions_at_once():
+    # theta2 = 0.1: elements are halved along two or three dimensions at a time,
+    # and the count crosses the first capacity (16) inside the run.
+    split = vp.AdaptiveSplitting(1e-4, 0.5, 0.1, check_every=2)
+    device, host = _both(THREE, 2, split)
+    _assert_same(device, host)
+    me = device[0]
+    widths = np.stack([e.high - e.low for e in me.elements])
+    assert np.any(np.sum(widths < 1.0, axis=1) >= 2)
+    assert len(me.elements) > _adaptive._MIN_CAPACITY
+
+
+def test_max_elements_and_min_width():
+    split = vp.AdaptiveSplitting(1e-4, 0.5, 0.1, check_every=2, max_elements=12)
+    device, host = _both(THREE, 2, split)
+    _assert_same(device, host)
+    assert any("max_elements=12" in w for w in device[1])
+    assert len(device[0].elements) <= 12
+    split = vp.AdaptiveSplitting(1e-5, 0.5, check_every=2, min_width=0.25)
+    device, host = _both(THREE, 2, split)
+    _assert_same(device, host)
+    assert any("smallest width" in w for w in device[1])
+
+
 @pytest.mark.parametrize("inputs", ["uniform", "normal"])
 def test_initial_partition_at_capacity(inputs):
     # 16 initial elements fill the first capacity: the first split overflows,
