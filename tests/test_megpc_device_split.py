@@ -1,7 +1,7 @@
-"""Adaptive MEgPC's split on the device (`restart="deferred"`) against the host
-callback's, which `_adaptive._DEVICE_SPLIT = False` forces: uniform inputs (one
-shared local design) and normal, Gamma and Beta inputs (tabulated intervals,
-ECM chosen on the device)."""
+"""Adaptive MEgPC's split on the device (`restart="deferred"` and `"project"`)
+against the host callback's, which `_adaptive._DEVICE_SPLIT = False` forces:
+uniform inputs (one shared local design) and normal, Gamma and Beta inputs
+(tabulated intervals, ECM chosen on the device)."""
 
 import functools
 import warnings
@@ -89,10 +89,15 @@ MIXED = vp.Problem(
 )
 
 
-@pytest.mark.parametrize("inputs", ["uniform", "normal"])
-def test_quarter_car(inputs):
+@pytest.mark.parametrize(
+    "inputs, restart",
+    [("uniform", "deferred"), ("normal", "deferred"), ("normal", "project")],
+)
+def test_quarter_car(inputs, restart):
+    # With "project" the children's pasts are restricted on the device (the
+    # loop's event log) and by the host after the run.
     problem = quarter_car_problem("step", inputs, "table2")
-    device, host = _both(problem, 3, vp.AdaptiveSplitting())
+    device, host = _both(problem, 3, vp.AdaptiveSplitting(restart=restart))
     _assert_same(device, host)
     assert len(device[0].split_times) > 5
     # Every split of the device run stayed on the device.
@@ -118,10 +123,11 @@ def test_gauss_nodes_of_other_laws_split_on_the_host(monkeypatch):
     np.testing.assert_allclose(gauss.std[:, 0], ecm.std[:, 0], atol=1e-3 * peak)
 
 
-def test_three_inputs_split_several_dimensions_at_once():
+@pytest.mark.parametrize("restart", ["deferred", "project"])
+def test_three_inputs_split_several_dimensions_at_once(restart):
     # theta2 = 0.1: elements are halved along two or three dimensions at a time,
     # and the count crosses the first capacity (16) inside the run.
-    split = vp.AdaptiveSplitting(1e-4, 0.5, 0.1, check_every=2)
+    split = vp.AdaptiveSplitting(1e-4, 0.5, 0.1, check_every=2, restart=restart)
     device, host = _both(THREE, 2, split)
     _assert_same(device, host)
     me = device[0]

@@ -14,10 +14,11 @@ must split:
   only when the children would not fit its capacity, or at the end. With
   `"deferred"` every final element's nodes are then solved again from the first
   output time by the same compiled call, so all trajectories are exact.
-- with `"deferred"` the same split is made on the device instead, without a
-  callback, from tables of every interval an element can hold
-  (`_device_split`), wherever they can be built (ECM nodes, or every input
-  uniform).
+- with `"deferred"` and `"project"` the same split is made on the device
+  instead, without a callback, from tables of every interval an element can
+  hold (`_device_split`), wherever they can be built (ECM nodes, or every input
+  uniform). With `"project"` the children's pasts are then restricted from
+  their parents' at the end of the call (`_Events`).
 - with `restart="resolve"` the call returns to the host, which splits, solves the
   children's nodes from the first output time (through the same compiled call),
   and starts it again.
@@ -187,7 +188,8 @@ def _unpack(like, flat):
 class _Call(NamedTuple):
     """What every window of one `_advance` call shares: the solve, the output
     times padded by a window (`ts_pad`), where to stop, the traced flags and
-    thresholds, eq 9's `loc` and `scale` of the laws, the multi-indices, and
+    thresholds, eq 9's `loc` and `scale` of the laws, whether the children's
+    past is restricted from their parents' (`project`), the multi-indices, and
     the tables of the splits made on the device (else `None`)."""
 
     model: object
@@ -205,6 +207,7 @@ class _Call(NamedTuple):
     split: _Criterion
     loc: Float[Array, " d"]
     scale: Float[Array, " d"]
+    project: Bool[Array, ""]
     index: np.ndarray
     tables: Tables | None
 
@@ -213,15 +216,68 @@ class _Call(NamedTuple):
         return self.ts_pad.shape[0] - self.width
 
 
+class _Events(NamedTuple):
+    """`restart="project"` on the device: the children's pasts to restrict at
+    the end of the call, in the order made (`n` of them): the output index of
+    the split, the child's slot, its parent's (`source`) and the restriction
+    `(terms, terms)`. A call changes at most twice as many slots as it adds
+    elements, so twice the capacity holds them all."""
+
+    n: Int[Array, ""]
+    i: Int[Array, " E"]
+    slot: Int[Array, " E"]
+    source: Int[Array, " E"]
+    restrict: Float[Array, "E terms terms"]
+
+    @classmethod
+    def empty(cls, n_cap: int, n_terms: int, dtype) -> "_Events":
+        size = 2 * n_cap
+        zeros = jnp.zeros(size, jnp.int32)
+        eye = jnp.broadcast_to(jnp.eye(n_terms, dtype=dtype), (size, n_terms, n_terms))
+        return cls(jnp.zeros((), jnp.int32), zeros, zeros, zeros, eye)
+
+    def record(self, i, mask, source, restrict) -> "_Events":
+        """Append the slots in `mask` of a split at `ts[i]`: the appended children
+        first (descending slots), since the first child's slot is its
+        parent's."""
+        n_cap = mask.shape[0]
+        slot = jnp.arange(n_cap, dtype=jnp.int32)
+        order = jnp.argsort(jnp.where(mask, -slot, n_cap), stable=True)
+        m = jnp.sum(mask, dtype=jnp.int32)
+        at = jnp.where(slot < m, self.n + slot, self.i.shape[0])
+        return _Events(
+            self.n + m,
+            self.i.at[at].set(jnp.asarray(i, jnp.int32), mode="drop"),
+            self.slot.at[at].set(order.astype(jnp.int32), mode="drop"),
+            self.source.at[at].set(source[order], mode="drop"),
+            self.restrict.at[at].set(restrict[order], mode="drop"),
+        )
+
+    def apply(self, history):
+        """Each recorded child's history up to its split as its parent's there
+        times the restriction, in the order recorded (a grandchild's parent has
+        its own past by then); after the split its own windows wrote it."""
+        t = jnp.arange(history.shape[2], dtype=jnp.int32)
+
+        def one(k, history):
+            parent = history[self.source[k]]
+            past = jnp.einsum("jl,lts->jts", self.restrict[k], parent)
+            before = (t <= self.i[k])[None, :, None]
+            row = jnp.where(before, past, history[self.slot[k]])
+            return history.at[self.slot[k]].set(row)
+
+        return jax.lax.fori_loop(0, self.n, one, history)
+
+
 class _Carry(NamedTuple):
     """The window loop's state: the output index reached, the elements, their
     nodal states and coefficient history, whether a split is due that the call
     did not make (`need`) or a window failed, the last window's members' `ok`
     flags, member-steps, the first index where `min_width` or `max_elements`
     held a split back (-1 if none), the element count after each split by
-    output index (-1 where none was), each member's next first step, and
-    whether no window was solved yet (`fresh`: the first pass only checks eqs
-    22-24 at the starting index)."""
+    output index (-1 where none was), each member's next first step, whether
+    no window was solved yet (`fresh`: the first pass only checks eqs 22-24 at
+    the starting index), and the children's pasts to restrict (`_Events`)."""
 
     i: Int[Array, ""]
     slots: _Slots
@@ -236,6 +292,7 @@ class _Carry(NamedTuple):
     counts: Int[Array, " times"]
     dt: Float[Array, " members"]
     fresh: Bool[Array, ""]
+    events: _Events
 
 
 def _columns(call: _Call, slots: _Slots):
@@ -289,7 +346,8 @@ def _divide(i, slots: _Slots, y, c, v):
     out = _unpack(shapes, packed)
     kids = jnp.einsum("cnl,cls->cns", out.values, c[out.parents])
     y = y.at[out.rows].set(kids, mode="drop")
-    return out.slots, y, out.overflow, out.held
+    # The host restricts the children's past at the end (`_Loop.restrict`).
+    return out.slots, y, out.overflow, out.held, _unrestricted(slots)
 
 
 def _divide_here(call: _Call, i, slots: _Slots, y, c, v):
@@ -301,24 +359,51 @@ def _divide_here(call: _Call, i, slots: _Slots, y, c, v):
     y = jnp.where(out.changed[:, None, None], kids, y)
     count = out.count.astype(slots.count.dtype)
     new = _Slots(out.low, out.high, out.node, out.born, out.xi, out.projection, count)
-    return new, y, out.overflow, out.held
+    # Each child's coefficients as its parent's restricted to it (eq 27).
+    restrict = jnp.einsum("cjn,cnl->cjl", out.projection, out.values)
+    source = out.source.astype(jnp.int32)
+    return (
+        new,
+        y,
+        out.overflow,
+        out.held,
+        (out.changed & call.project, source, restrict),
+    )
 
 
-def _split_here(call: _Call, i, slots: _Slots, y, c, v, need, held, counts):
+def _unrestricted(slots: _Slots):
+    """No child's past to restrict: a split's restrictions for no slot."""
+    n_cap, n_terms = slots.projection.shape[:2]
+    eye = jnp.broadcast_to(
+        jnp.eye(n_terms, dtype=slots.projection.dtype), (n_cap, n_terms, n_terms)
+    )
+    return jnp.zeros(n_cap, bool), jnp.zeros(n_cap, jnp.int32), eye
+
+
+def _split_here(call: _Call, i, slots: _Slots, y, c, v, need, held, counts, events):
     """Where a split is due and `inline`: split now (on the device if
-    `call.tables`, else by the host callback), recording the new count at `i`;
-    `need` stays set only if the children did not fit. Otherwise `need` returns
-    to the host."""
+    `call.tables`, else by the host callback), recording the new count at `i`
+    and the children's pasts to restrict (`events`); `need` stays set only if
+    the children did not fit. Otherwise `need` returns to the host."""
     divide = _divide if call.tables is None else functools.partial(_divide_here, call)
-    new, y, overflow, held_split = jax.lax.cond(
+    new, y, overflow, held_split, restrict = jax.lax.cond(
         need & call.inline,
         lambda: divide(i, slots, y, c, v),
-        lambda: (slots, y, jnp.asarray(False), jnp.asarray(False)),
+        lambda: (
+            slots,
+            y,
+            jnp.asarray(False),
+            jnp.asarray(False),
+            _unrestricted(slots),
+        ),
     )
+    # The history itself stays out of the loop's splits: a while loop or a
+    # branch holding it copies it at every window.
+    events = events.record(i, *restrict)
     grown = new.count != slots.count
     counts = counts.at[i].set(jnp.where(grown, new.count, counts[i]))
     need = jnp.where(call.inline, overflow, need)
-    return new, y, need, held | held_split, counts
+    return new, y, need, held | held_split, counts, events
 
 
 def _solve(call: _Call, carry: _Carry, old):
@@ -393,8 +478,8 @@ def _window(call: _Call, carry: _Carry) -> _Carry:
     v, need, narrow, held = _judge(call, slots, c, i)
     gate = ~failed & (~fresh | call.check_first)
     need, narrow, held = need & gate, narrow & gate, held & gate
-    slots, y, need, held, counts = _split_here(
-        call, i, slots, y, c, v, need, held, carry.counts
+    slots, y, need, held, counts, events = _split_here(
+        call, i, slots, y, c, v, need, held, carry.counts, carry.events
     )
     if call.progress:
         report = call.checking & ~fresh
@@ -403,6 +488,7 @@ def _window(call: _Call, carry: _Carry) -> _Carry:
         slots=slots,
         y=y,
         need=need,
+        events=events,
         narrow_at=jnp.where((carry.narrow_at < 0) & narrow, i, carry.narrow_at),
         count_at=jnp.where((carry.count_at < 0) & held, i, carry.count_at),
         counts=counts,
@@ -420,13 +506,14 @@ def _advance(fixed, history, y):
     `check_first`, and at all only if `checking`. Splits on the device if the
     tables (`fixed[8]`) are not `None`."""
     (model, names, integrator), order, noise, width, progress, slots, ts_pad = fixed[:7]
-    i0, stop, check_first, checking, from_initial, inline, split, loc, scale = fixed[7]
+    i0, stop, check_first, checking, from_initial, inline = fixed[7][:6]
+    split, loc, scale, project = fixed[7][6:]
     device = fixed[8]
     n_cap, n_nodes, dim = slots.xi.shape
     index = total_degree(dim, order)
     call = _Call(
         model, names, integrator, order, noise, width, progress, ts_pad, stop,
-        checking, check_first, inline, split, loc, scale, index, device,
+        checking, check_first, inline, split, loc, scale, project, index, device,
     )  # fmt: skip
     start = initial_states(model, names, _columns(call, slots))
     y = jnp.where(from_initial, start.reshape(y.shape), y)
@@ -447,12 +534,14 @@ def _advance(fixed, history, y):
         counts=jnp.full(call.n_times, -1, dtype=slots.count.dtype),
         dt=jnp.zeros(n_cap * n_nodes, dtype=ts_pad.dtype),
         fresh=jnp.asarray(True),
+        events=_Events.empty(n_cap, slots.projection.shape[1], history.dtype),
     )
     carry = jax.lax.while_loop(
         lambda k: ((k.i < stop) | k.fresh) & ~k.need & ~k.failed,
         lambda k: _window(call, k),
         carry,
     )
+    history = carry.events.apply(carry.history)
     c = _coefficients(carry.slots, carry.y)
     v, _, _, _ = _judge(call, carry.slots, c, carry.i)
     run = _Run(
@@ -470,7 +559,7 @@ def _advance(fixed, history, y):
         carry.count_at,
         carry.counts,
     )
-    return run, carry.history, carry.y
+    return run, history, carry.y
 
 
 @eqx.filter_jit(donate="all-except-first")
@@ -505,6 +594,7 @@ class _Loop:
         self.loc = np.asarray([np.asarray(d.loc, dtype=float) for d in laws])
         self.scale = np.asarray([np.asarray(d.scale, dtype=float) for d in laws])
         self.inline = split.restart != "resolve"
+        self.project = np.asarray(split.restart == "project")
         self.meter = meter
         self.progress = not isinstance(meter, NoProgressMeter)
         self.builder = LocalBuilder(problem.distributions, order, rule)
@@ -525,8 +615,8 @@ class _Loop:
     def prepare(self, low, high) -> None:
         """Tabulate the intervals of the elements that split from the boxes
         `low`, `high`, so that the splits are made on the device, where they
-        can be (`restart="deferred"`)."""
-        if _DEVICE_SPLIT and self.split.restart == "deferred":
+        can be (`restart="deferred"` or `"project"`)."""
+        if _DEVICE_SPLIT and self.split.restart != "resolve":
             built = tables(self.builder, low, high, self.split.min_width)
             if built is not None:
                 self.tables, self.rows = built
@@ -560,7 +650,7 @@ class _Loop:
             slots,
             self.ts_pad,
             tuple(np.asarray(v) for v in scalars)
-            + (self.criterion, self.loc, self.scale),
+            + (self.criterion, self.loc, self.scale, self.project),
             self.tables,
         )
         run, history, y = _advance(fixed, history, y)
@@ -830,7 +920,7 @@ def adaptive(
         _ACTIVE.clear()
     low, high, born = _real(slots)
     count = low.shape[0]
-    if split.restart == "project":
+    if split.restart == "project" and loop.events:
         history = jnp.asarray(loop.restrict(np.array(history[:count])))
     n_active = np.full(n_times, len(elements))
     for i, count_after in sorted(loop.counts.items()):
