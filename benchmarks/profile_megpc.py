@@ -4,7 +4,7 @@ Each `_Loop.run` call (the compiled window loop) is blocked until ready and
 timed as the adaptive pass or the deferred re-solve; the host work of each
 split is timed inside its callback. "rest" is the host setup and the result.
 
-    .venv/bin/python benchmarks/profile_megpc.py [variant road inputs ...]
+    .venv/bin/python benchmarks/profile_megpc.py [--restart NAME] [variant road inputs]
 """
 
 import sys
@@ -51,11 +51,14 @@ def main():
     _adaptive._Loop.run = _timed_run(_adaptive._Loop.run)
     _adaptive._Loop.split_in_place = _timed_split(_adaptive._Loop.split_in_place)
     args = sys.argv[1:]
+    restart = "deferred"
+    if args[:1] == ["--restart"]:
+        restart, args = args[1], args[2:]
     cases = [tuple(args[i : i + 3]) for i in range(0, len(args), 3)] or CASES
     rows = []
     for variant, road, inputs in cases:
         problem = quarter_car_problem(road, inputs, variant)
-        split = vp.AdaptiveSplitting()
+        split = vp.AdaptiveSplitting(restart=restart)
         jax.block_until_ready(vp.megpc(problem, 3, split).std)
         best = None
         for _ in range(5):

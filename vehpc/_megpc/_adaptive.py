@@ -654,7 +654,8 @@ class _Loop:
             self.tables,
         )
         run, history, y = _advance(fixed, history, y)
-        run = jax.device_get(run)
+        # The slots stay on the device for the next call.
+        run = jax.device_get(run._replace(slots=None))._replace(slots=run.slots)
         self.steps += int(run.steps)
         for i in np.flatnonzero(run.counts >= 0):
             self.counts[int(i)] = int(run.counts[i])
@@ -893,12 +894,12 @@ def adaptive(
             if loop.inline:
                 # The children did not fit: grow, then split at `ts[i]` again.
                 cap *= _GROWTH
-                history, y = _grow(history, y, cap)
-                slots = loop.slots(*_real(slots), cap)
+                history, y, *rows = _padded(cap, history, y, *slots[:-1])
+                slots = _Slots(*rows, count=slots.count)
                 check_first = True
                 continue
             low, high, born, rows, _, held = loop.divide(
-                i, slots, run.score, run.dims, run.narrow
+                i, jax.device_get(slots), run.score, run.dims, run.narrow
             )
             if held:
                 loop.warn_held(i)
@@ -933,6 +934,7 @@ def adaptive(
 
 def _real(slots: _Slots):
     """The real elements' boxes and birth times, on the host."""
+    slots = jax.device_get(slots)
     count = int(slots.count)
     return tuple(np.asarray(x)[:count] for x in (slots.low, slots.high, slots.born))
 
