@@ -49,8 +49,9 @@ class AdaptiveSplitting(eqx.Module):
       - `"resolve"`: the children's nodes are solved again from the first
         output time at each split: exact states for the decisions too, at the
         cost of integrating the new nodes up to every split time.
-      - `"project"`: eqs 25-27 alone, as a Galerkin MEgPC must; the
-        projection's error at a split stays in the children's trajectories.
+      - `"project"`: eqs 25-27 alone, as a Galerkin MEgPC must: one pass, no
+        re-solve, the cheapest; the projection's error at a split stays in the
+        children's trajectories (and grows with them where they grow).
 
     The measured costs and errors of the three are in `benchmarks/README.md`
     (`bench_megpc.py`). A state whose local standard deviation is below
