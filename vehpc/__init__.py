@@ -77,3 +77,7 @@ try:
     __version__ = importlib.metadata.version("vehpc")
 except importlib.metadata.PackageNotFoundError:  # a source tree, not installed
     __version__ = "unknown"
+
+from ._cache import enable_default as _enable_default_cache  # noqa: E402
+
+_enable_default_cache()

@@ -18,6 +18,7 @@ import numpy as np
 import optimistix as optx
 from jaxtyping import Array, Bool, Float, PyTree
 
+from ._cache import checks_as_nan
 from ._misc import is_traced, real_array
 from ._model import AbstractHostModel, substitute
 from ._problem import Integrator, Problem
@@ -54,20 +55,23 @@ def _diffeqsolve(
     # with a custom VJP (BacksolveAdjoint) differentiate only explicit inputs.
     solver = straight_line(integrator.solver) if unrolled else integrator.solver
     saveat = diffrax.SaveAt(ts=ts) if save is None else diffrax.SaveAt(ts=ts, fn=save)
-    return diffrax.diffeqsolve(
-        diffrax.ODETerm(vector_field),
-        solver,
-        t0=ts[0],
-        t1=ts[-1],
-        dt0=integrator.dt0 if dt0 is None else dt0,
-        y0=y0,
-        args=args,
-        saveat=saveat,
-        stepsize_controller=_controller(integrator, norm),
-        adjoint=integrator.adjoint,
-        max_steps=integrator.max_steps,
-        throw=False,
-    )
+    # Its input checks as NaNs, not host callbacks: the program stays cacheable,
+    # and vehpc reports a non-finite member itself (`_cache`).
+    with checks_as_nan():
+        return diffrax.diffeqsolve(
+            diffrax.ODETerm(vector_field),
+            solver,
+            t0=ts[0],
+            t1=ts[-1],
+            dt0=integrator.dt0 if dt0 is None else dt0,
+            y0=y0,
+            args=args,
+            saveat=saveat,
+            stepsize_controller=_controller(integrator, norm),
+            adjoint=integrator.adjoint,
+            max_steps=integrator.max_steps,
+            throw=False,
+        )
 
 
 # The ensemble's parameters inside the solve: one `(batch,)` array per uncertain

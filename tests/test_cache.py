@@ -1,0 +1,126 @@
+"""JAX's persistent compilation cache, on by default (`vehpc._cache`): a second
+process takes every program of a gPC, a Monte Carlo and an adaptive MEgPC call
+from it and gives the same bits; the environment variable turns it off, and
+JAX's own setting wins."""
+
+import json
+import os
+import subprocess
+import sys
+
+import pytest
+
+_RUN = """
+import hashlib, json
+import jax
+events = {}
+jax.monitoring.register_event_listener(
+    lambda name, **kw: events.__setitem__(name, events.get(name, 0) + 1)
+)
+jax.config.update("jax_enable_x64", True)
+import numpy as np
+import vehpc as vp
+from vehpc.studies import quarter_car_problem
+
+p = quarter_car_problem("step", "uniform", "table2")
+out = [
+    vp.gpc(p, 2).std,
+    vp.monte_carlo(p, 64, key=jax.random.key(0)).std,
+    vp.megpc(p, 2, vp.AdaptiveSplitting(theta1=1e-2)).std,
+]
+digest = hashlib.sha256(b"".join(np.asarray(x).tobytes() for x in out)).hexdigest()
+prefix = "/jax/compilation_cache/"
+print(json.dumps({
+    "dir": jax.config.jax_compilation_cache_dir,
+    "digest": digest,
+    **{k[len(prefix):]: v for k, v in events.items() if k.startswith(prefix)},
+}))
+"""
+
+
+def _env(**extra):
+    env = {
+        k: v
+        for k, v in os.environ.items()
+        if not k.startswith(("JAX_", "VEHPC_", "EQX_"))
+    }
+    return {**env, **extra}
+
+
+def _run(code: str, env) -> dict:
+    out = subprocess.run(
+        [sys.executable, "-c", code],
+        env=env,
+        capture_output=True,
+        text=True,
+        timeout=600,
+    )
+    assert out.returncode == 0, out.stderr[-4000:]
+    return json.loads(out.stdout.strip().splitlines()[-1])
+
+
+@pytest.mark.slow
+def test_a_second_process_takes_every_program_from_the_cache(tmp_path):
+    env = _env(VEHPC_COMPILATION_CACHE=str(tmp_path / "cache"))
+    first = _run(_RUN, env)
+    second = _run(_RUN, env)
+    assert first["dir"] == str(tmp_path / "cache")
+    assert first.get("cache_misses", 0) > 10
+    # Nothing compiled again: no program holds a host callback (which JAX
+    # never writes to the cache), diffrax's input checks included.
+    assert second.get("cache_misses", 0) == 0
+    assert second["cache_hits"] == second["compile_requests_use_cache"]
+    assert second["cache_hits"] == first["compile_requests_use_cache"]
+    assert second["digest"] == first["digest"]
+
+
+_DIR = """
+import json, jax, vehpc
+print(json.dumps({"dir": jax.config.jax_compilation_cache_dir}))
+"""
+
+
+@pytest.mark.slow
+def test_where_the_cache_is(tmp_path):
+    assert _run(_DIR, _env(XDG_CACHE_HOME=str(tmp_path)))["dir"] == str(
+        tmp_path / "vehpc" / "jax"
+    )
+    assert not _run(_DIR, _env(VEHPC_COMPILATION_CACHE="0"))["dir"]
+    own = str(tmp_path / "own")
+    env = _env(JAX_COMPILATION_CACHE_DIR=own, VEHPC_COMPILATION_CACHE="1")
+    assert _run(_DIR, env)["dir"] == own
+
+
+_OUTSIDE = """
+import json
+import diffrax, jax, jax.numpy as jnp
+import vehpc as vp
+from vehpc.studies import quarter_car_problem
+jax.config.update("jax_enable_x64", True)
+problem = quarter_car_problem("step", "uniform", "table2")
+vp.gpc(problem, 1)
+
+@jax.jit
+def solve(ts):
+    term = diffrax.ODETerm(lambda t, y, args: -y)
+    saveat = diffrax.SaveAt(ts=ts)
+    return diffrax.diffeqsolve(
+        term, diffrax.Tsit5(), 0.0, 10.0, 0.1, jnp.ones(4), saveat=saveat
+    ).ys
+
+try:
+    jax.block_until_ready(solve(problem.ts.at[3].set(9.0)))
+    message = ""
+except Exception as e:
+    message = str(e)
+print(json.dumps({"raised": "saveat.ts must be increasing" in message}))
+"""
+
+
+@pytest.mark.slow
+def test_checks_outside_vehpc_still_raise():
+    """vehpc traces diffrax's input checks in NaN mode through a compiled copy
+    of equinox's check of its own: a diffrax solve of the user's, with the same
+    shapes and a bad `saveat.ts`, still raises after vehpc's solves (with
+    JAX's default settings, in a process of its own)."""
+    assert _run(_OUTSIDE, _env(VEHPC_COMPILATION_CACHE="0"))["raised"]
