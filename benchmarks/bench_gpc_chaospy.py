@@ -234,19 +234,13 @@ def best_cold(code, repeats, argv=(), env=None) -> dict:
 
 def cold(nodes: np.ndarray, args) -> dict:
     vehpc_code = _vehpc_code()
-    out = {"vehpc": best_cold(vehpc_code, args.cold_repeats)}
-    if not args.quick:
-        out["nan"] = best_cold(
-            vehpc_code, args.cold_repeats, env={"EQX_ON_ERROR": "nan"}
-        )
+    # Without the persistent cache (`VEHPC_COMPILATION_CACHE=0`), then with
+    # vehpc's default one in an empty folder: the first run fills it.
+    off = {"VEHPC_COMPILATION_CACHE": "0"}
+    out = {"vehpc": best_cold(vehpc_code, args.cold_repeats, env=off)}
     cache_dir = tempfile.mkdtemp(prefix="vehpc-jax-cache-")
     try:
-        env = {
-            "JAX_COMPILATION_CACHE_DIR": cache_dir,
-            "JAX_PERSISTENT_CACHE_MIN_COMPILE_TIME_SECS": "0",
-            "JAX_PERSISTENT_CACHE_MIN_ENTRY_SIZE_BYTES": "0",
-            "EQX_ON_ERROR": "nan",
-        }
+        env = {"VEHPC_COMPILATION_CACHE": cache_dir}
         out["cache_fill"] = cold_run(vehpc_code, env=env)
         out["cache_fill"]["entries"] = len(os.listdir(cache_dir))
         out["cache"] = best_cold(vehpc_code, args.cache_repeats, env=env)
@@ -312,16 +306,6 @@ def main(argv=None) -> None:
                 ]
             )
             if cold_c:
-                if "nan" in colds:
-                    rows.append(
-                        [
-                            "vehpc gpc, ECM, EQX_ON_ERROR=nan",
-                            "-",
-                            colds["nan"]["total"],
-                            "-",
-                            ratio(cold_c, colds["nan"]["total"]),
-                        ]
-                    )
                 rows.append(
                     [
                         "vehpc gpc, ECM, persistent cache (2nd+ run)",
@@ -395,8 +379,7 @@ def main(argv=None) -> None:
         print("## cold runs, step road, ECM (seconds)\n")
         rows = []
         names = {
-            "vehpc": "vehpc",
-            "nan": "vehpc, EQX_ON_ERROR=nan",
+            "vehpc": "vehpc, no persistent cache",
             "cache_fill": "vehpc, persistent cache, 1st run (fills it)",
             "cache": "vehpc, persistent cache, 2nd+ run",
             "chaospy": "chaospy + scipy",
