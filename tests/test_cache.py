@@ -124,3 +124,51 @@ def test_checks_outside_vehpc_still_raise():
     shapes and a bad `saveat.ts`, still raises after vehpc's solves (with
     JAX's default settings, in a process of its own)."""
     assert _run(_OUTSIDE, _env(VEHPC_COMPILATION_CACHE="0"))["raised"]
+
+
+_COUNT = """
+import json
+import jax
+events = {}
+jax.monitoring.register_event_listener(
+    lambda name, **kw: events.__setitem__(name, events.get(name, 0) + 1)
+)
+jax.config.update("jax_enable_x64", True)
+import numpy as np
+import vehpc as vp
+
+def requests():
+    return events.get("/jax/compilation_cache/compile_requests_use_cache", 0)
+
+start = requests()
+problem = vp.Problem(
+    model=vp.models.QuarterCar(road=vp.models.StepRoad(height=0.05)),
+    uncertain={"ks": vp.Uniform(360.0, 440.0), "ku": vp.Normal(2000.0, 100.0)},
+    ts=np.linspace(0.0, 10.0, 501),
+)
+counts = {"problem": requests() - start}
+key = jax.random.key(0)
+start = requests()
+pc = vp.gpc(problem, 3)
+pc.mean, pc.std
+counts["gpc"] = requests() - start
+start = requests()
+mc = vp.monte_carlo(problem, 2000, key=key)
+mc.mean, mc.std
+counts["monte_carlo"] = requests() - start
+print(json.dumps(counts))
+"""
+
+
+@pytest.mark.slow
+def test_programs_compiled_per_call(tmp_path):
+    """What a fresh process compiles: the laws' checks one program per law, a
+    gPC call (with its moments) at most five programs (the solve, the
+    physical values of the nodes, the moments, and two of diffrax's), a Monte
+    Carlo call at most seven (draws, physical values, solve, a chunk's
+    moments, their merge, mean and variance, std). Each eager operation on
+    concrete values would be one more."""
+    counts = _run(_COUNT, _env(VEHPC_COMPILATION_CACHE=str(tmp_path / "cache")))
+    assert counts["problem"] <= 2, counts
+    assert counts["gpc"] <= 5, counts
+    assert counts["monte_carlo"] <= 7, counts

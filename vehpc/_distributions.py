@@ -25,7 +25,7 @@ import jax.scipy.special as jsp
 import numpy as np
 from jaxtyping import Array, ArrayLike, Float, PRNGKeyArray
 
-from ._misc import check_value, is_traced, real_array
+from ._misc import check_value, is_traced, on_device, real_array
 from ._polynomials import AbstractPolynomials, Hermite, Jacobi, Laguerre, Legendre
 from ._special import log_beta, log_betainc, log_gamma_tails
 
@@ -70,7 +70,7 @@ def _interval(law: str, low, high) -> tuple[Array, Array]:
             raise ValueError(
                 f"{law} needs `low < high`, got low={float(low)}, high={float(high)}"
             )
-        return low_, jnp.asarray(width, dtype=float)
+        return low_, on_device(width, float)
     return _check_order(law, low_, high_), high_ - low_
 
 
@@ -92,7 +92,7 @@ def _scalar(name: str, value) -> Array:
         raise TypeError(f"`{name}` must be a real number, got {type(value).__name__}")
     if jnp.ndim(value) != 0:
         raise ValueError(f"`{name}` must be a scalar, got shape {jnp.shape(value)}")
-    return jnp.asarray(value, dtype=float)
+    return on_device(value, float)
 
 
 # Inverse CDFs of the Gamma and Beta laws.
@@ -443,6 +443,13 @@ def _beta_quantile(a, b, u):
 _compiled = eqx.filter_jit(lambda method, dist, u: getattr(dist, method)(u))
 
 
+@eqx.filter_jit
+def _mean_std(law: "AbstractDistribution") -> tuple[Array, Array]:
+    """`(law.mean, law.std)` in one compiled program per law (eager, their
+    arithmetic compiles a program per operation in a fresh process)."""
+    return law.mean, law.std
+
+
 class AbstractDistribution(eqx.Module):
     """A univariate input distribution `X = loc + scale * xi` of a standard `xi`."""
 
@@ -501,7 +508,7 @@ class AbstractDistribution(eqx.Module):
         # What float64 cannot represent is refused here, not at first use.
         if any(is_traced(leaf) for leaf in jax.tree.leaves(self)):
             return
-        mean, std = float(self.mean), float(self.std)
+        mean, std = (float(v) for v in _mean_std(self))
         if not (np.isfinite(mean) and np.isfinite(std) and std > 0):
             raise ValueError(
                 f"{type(self).__name__} with these parameters has mean {mean!r} and "

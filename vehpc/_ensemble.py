@@ -19,7 +19,7 @@ import optimistix as optx
 from jaxtyping import Array, Bool, Float, PyTree
 
 from ._cache import checks_as_nan
-from ._misc import is_traced, real_array
+from ._misc import is_traced, on_device, real_array
 from ._model import AbstractHostModel, substitute
 from ._problem import Integrator, Problem
 from ._solver import is_small, straight_line
@@ -84,7 +84,7 @@ def _as_columns(params, dim: int) -> Columns:
     """`params` (`(batch, dim)` or `dim` arrays `(batch,)`) as columns, with a
     clear error for any other shape."""
     if isinstance(params, (tuple, list)):
-        columns = tuple(jnp.asarray(c) for c in params)
+        columns = tuple(on_device(c) for c in params)
         shapes = [c.shape for c in columns]
         if len(columns) != dim or any(
             len(shape) != 1 or shape != shapes[0] for shape in shapes
@@ -94,13 +94,20 @@ def _as_columns(params, dim: int) -> Columns:
                 f"got shapes {shapes}"
             )
         return columns
-    params = jnp.asarray(params)
-    if params.ndim != 2 or params.shape[1] != dim:
+    if np.ndim(params) != 2 or np.shape(params)[1] != dim:
         raise ValueError(
             f"`params` must have shape (batch, {dim}) (one column per uncertain "
-            f"parameter), got {params.shape}"
+            f"parameter), got {np.shape(params)}"
         )
-    return tuple(params[:, i] for i in range(dim))
+    if isinstance(params, (jax.Array, jax.core.Tracer)):
+        return _unstack(params)
+    return tuple(on_device(c) for c in np.asarray(params).T)
+
+
+@jax.jit
+def _unstack(params: Float[Array, "batch dim"]) -> Columns:
+    """The columns of `params`, in one compiled call (eager, one per column)."""
+    return tuple(params.T)
 
 
 def _check_vector_field(member, t0, y0) -> None:
@@ -509,9 +516,9 @@ def solve_ensemble(
     batch = columns[0].shape[0]
     params = tuple(_shard(c, across_processes=across_processes) for c in columns)
     integrator = problem.integrator
-    ts = problem.ts if ts is None else jnp.asarray(ts)
+    ts = problem.ts if ts is None else on_device(ts)
     if y0 is not None:
-        y0 = jnp.asarray(y0)
+        y0 = on_device(y0)
         if y0.ndim != 2 or y0.shape[0] != batch:
             raise ValueError(
                 f"`y0` must have shape (batch, n_states) with batch = "

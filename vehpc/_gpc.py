@@ -9,6 +9,7 @@ from jaxtyping import Array, ArrayLike, Float, PRNGKeyArray
 from ._basis import PolynomialBasis
 from ._collocation import AbstractCollocation, Design, collocation_of
 from ._ensemble import solve_ensemble
+from ._misc import on_device
 from ._problem import Problem
 from ._sampling import AbstractSampler, check_key, sampler_of
 from ._statistics import DETERMINISTIC, safe_sqrt
@@ -52,15 +53,15 @@ class GPCResult(eqx.Module):
 
     @property
     def mean(self) -> Float[Array, "times states"]:
-        return self.coefficients[0]
+        return _moments(self.coefficients)[0]
 
     @property
     def var(self) -> Float[Array, "times states"]:
-        return _var_std(self.coefficients)[0]
+        return _moments(self.coefficients)[1]
 
     @property
     def std(self) -> Float[Array, "times states"]:
-        return _var_std(self.coefficients)[1]
+        return _moments(self.coefficients)[2]
 
     def sobol(self) -> SobolIndices:
         """First-order and total Sobol indices at every time and state."""
@@ -133,12 +134,12 @@ def gpc_design(
 
 
 @eqx.filter_jit
-def _var_std(coefficients: Float[Array, "terms times states"]):
-    """The variance and standard deviation of an orthonormal expansion, in one
-    compiled call (eagerly, each of their operations is a compilation per
+def _moments(coefficients: Float[Array, "terms times states"]):
+    """The mean, variance and standard deviation of an orthonormal expansion, in
+    one compiled call (eagerly, each of their operations is a compilation per
     shape)."""
     var = jnp.sum(coefficients[1:] ** 2, axis=0)
-    return var, safe_sqrt(var)
+    return coefficients[0], var, safe_sqrt(var)
 
 
 def _project(ys: Float[Array, "nodes times states"], projection):
@@ -176,14 +177,14 @@ def gpc(
     """
     basis, des = gpc_design(problem, order, nodes, key=key)
     rule = collocation_of(nodes)
-    xi = jnp.asarray(des.nodes)
+    xi = on_device(des.nodes)
     labels = [f"collocation node {k}" for k in range(xi.shape[0])]
     ys, coefficients = solve_ensemble(
         problem,
         problem.from_standard_columns(xi),
         labels=labels,
         reduce=_project,
-        reduce_args=jnp.asarray(des.projection),
+        reduce_args=on_device(des.projection),
         reduce_at_times=False,
     )
     return GPCResult(

@@ -115,12 +115,26 @@ def check_scalar_field(node, label: str) -> None:
         )
 
 
+def on_device(x: ArrayLike, dtype=None) -> Array:
+    """`x` as a JAX array (of `dtype` if given, canonicalised: float64 becomes
+    float32 with x64 off). A host value (numpy array, Python or numpy number) is
+    copied with `jax.device_put`, which compiles nothing; `jnp.asarray` of a host
+    value compiles a small program for every new shape. JAX arrays and tracers
+    are converted with `jnp.asarray`."""
+    if isinstance(x, (jax.Array, jax.core.Tracer)):
+        return jnp.asarray(x, dtype=dtype)
+    host = np.asarray(x, dtype=dtype)
+    return jax.device_put(host.astype(jax.dtypes.canonicalize_dtype(host.dtype)))
+
+
 def real_array(x: ArrayLike) -> Array:
     """`x` as a JAX array, an integer or boolean array converted to the default
     float dtype: what arithmetic with the float parameters promotes it to,
     written out so that `jax_numpy_dtype_promotion="strict"` accepts it too.
     Floating and complex arrays, and weakly typed values (Python scalars, which
     strict promotion accepts), are returned as they are."""
+    if isinstance(x, (np.ndarray, np.generic)):
+        x = on_device(x)
     x = jnp.asarray(x)
     if jnp.issubdtype(x.dtype, jnp.inexact) or x.weak_type:
         return x

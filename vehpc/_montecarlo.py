@@ -11,7 +11,7 @@ from jaxtyping import Array, Float, PRNGKeyArray
 from ._ensemble import SolveError, save_each, solve_ensemble
 from ._misc import check_int, is_traced
 from ._model import AbstractModel
-from ._problem import Problem
+from ._problem import Problem, per_column
 from ._progress import AbstractProgressMeter, progress_meter_of
 from ._sampling import AbstractSampler, check_key, sampler_of
 from ._statistics import Histogram, Moments, safe_sqrt
@@ -87,8 +87,24 @@ def _chunk(stacked, hist):
 # operations is a compilation per shape).
 _std = eqx.filter_jit(safe_sqrt)
 _chunk_of = eqx.filter_jit(_chunk)
-_merged = eqx.filter_jit(lambda a, b: b if a is None else a.merge(b))
+_merge = eqx.filter_jit(lambda a, b: a.merge(b))
+
+
+def _merged(a, b):
+    """`a` merged with `b` (either `Moments` or `Histogram`; `b` if `a` is `None`
+    or both are)."""
+    return b if a is None else _merge(a, b)
+
+
 _mean_var = eqx.filter_jit(lambda m: (m.mean, m.var))
+
+
+@eqx.filter_jit
+def _samples(distributions, u: Float[Array, "n dim"]):
+    """Physical values at points `u` of the unit cube (each law's inverse CDF),
+    as columns and stacked, in one compiled call."""
+    columns = per_column("icdf", distributions, u)
+    return columns, jnp.stack(columns, axis=-1)
 
 
 @eqx.filter_jit
@@ -312,8 +328,7 @@ def monte_carlo(
     meter = progress_meter_of(progress)
     check_key(key)
     _check_memory(problem, n, keep)
-    u = sampler(key, n, problem.dim)
-    columns = problem.from_standard_columns(problem.standard_icdf(u))
+    columns, samples = _samples(problem.distributions, sampler(key, n, problem.dim))
     chunk = min(chunk_size, n)
     processes = jax.process_count()
     mesh = processes > 1 and across_processes == "mesh"
@@ -345,7 +360,7 @@ def monte_carlo(
     return MonteCarloResult(
         mean=mean,
         var=var,
-        samples=jnp.stack(columns, axis=-1),
+        samples=samples,
         trajectories=jnp.concatenate(kept) if keep else None,
         histogram=counts,
         ts=problem.ts,

@@ -11,7 +11,7 @@ import numpy as np
 from jaxtyping import Array, ArrayLike, Float
 
 from ._distributions import AbstractDistribution
-from ._misc import check_field, check_scalar_field, check_value, is_traced
+from ._misc import check_field, check_scalar_field, check_value, is_traced, on_device
 from ._model import AbstractHostModel, AbstractModel
 
 LAYOUTS = ("stacked", "vmap")
@@ -108,7 +108,7 @@ class Integrator(eqx.Module):
 
 def _floats_to_arrays(tree):
     return jax.tree.map(
-        lambda x: jnp.asarray(x, dtype=float) if isinstance(x, float) else x, tree
+        lambda x: on_device(x, float) if isinstance(x, float) else x, tree
     )
 
 
@@ -152,7 +152,7 @@ def _check_ts(ts) -> Array:
             f"`ts` must be strictly increasing; ts[{bad}] = {arr[bad]} is not below "
             f"ts[{bad + 1}] = {arr[bad + 1]}"
         )
-    return jnp.asarray(arr)
+    return on_device(arr)
 
 
 def _check_finite_leaves(model: AbstractModel) -> AbstractModel:
@@ -171,13 +171,21 @@ def _check_finite_leaves(model: AbstractModel) -> AbstractModel:
 
 
 @eqx.filter_jit
-def _per_column(
+def per_column(
     method: str, distributions, x: Float[Array, "n dim"]
 ) -> tuple[Float[Array, " n"], ...]:
     """`distributions[i].<method>` applied to column `i` of `x`, one array per
     column (compiled once per shape: eager, the per-column operations cost ~2
     ms a call)."""
     return tuple(getattr(d, method)(x[..., i]) for i, d in enumerate(distributions))
+
+
+@eqx.filter_jit
+def affine(distributions) -> tuple[Float[Array, " dim"], Float[Array, " dim"]]:
+    """Eq 9's `loc` and `scale` of every law, in one compiled call."""
+    return tuple(
+        jnp.stack([getattr(d, a) for d in distributions]) for a in ("loc", "scale")
+    )
 
 
 class Problem(eqx.Module):
@@ -269,11 +277,11 @@ class Problem(eqx.Module):
         tangent, so a column whose distribution does not depend on the
         differentiated inputs costs nothing (a stacked array would carry zeros
         for it through every step)."""
-        return _per_column("from_standard", self.distributions, jnp.asarray(xi))
+        return per_column("from_standard", self.distributions, on_device(xi))
 
     def standard_icdf(self, u: Float[ArrayLike, "n dim"]) -> Float[Array, "n dim"]:
         """Standard points from points of the unit cube (inverse CDF per column)."""
-        columns = _per_column("standard_icdf", self.distributions, jnp.asarray(u))
+        columns = per_column("standard_icdf", self.distributions, on_device(u))
         return jnp.stack(columns, axis=-1)
 
     def polynomials(self):

@@ -13,6 +13,7 @@ default-configured samplers: `"random"` for `RandomSampler()`, `"lhs"` for
 
 import abc
 import warnings
+from typing import ClassVar
 
 import equinox as eqx
 import jax
@@ -20,7 +21,7 @@ import jax.numpy as jnp
 import numpy as np
 from jaxtyping import Array, Float, PRNGKeyArray
 
-from ._misc import check_int, instance_of, is_traced
+from ._misc import check_int, instance_of, is_traced, on_device
 
 # Keep points off the cube's faces, where inverse CDFs of unbounded laws diverge.
 _EPS = 1e-12
@@ -69,8 +70,12 @@ class AbstractSampler(eqx.Module):
 
     A sampler implements `draw`; calling it checks the sizes, draws, and keeps
     the points a distance `1e-12` off the cube's faces (where the inverse CDFs
-    of unbounded laws diverge).
+    of unbounded laws diverge), in one compiled call. A sampler whose `draw`
+    runs on the host (numpy, scipy) sets the class attribute `on_host = True`;
+    its points are then clipped on the host.
     """
+
+    on_host: ClassVar[bool] = False
 
     @abc.abstractmethod
     def draw(self, key: PRNGKeyArray, n: int, dim: int) -> Float[Array, "n dim"]:
@@ -88,7 +93,16 @@ class AbstractSampler(eqx.Module):
     def __call__(self, key: PRNGKeyArray, n: int, dim: int) -> Float[Array, "n dim"]:
         """`draw(key, n, dim)`, clipped to `[1e-12, 1 - 1e-12]`."""
         n, dim = check_int("n", n, 1), check_int("dim", dim, 1)
-        return jnp.clip(self.draw(key, n, dim), _EPS, 1.0 - _EPS)
+        if self.on_host:
+            return on_device(
+                np.clip(np.asarray(self.draw(key, n, dim)), _EPS, 1 - _EPS)
+            )
+        return _clipped_draw(self, key, n, dim)
+
+
+@eqx.filter_jit
+def _clipped_draw(sampler: AbstractSampler, key, n: int, dim: int):
+    return jnp.clip(sampler.draw(key, n, dim), _EPS, 1.0 - _EPS)
 
 
 class RandomSampler(AbstractSampler):
@@ -136,6 +150,7 @@ class Sobol(AbstractSampler):
     """
 
     scramble: bool = eqx.field(default=True, static=True)
+    on_host: ClassVar[bool] = True
 
     def __check_init__(self):
         if not isinstance(self.scramble, (bool, np.bool_)):
@@ -157,7 +172,7 @@ class Sobol(AbstractSampler):
         engine = qmc.Sobol(d=dim, scramble=bool(self.scramble), seed=seed)
         with warnings.catch_warnings():
             warnings.filterwarnings("ignore", message=".*balance properties.*")
-            return jnp.asarray(engine.random(n))
+            return on_device(engine.random(n))
 
 
 _SHORTHANDS = {

@@ -46,8 +46,9 @@ from .._ensemble import (
     initial_states,
     trajectories,
 )
+from .._misc import on_device
 from .._multiindex import total_degree
-from .._problem import Problem
+from .._problem import Problem, affine
 from .._progress import NoProgressMeter
 from ._device_split import Tables, divide as device_divide, rows_of, tables
 from ._element import children
@@ -586,13 +587,13 @@ class _Loop:
         self.ts = np.asarray(problem.ts)
         self.width = split.window(self.ts.shape[0])
         pad = np.full(self.width, self.ts[-1])
-        self.ts_pad = jnp.asarray(np.concatenate([self.ts, pad]))
+        self.ts_pad = on_device(np.concatenate([self.ts, pad]))
         self.noise = 10.0 * problem.integrator.atol
         # The laws enter the compiled loop only through eq 9's `loc` and `scale`
         # (traced), so that inputs of other families share its compilation.
-        laws = problem.distributions
-        self.loc = np.asarray([np.asarray(d.loc, dtype=float) for d in laws])
-        self.scale = np.asarray([np.asarray(d.scale, dtype=float) for d in laws])
+        self.loc, self.scale = (
+            np.asarray(v, float) for v in affine(problem.distributions)
+        )
         self.inline = split.restart != "resolve"
         self.project = np.asarray(split.restart == "project")
         self.meter = meter
@@ -871,10 +872,9 @@ def adaptive(
     loop.prepare(low, high)
     slots = loop.slots(low, high, np.full(low.shape[0], ts[0]), cap)
     n_nodes, n_terms = slots.xi.shape[1], slots.projection.shape[1]
-    n_states = np.shape(problem.model.initial_state())[-1]
+    n_states = jax.eval_shape(problem.model.initial_state).shape[-1]
     shape = (n_terms, n_times + loop.width, n_states)
-    history = jnp.zeros((cap,) + shape)
-    y = jnp.zeros((cap, n_nodes, n_states))
+    history, y = _zeros((cap,) + shape, (cap, n_nodes, n_states))
     i, check_first = 0, True
     _ACTIVE[:] = [loop]
     try:
@@ -939,6 +939,12 @@ def _real(slots: _Slots):
     return tuple(np.asarray(x)[:count] for x in (slots.low, slots.high, slots.born))
 
 
+@functools.partial(jax.jit, static_argnums=(0, 1))
+def _zeros(history_shape: tuple[int, ...], y_shape: tuple[int, ...]):
+    """An empty history and states, in one compiled call."""
+    return jnp.zeros(history_shape), jnp.zeros(y_shape)
+
+
 def _grow(history, y, capacity: int):
     """The device arrays padded to `capacity` slots with copies of slot 0."""
     if capacity <= y.shape[0]:
@@ -959,8 +965,7 @@ def _resolve(loop: _Loop, low, high, rows, i: int, history, y):
     n_new = rows.shape[0]
     cap = _capacity(n_new)
     slots = loop.slots(low, high, np.zeros(n_new), cap)
-    fresh_history = jnp.zeros((cap,) + history.shape[1:])
-    fresh_y = jnp.zeros((cap,) + y.shape[1:])
+    fresh_history, fresh_y = _zeros((cap,) + history.shape[1:], (cap,) + y.shape[1:])
     _, fresh_history, fresh_y = loop.run(
         slots, fresh_history, fresh_y, 0, i, check_first=False, checking=False
     )

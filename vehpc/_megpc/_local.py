@@ -31,6 +31,7 @@ import numpy as np
 from .._basis import PolynomialBasis
 from .._collocation import ECM, TensorGauss, rule_from_recurrence
 from .._distributions import Uniform
+from .._misc import on_device
 from .._multiindex import total_degree
 from .._polynomials import Legendre, Tabulated, stieltjes
 
@@ -113,7 +114,7 @@ def _conditional(dist, lo: np.ndarray, hi: np.ndarray, m: int):
     rows = np.zeros(max(16, 1 << (n - 1).bit_length()), dtype=int)
     rows[:n] = np.arange(n)
     gl_x, gl_w = _discrete_rule()
-    x, pdf = _discretised(dist, u_lo[rows], u_hi[rows], gl_x)
+    x, pdf = _discretised(dist, *map(on_device, (u_lo[rows], u_hi[rows], gl_x)))
     x, pdf = (np.asarray(v, np.float64)[:n] for v in (x, pdf))
     w = gl_w * pdf
     w = w / w.sum(axis=1, keepdims=True)

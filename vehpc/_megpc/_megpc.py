@@ -5,11 +5,12 @@ from collections.abc import Sequence
 import jax
 import jax.numpy as jnp
 import numpy as np
+from jaxtyping import Array, Float
 
 from .._basis import PolynomialBasis
 from .._collocation import ECM, AbstractCollocation, TensorGauss, collocation_of
 from .._ensemble import solve_ensemble
-from .._misc import is_traced
+from .._misc import is_traced, on_device
 from .._model import AbstractHostModel
 from .._polynomials import Legendre
 from .._problem import Problem
@@ -52,13 +53,26 @@ def _fixed(problem: Problem, order: int, rule: ECM | TensorGauss, elements):
     labels = [
         f"element {k} node {j}" for k in range(n_elements) for j in range(n_nodes)
     ]
-    xi = jnp.asarray(local.standard().reshape(-1, problem.dim))
-    ys = solve_ensemble(problem, problem.from_standard_columns(xi), labels=labels)
-    ys = ys.reshape((n_elements, n_nodes) + ys.shape[1:])
-    coefficients = jnp.einsum("kjn,knts->kjts", jnp.asarray(local.projection), ys)
+    xi = on_device(local.standard().reshape(-1, problem.dim))
+    coefficients = solve_ensemble(
+        problem,
+        problem.from_standard_columns(xi),
+        labels=labels,
+        reduce=_project,
+        reduce_args=on_device(local.projection),
+        reduce_at_times=False,
+    )
     n_times = problem.ts.shape[0]
-    born = jnp.full(n_elements, problem.ts[0])
+    born = np.full(n_elements, np.asarray(problem.ts)[0])
     return local, coefficients, born, np.full(n_times, n_elements), np.zeros(0)
+
+
+def _project(ys: Float[Array, "nodes times states"], projection):
+    """Each element's coefficients from its nodes' trajectories (`projection`:
+    `(elements, terms, nodes per element)`), in the compiled solve."""
+    n_elements, _, n_nodes = projection.shape
+    ys = ys.reshape((n_elements, n_nodes) + ys.shape[1:])
+    return jnp.einsum("kjn,knts->kjts", projection, ys)
 
 
 def megpc(
