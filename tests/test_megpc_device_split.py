@@ -94,8 +94,9 @@ MIXED = vp.Problem(
     [("uniform", "deferred"), ("normal", "deferred"), ("normal", "project")],
 )
 def test_quarter_car(inputs, restart):
-    # With "project" the children's pasts are restricted on the device (the
-    # loop's event log) and by the host after the run.
+    # With "project" the children's pasts are restricted from the loop's event
+    # log in both runs, recorded from the tables' split in one and from the
+    # host callback's in the other.
     problem = quarter_car_problem("step", inputs, "table2")
     device, host = _both(problem, 3, vp.AdaptiveSplitting(restart=restart))
     _assert_same(device, host)

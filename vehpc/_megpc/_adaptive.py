@@ -17,8 +17,9 @@ must split:
 - with `"deferred"` and `"project"` the same split is made on the device
   instead, without a callback, from tables of every interval an element can
   hold (`_device_split`), wherever they can be built (ECM nodes, or every input
-  uniform). With `"project"` the children's pasts are then restricted from
-  their parents' at the end of the call (`_Events`).
+  uniform).
+- with `"project"`, split either way, the children's pasts are restricted from
+  their parents' at the end of the call, from a log of the splits (`_Events`).
 - with `restart="resolve"` the call returns to the host, which splits, solves the
   children's nodes from the first output time (through the same compiled call),
   and starts it again.
@@ -218,7 +219,7 @@ class _Call(NamedTuple):
 
 
 class _Events(NamedTuple):
-    """`restart="project"` on the device: the children's pasts to restrict at
+    """`restart="project"`: the children's pasts to restrict at
     the end of the call, in the order made (`n` of them): the output index of
     the split, the child's slot, its parent's (`source`) and the restriction
     `(terms, terms)`. A call changes at most twice as many slots as it adds
@@ -327,7 +328,7 @@ def _judge(call: _Call, slots: _Slots, c, i):
     return v, on & jnp.any(fits), narrow, held
 
 
-def _divide(i, slots: _Slots, y, c, v):
+def _divide(call: _Call, i, slots: _Slots, y, c, v):
     """The host callback's split at `ts[i]`, children from eqs 25-27."""
     n_cap, n_nodes, _ = slots.xi.shape
     n_terms = slots.projection.shape[1]
@@ -347,8 +348,21 @@ def _divide(i, slots: _Slots, y, c, v):
     out = _unpack(shapes, packed)
     kids = jnp.einsum("cnl,cls->cns", out.values, c[out.parents])
     y = y.at[out.rows].set(kids, mode="drop")
-    # The host restricts the children's past at the end (`_Loop.restrict`).
-    return out.slots, y, out.overflow, out.held, _unrestricted(slots)
+    # Each child's coefficients as its parent's restricted to it (eq 27), by
+    # slot as `_divide_here` gives them (`rows` past the children: dropped).
+    restrict = jnp.einsum("cjn,cnl->cjl", out.slots.projection[out.rows], out.values)
+    mask, source, eye = _unrestricted(slots)
+    return (
+        out.slots,
+        y,
+        out.overflow,
+        out.held,
+        (
+            mask.at[out.rows].set(call.project, mode="drop"),
+            source.at[out.rows].set(out.parents, mode="drop"),
+            eye.at[out.rows].set(restrict, mode="drop"),
+        ),
+    )
 
 
 def _divide_here(call: _Call, i, slots: _Slots, y, c, v):
@@ -386,7 +400,7 @@ def _split_here(call: _Call, i, slots: _Slots, y, c, v, need, held, counts, even
     `call.tables`, else by the host callback), recording the new count at `i`
     and the children's pasts to restrict (`events`); `need` stays set only if
     the children did not fit. Otherwise `need` returns to the host."""
-    divide = _divide if call.tables is None else functools.partial(_divide_here, call)
+    divide = functools.partial(_divide if call.tables is None else _divide_here, call)
     new, y, overflow, held_split, restrict = jax.lax.cond(
         need & call.inline,
         lambda: divide(i, slots, y, c, v),
@@ -609,7 +623,6 @@ class _Loop:
         )
         self.warned: set = set()
         self.steps = 0
-        self.events: dict = {}  # (i, parent slot) -> (children's slots, restrictions)
         self.counts: dict = {}  # output index of a split -> elements after it
         self.bar = meter.start("megpc", self.ts[-1] - self.ts[0])
 
@@ -771,8 +784,7 @@ class _Loop:
 
     def split_in_place(self, i, slots, score, dims, narrow) -> _Split:
         """The host callback of `_advance`: split, and the parents' bases at the
-        children's nodes (eqs 25-27), kept also to restrict the parents' past to
-        the children at the end."""
+        children's nodes (eqs 25-27)."""
         i = int(i)
         slots, score, dims, narrow = jax.tree.map(
             np.asarray, (slots, score, dims, narrow)
@@ -816,13 +828,6 @@ class _Loop:
             new[name] = x
         new = _Slots(**new, count=np.asarray(low.shape[0], slots.count.dtype))
         values = self.parent_values(old, kids)
-        if self.split.restart == "project":
-            restrict = np.einsum(
-                "cjn,cnl->cjl", np.asarray(new.projection)[rows], values
-            )
-            for k in np.unique(parents):
-                mine = parents == k
-                self.events[(i, int(k))] = (rows[mine], restrict[mine])
         out_rows = np.full(n_cap, n_cap, dtype=np.int32)
         out_rows[: rows.shape[0]] = rows
         out_parents = np.zeros(n_cap, dtype=np.int32)
@@ -837,16 +842,6 @@ class _Loop:
         dims = range(z.shape[-1])
         recurrences = [(parents.a[:, i, None], parents.b[:, i, None]) for i in dims]
         return tensor_values(recurrences, z, self.order, self.builder.index)
-
-    def restrict(self, history: np.ndarray) -> np.ndarray:
-        """`restart="project"`: each child's past (before its birth) as its
-        ancestors' restricted to it, split by split in time order."""
-        for (i, k), (rows, restrict) in sorted(self.events.items()):
-            past = history[k, :, : i + 1]
-            # Siblings first: the first child's slot holds the parent's past.
-            for row, r in sorted(zip(rows, restrict, strict=True), key=lambda x: -x[0]):
-                history[row, :, : i + 1] = np.einsum("jl,lts->jts", r, past)
-        return history
 
 
 def adaptive(
@@ -921,8 +916,6 @@ def adaptive(
         _ACTIVE.clear()
     low, high, born = _real(slots)
     count = low.shape[0]
-    if split.restart == "project" and loop.events:
-        history = jnp.asarray(loop.restrict(np.array(history[:count])))
     n_active = np.full(n_times, len(elements))
     for i, count_after in sorted(loop.counts.items()):
         n_active[i:] = count_after
