@@ -16,11 +16,13 @@ solutions, which isolates the projection). Timings, side by side in one run:
 - warm: best of several repeats after a warm-up call. vehpc caches its design,
   so the chaospy pipeline reuses its expansion and quadrature too (their
   construction is shown separately as "setup");
-- cold: a fresh `python -c` process timed from before its first import
-  (import + trace + compile + run), for vehpc, for vehpc with JAX's persistent
-  compilation cache (second run shown), and for the chaospy + scipy pipeline.
+- cold: fresh `python -c` processes timed from before their first import
+  (import + trace + compile + run), interleaved, medians: vehpc's gPC and a
+  2000-sample Monte Carlo without and with vehpc's persistent compilation
+  cache (filled by a first run), the chaospy + scipy gPC pipeline, and a scipy
+  `solve_ivp` loop over 2000 samples.
 
-    python benchmarks/bench_gpc_chaospy.py [--quick]
+    python benchmarks/bench_gpc_chaospy.py [--quick] [--cold-only]
 """
 
 import argparse
@@ -159,6 +161,14 @@ _VEHPC_COLD = textwrap.dedent(
     start = time.perf_counter()
     import json, sys
     import jax
+    programs = [0, 0.0]
+
+    def on_program(event, seconds, **kwargs):
+        if event == "/jax/core/compile/backend_compile_duration":
+            programs[0] += 1
+            programs[1] += seconds
+
+    jax.monitoring.register_event_duration_secs_listener(on_program)
     jax.config.update("jax_enable_x64", True)
     import jax.numpy as jnp
     import vehpc as vp
@@ -168,11 +178,15 @@ _VEHPC_COLD = textwrap.dedent(
         uncertain={{"ks": vp.Uniform{ks!r}, "ku": vp.Uniform{ku!r}}},
         ts=jnp.linspace({t0!r}, {t1!r}, {n!r}),
     )
-    pc = vp.gpc(problem, order={order!r})
-    jax.block_until_ready((pc.mean, pc.std))
+    if sys.argv[1] == "gpc":
+        out = vp.gpc(problem, order={order!r})
+    else:
+        out = vp.monte_carlo(problem, {n_mc!r}, key=jax.random.key(0))
+    jax.block_until_ready((out.mean, out.std))
     done = time.perf_counter()
     print(json.dumps({{"import": imported - start, "total": done - start,
-                      "std_end": float(pc.std[-1, 0])}}))
+                      "std_end": float(out.std[-1, 0]), "programs": programs[0],
+                      "program_s": programs[1]}}))
     """
 )
 
@@ -194,6 +208,29 @@ _CHAOSPY_COLD = textwrap.dedent(
     """
 )
 
+_SCIPY_MC_COLD = textwrap.dedent(
+    """
+    import time
+    start = time.perf_counter()
+    import json, sys
+    sys.path.insert(0, {here!r})
+    import numpy as np
+    from _common import KS_BOUNDS, KU_BOUNDS, output_times, solve_scipy
+    imported = time.perf_counter()
+    rng = np.random.default_rng(0)
+    params = np.column_stack(
+        [rng.uniform(*KS_BOUNDS, {n_mc!r}), rng.uniform(*KU_BOUNDS, {n_mc!r})]
+    )
+    ys, _ = solve_scipy("step", params, output_times())
+    std = ys.std(axis=0, ddof=1)
+    done = time.perf_counter()
+    print(json.dumps({{"import": imported - start, "total": done - start,
+                      "std_end": float(std[-1, 0])}}))
+    """
+)
+
+N_MC = 2000
+
 
 def _vehpc_code() -> str:
     t = output_times()
@@ -205,6 +242,7 @@ def _vehpc_code() -> str:
         t1=float(t[-1]),
         n=len(t),
         order=ORDER,
+        n_mc=N_MC,
     )
 
 
@@ -216,7 +254,7 @@ def cold_run(code: str, argv=(), env=None) -> dict:
         capture_output=True,
         text=True,
         env=dict(os.environ, **(env or {})),
-        timeout=300,
+        timeout=600,
         cwd=HERE,
     )
     wall = time.perf_counter() - start
@@ -227,30 +265,46 @@ def cold_run(code: str, argv=(), env=None) -> dict:
     return result
 
 
-def best_cold(code, repeats, argv=(), env=None) -> dict:
-    runs = [cold_run(code, argv, env) for _ in range(max(1, repeats))]
-    return min(runs, key=lambda r: r["total"])
+def _median(runs: list[dict]) -> dict:
+    """The run of median total time (the lower middle one of an even count),
+    with the number of runs."""
+    ordered = sorted(runs, key=lambda r: r["total"])
+    return {**ordered[(len(ordered) - 1) // 2], "runs": len(ordered)}
 
 
 def cold(nodes: np.ndarray, args) -> dict:
+    """Fresh processes, interleaved round by round so that a change in the
+    machine's load reaches every row alike: vehpc without the persistent cache
+    (`VEHPC_COMPILATION_CACHE=0`), with vehpc's default cache in a folder the
+    first round fills, and the competitor; medians per row."""
     vehpc_code = _vehpc_code()
-    # Without the persistent cache (`VEHPC_COMPILATION_CACHE=0`), then with
-    # vehpc's default one in an empty folder: the first run fills it.
+    chaospy_code = _CHAOSPY_COLD.format(here=HERE, order=ORDER)
+    scipy_code = _SCIPY_MC_COLD.format(here=HERE, n_mc=N_MC)
     off = {"VEHPC_COMPILATION_CACHE": "0"}
-    out = {"vehpc": best_cold(vehpc_code, args.cold_repeats, env=off)}
     cache_dir = tempfile.mkdtemp(prefix="vehpc-jax-cache-")
+    on = {"VEHPC_COMPILATION_CACHE": cache_dir}
+    runs: dict[str, list[dict]] = {}
+
+    def add(name: str, result: dict) -> None:
+        runs.setdefault(name, []).append(result)
+
     try:
-        env = {"VEHPC_COMPILATION_CACHE": cache_dir}
-        out["cache_fill"] = cold_run(vehpc_code, env=env)
-        out["cache_fill"]["entries"] = len(os.listdir(cache_dir))
-        out["cache"] = best_cold(vehpc_code, args.cache_repeats, env=env)
-        out["cache"]["entries"] = len(os.listdir(cache_dir))
+        add("gpc fill", cold_run(vehpc_code, ["gpc"], on))
+        add("mc fill", cold_run(vehpc_code, ["mc"], on))
+        for round_ in range(args.cold_repeats):
+            add("gpc", cold_run(vehpc_code, ["gpc"], off))
+            add("gpc cache", cold_run(vehpc_code, ["gpc"], on))
+            add("chaospy", cold_run(chaospy_code, [json.dumps(nodes.tolist())]))
+            add("mc", cold_run(vehpc_code, ["mc"], off))
+            add("mc cache", cold_run(vehpc_code, ["mc"], on))
+            if round_ < args.scipy_mc_repeats:
+                add("scipy mc", cold_run(scipy_code))
+        entries = len(os.listdir(cache_dir))
     finally:
         shutil.rmtree(cache_dir, ignore_errors=True)
-    code = _CHAOSPY_COLD.format(here=HERE, order=ORDER)
-    out["chaospy"] = best_cold(
-        code, args.cold_repeats, argv=[json.dumps(nodes.tolist())]
-    )
+    out = {name: _median(r) for name, r in runs.items()}
+    for name in ("gpc fill", "mc fill", "gpc cache", "mc cache"):
+        out[name]["entries"] = entries
     return out
 
 
@@ -261,10 +315,16 @@ def main(argv=None) -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--quick", action="store_true", help="few repeats")
     parser.add_argument("--no-cold", action="store_true", help="skip the subprocesses")
+    parser.add_argument(
+        "--cold-only", action="store_true", help="only the fresh processes"
+    )
+    parser.add_argument(
+        "--rounds", type=int, default=None, help="rounds of fresh processes (5)"
+    )
     args = parser.parse_args(argv)
     args.repeats = 2 if args.quick else 7
-    args.cold_repeats = 1 if args.quick else 2
-    args.cache_repeats = 1 if args.quick else 2
+    args.cold_repeats = args.rounds or (1 if args.quick else 5)
+    args.scipy_mc_repeats = min(args.cold_repeats, 3)
 
     jnp.zeros(()).block_until_ready()  # start the backend outside the timings
     print(
@@ -272,6 +332,11 @@ def main(argv=None) -> None:
         f"rtol {RTOL:g} atol {ATOL:g}, float64, {jax.devices()[0].platform} "
         f"({os.cpu_count()} cores)\n"
     )
+    if args.cold_only:
+        problem = make_problem("step")
+        nodes = np.asarray(problem.from_standard(run_vehpc(problem, "ecm").nodes))
+        print_cold(cold(nodes, args), args)
+        return
     results = {road: warm(road, args) for road in ROADS}
     colds = None if args.no_cold else cold(results["step"]["ecm"]["nodes"], args)
 
@@ -286,7 +351,7 @@ def main(argv=None) -> None:
 
         for rule, r in (("ECM", ecm), ("Gauss", gauss)):
             cold_c = c_cold if rule == "ECM" else None
-            cold_v = colds["vehpc"]["total"] if cold_c else None
+            cold_v = colds["gpc"]["total"] if cold_c else None
             rows.append(
                 [
                     f"chaospy + scipy RK45, {rule} ({r['n_nodes']} nodes)",
@@ -310,9 +375,9 @@ def main(argv=None) -> None:
                     [
                         "vehpc gpc, ECM, persistent cache (2nd+ run)",
                         "-",
-                        colds["cache"]["total"],
+                        colds["gpc cache"]["total"],
                         "-",
-                        ratio(cold_c, colds["cache"]["total"]),
+                        ratio(cold_c, colds["gpc cache"]["total"]),
                     ]
                 )
         print(
@@ -376,42 +441,65 @@ def main(argv=None) -> None:
         print()
 
     if colds:
-        print("## cold runs, step road, ECM (seconds)\n")
-        rows = []
-        names = {
-            "vehpc": "vehpc, no persistent cache",
-            "cache_fill": "vehpc, persistent cache, 1st run (fills it)",
-            "cache": "vehpc, persistent cache, 2nd+ run",
-            "chaospy": "chaospy + scipy",
-        }
-        for key, name in names.items():
-            if key in colds:
-                c = colds[key]
-                rows.append(
-                    [
-                        name,
-                        c["import"],
-                        c["total"] - c["import"],
-                        c["total"],
-                        c["wall"],
-                        c.get("entries", "-"),
-                        f"{c['std_end']:.9g}",
-                    ]
-                )
-        print(
-            table(
-                [
-                    "process",
-                    "imports",
-                    "build + compile + run",
-                    "total",
-                    "process wall",
-                    "cache entries",
-                    "std x1(10)",
-                ],
-                rows,
-            )
+        print_cold(colds, args)
+
+
+def print_cold(colds: dict, args) -> None:
+    print(
+        "## cold runs, step road (seconds)\n\n"
+        f"Fresh processes from before their first import, interleaved; median "
+        f"of {args.cold_repeats} (the cache fills: one run each; scipy's "
+        f"Monte Carlo loop: {args.scipy_mc_repeats}). Programs: compiled or "
+        "loaded from the persistent cache, counted with `jax.monitoring`.\n"
+    )
+    names = {
+        "gpc": "vehpc gpc P=3 ECM, no persistent cache",
+        "gpc fill": "vehpc gpc, persistent cache, 1st run (fills it)",
+        "gpc cache": "vehpc gpc, persistent cache, 2nd+ run",
+        "chaospy": "chaospy + scipy gPC, same nodes",
+        "mc": f"vehpc monte_carlo {N_MC}, no persistent cache",
+        "mc fill": "vehpc monte_carlo, persistent cache, 1st run",
+        "mc cache": "vehpc monte_carlo, persistent cache, 2nd+ run",
+        "scipy mc": f"scipy solve_ivp loop, {N_MC} samples",
+    }
+    competitor = {"gpc": "chaospy", "mc": "scipy mc"}
+    rows = []
+    for key, name in names.items():
+        if key not in colds:
+            continue
+        c = colds[key]
+        other = colds.get(competitor.get(key.split()[0], ""))
+        rows.append(
+            [
+                name,
+                c["import"],
+                c["total"] - c["import"],
+                c["total"],
+                c["total"] / other["total"] if other else "-",
+                c["runs"],
+                c.get("programs", "-"),
+                c.get("program_s", "-"),
+                c.get("entries", "-"),
+                f"{c['std_end']:.9g}",
+            ]
         )
+    print(
+        table(
+            [
+                "process",
+                "imports",
+                "build + compile + run",
+                "total",
+                "total / competitor's",
+                "runs",
+                "programs",
+                "program s",
+                "cache entries",
+                "std x1(10)",
+            ],
+            rows,
+        )
+    )
 
 
 if __name__ == "__main__":
