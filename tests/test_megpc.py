@@ -459,12 +459,13 @@ def test_adaptive_bounds_warn():
 
 @pytest.mark.parametrize("restart", ["project", "resolve", "deferred"])
 def test_adaptive_window_loop_compiles_once_per_capacity(monkeypatch, restart):
-    """Windows of one length, elements padded to capacities that double from 16:
-    the window loop is traced once per capacity (splitting inside or not,
-    re-solves and the deferred final solve alike), never twice, whatever the
-    thresholds."""
+    """Windows of one length, elements padded to capacities that double (here
+    from 16): the window loop is traced once per capacity (splitting inside or
+    not, re-solves and the deferred final solve alike), never twice, whatever
+    the thresholds."""
     from vehpc._megpc import _adaptive
 
+    monkeypatch.setattr(_adaptive, "_MIN_CAPACITY", 16)
     traced = []
     body = _adaptive._advance.__wrapped__
 

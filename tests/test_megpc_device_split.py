@@ -124,6 +124,14 @@ def test_gauss_nodes_of_other_laws_split_on_the_host(monkeypatch):
     np.testing.assert_allclose(gauss.std[:, 0], ecm.std[:, 0], atol=1e-3 * peak)
 
 
+@pytest.fixture
+def capacity_16(monkeypatch):
+    """Slot capacities from 16 (the default starts at 32), so that these small
+    cases cross the first capacity inside the run."""
+    monkeypatch.setattr(_adaptive, "_MIN_CAPACITY", 16)
+
+
+@pytest.mark.usefixtures("capacity_16")
 @pytest.mark.parametrize("restart", ["deferred", "project"])
 def test_three_inputs_split_several_dimensions_at_once(restart):
     # theta2 = 0.1: elements are halved along two or three dimensions at a time,
@@ -149,6 +157,7 @@ def test_max_elements_and_min_width():
     assert any("smallest width" in w for w in device[1])
 
 
+@pytest.mark.usefixtures("capacity_16")
 @pytest.mark.parametrize("inputs", ["uniform", "normal"])
 def test_initial_partition_at_capacity(inputs):
     # 16 initial elements fill the first capacity: the first split overflows,

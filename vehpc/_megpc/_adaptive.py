@@ -56,10 +56,12 @@ from ._element import children
 from ._local import Local, LocalBuilder
 from ._splitting import AdaptiveSplitting, verdict
 
-# The slot capacities: 16, 32, 64, ... elements. A stacked solve of a few hundred
+# The slot capacities: 32, 64, 128, ... elements. A stacked solve of a few hundred
 # members costs little more than its per-step overhead, and each capacity is a
-# compilation of the whole window loop, so the smallest is not small.
-_MIN_CAPACITY = 16
+# compilation of the whole window loop (4-6 s on 2 CPU cores), so the smallest
+# is not small: the paper's quarter-car cases end with 16-27 elements, and from
+# 16 most of them paid a second compilation (`benchmarks/README.md`).
+_MIN_CAPACITY = 32
 _GROWTH = 2
 # Split on the device where the inputs allow it (`_device_split`); off, every
 # inline split goes through the host callback.
