@@ -14,15 +14,18 @@ compiling call):
   gPC's, the quantity the paper's serial timings measure (its Tables 3-4:
   1.585 for the step road, 2.33 for the sine);
 - a fresh process's first call (imports excluded, compiles included) of MEgPC
-  and of SMC;
+  and of SMC on every case, without the persistent compilation cache and from
+  a filled one;
 - MEgPC on a 4-input quarter car (ks, ku, c, ms uniform) for theta2 = 0.5 and 1.
 
     python benchmarks/bench_megpc.py [--quick] [--repeats N]
 """
 
 import argparse
+import os
 import subprocess
 import sys
+import tempfile
 import time
 
 import jax
@@ -70,11 +73,17 @@ def _gpc_member_steps(problem) -> int:
     return int(stats["num_steps"]) * design.nodes.shape[0]
 
 
-def _first_call(case, call: str) -> float:
+def _first_call(case, call: str, cache: str) -> float:
+    """A fresh process's first `call` on `case`, with the persistent
+    compilation cache `cache` (`"0"`: none)."""
     road, law, variant = case
     script = FIRST.format(road=road, law=law, variant=variant, call=call)
     out = subprocess.run(
-        [sys.executable, "-c", script], capture_output=True, text=True, check=True
+        [sys.executable, "-c", script],
+        capture_output=True,
+        text=True,
+        check=True,
+        env={**os.environ, "VEHPC_COMPILATION_CACHE": cache},
     )
     return float(out.stdout.strip().splitlines()[-1])
 
@@ -106,7 +115,7 @@ def main():
     ]
     if args.quick:
         cases = cases[:2]
-    rows, step_rows = [], []
+    rows = []
     for case in cases:
         problem = quarter_car_problem(*case)
         ref = vp.gpc(problem, 15, nodes="gauss")
@@ -161,13 +170,32 @@ def main():
             [[r[2], r[0], r[1], *r[3:]] for r in rows],
         )
     )
-    print("\n## First call in a fresh process (imports excluded, seconds)\n")
-    for case in (cases[0], cases[-1]) if not args.quick else cases[:1]:
-        smc = _first_call(case, "vp.monte_carlo(p, 2000, key=jax.random.key(0))")
-        me = _first_call(case, "vp.megpc(p, 3, vp.AdaptiveSplitting())")
-        step_rows.append([case[2], case[0], case[1], smc, me, me / smc])
     print(
-        table(["variant", "road", "inputs", "SMC", "MEgPC", "MEgPC / SMC"], step_rows)
+        "\n## First call in a fresh process (imports excluded, seconds)\n\n"
+        "Compiles included: without the persistent compilation cache, and from a "
+        "cache the first of two runs filled (one folder per case).\n"
+    )
+    calls = (
+        "vp.monte_carlo(p, 2000, key=jax.random.key(0))",
+        "vp.megpc(p, 3, vp.AdaptiveSplitting())",
+    )
+    first_rows = []
+    for case in cases:
+        with tempfile.TemporaryDirectory() as folder:
+            cold = [_first_call(case, call, "0") for call in calls]
+            for call in calls:
+                _first_call(case, call, folder)  # fills the cache
+            cached = [_first_call(case, call, folder) for call in calls]
+        first_rows.append(
+            [case[2], case[0], case[1], *cold, cold[1] / cold[0]]
+            + [*cached, cached[1] / cached[0]]
+        )
+    print(
+        table(
+            ["variant", "road", "inputs", "SMC", "MEgPC", "MEgPC / SMC"]
+            + ["SMC cached", "MEgPC cached", "MEgPC / SMC cached"],
+            first_rows,
+        )
     )
     print("\n## Four uniform inputs (ks, ku, c, ms), step road\n")
     problem = _four_inputs()
