@@ -44,6 +44,15 @@ def _consistent(ref, u, cdf, sf):
     return (np.abs(back - 1.0) < 1e-12) & (ref > 1e-300) & np.isfinite(ref)
 
 
+def _assert_round_trip(law, ref, where):
+    """`law.icdf(law.cdf(x)) = x` to 1e-10 at the quantiles `ref[where]`. The
+    others are replaced by the mean, so every example has `U`'s shape and the
+    compiled cdf and icdf are reused."""
+    x = np.where(where, ref, float(law.mean))
+    back = np.asarray(law.icdf(law.cdf(x)))
+    np.testing.assert_allclose(back[where], ref[where], rtol=1e-10)
+
+
 @SETTINGS
 @hypothesis.given(k=SHAPE, scale=hst.sampled_from([1e-3, 1.0, 250.0]))
 def test_gamma_icdf_against_scipy(k, scale):
@@ -55,7 +64,7 @@ def test_gamma_icdf_against_scipy(k, scale):
     np.testing.assert_allclose(x[ok], ref[ok], rtol=1e-10)
     # icdf(cdf(x)) = x where the cdf is well conditioned (not within 1e-3 of 1).
     inner = ok & (U < 0.999)
-    np.testing.assert_allclose(law.icdf(law.cdf(ref[inner])), ref[inner], rtol=1e-10)
+    _assert_round_trip(law, ref, inner)
 
 
 @SETTINGS
