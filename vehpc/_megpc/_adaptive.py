@@ -221,11 +221,12 @@ class _Call(NamedTuple):
 
 
 class _Events(NamedTuple):
-    """`restart="project"`: the children's pasts to restrict at
-    the end of the call, in the order made (`n` of them): the output index of
-    the split, the child's slot, its parent's (`source`) and the restriction
-    `(terms, terms)`. A call changes at most twice as many slots as it adds
-    elements, so twice the capacity holds them all."""
+    """`restart="project"`: the children's pasts to restrict at the end of the
+    call, in the order made (`n` of them): the output index of the split, the
+    child's slot, its parent's (`source`) and the restriction `(terms, terms)`,
+    from the device's splits and the host callback's alike. A call changes at
+    most twice as many slots as it adds elements, so twice the capacity holds
+    them all."""
 
     n: Int[Array, ""]
     i: Int[Array, " E"]
