@@ -44,13 +44,17 @@ def _consistent(ref, u, cdf, sf):
     return (np.abs(back - 1.0) < 1e-12) & (ref > 1e-300) & np.isfinite(ref)
 
 
-def _assert_round_trip(law, ref, where):
-    """`law.icdf(law.cdf(x)) = x` to 1e-10 at the quantiles `ref[where]`. The
-    others are replaced by the mean, so every example has `U`'s shape and the
-    compiled cdf and icdf are reused."""
+def _assert_round_trip(law, ref, where, condition=None):
+    """`law.icdf(law.cdf(x)) = x` at the quantiles `ref[where]`, to 1e-10 times
+    the inversion's condition number `condition` (1 if not given). The other
+    quantiles are replaced by the mean, so every example has `U`'s shape and
+    the compiled cdf and icdf are reused."""
     x = np.where(where, ref, float(law.mean))
     back = np.asarray(law.icdf(law.cdf(x)))
-    np.testing.assert_allclose(back[where], ref[where], rtol=1e-10)
+    rtol = 1e-10 * (1.0 if condition is None else np.maximum(condition[where], 1.0))
+    assert np.all(np.abs(back[where] - ref[where]) <= rtol * np.abs(ref[where])), (
+        np.max(np.abs(back[where] / ref[where] - 1.0) / rtol)
+    )
 
 
 @SETTINGS
@@ -78,8 +82,15 @@ def test_beta_icdf_against_scipy(a, b):
     ref = ref_law.ppf(U)
     ok = _consistent(ref, U, ref_law.cdf, ref_law.sf)
     np.testing.assert_allclose(x[ok], ref[ok], rtol=1e-10)
+    # The cdf's relative error (1e-10, `test_cdf_matches_scipy`) moves the
+    # quantile by `condition` times as much: F / (x f) in the lower tail, where
+    # F ~ x**a makes it 1 / a (a round trip at a = 0.0178 is off by 1.7e-10).
     inner = ok & (U < 0.999)
-    np.testing.assert_allclose(law.icdf(law.cdf(ref[inner])), ref[inner], rtol=1e-10)
+    tail = np.where(U <= 0.5, ref_law.cdf(ref), ref_law.sf(ref))
+    with np.errstate(divide="ignore", invalid="ignore", over="ignore"):
+        # In logs: scipy's pdf overflows near 0 for a < 1.
+        condition = np.exp(np.log(tail) - np.log(ref) - ref_law.logpdf(ref))
+    _assert_round_trip(law, ref, inner & np.isfinite(condition), condition)
 
 
 @pytest.mark.parametrize("a, b", [(0.01, 1.0), (0.02, 5.0), (0.05, 0.5)])
@@ -88,6 +99,17 @@ def test_beta_icdf_upper_half_massed_near_zero(a, b):
     u = np.array([0.55, 0.7, 0.802, 0.9, 0.99, 1.0 - 1e-9, 1.0])
     x = np.asarray(vp.Beta(a, b).icdf(u))
     np.testing.assert_allclose(x, st.beta(a, b).ppf(u), rtol=1e-10)
+
+
+@pytest.mark.parametrize("a, b", [(0.01, 1.0), (1.0, 0.01), (0.0316, 0.01)])
+def test_beta_icdf_near_the_median_and_where_the_quantile_jumps(a, b):
+    # Massed at one end: near u = 1/2 the other tail's root has 1 - z below
+    # float64's resolution of z (Beta(0.01, 1) at u = 0.5000001 gave 1.2e-3 for
+    # 7.9e-31). Massed at both: Beta(0.0316, 0.01)'s quantile goes from 3e-3 to
+    # 0.79 between u = 0.2 and 0.25, within one interval of the icdf's table.
+    u = np.array([0.2, 0.21, 0.22, 0.23, 0.4999999, 0.5, 0.5000001, 0.5001, 0.51])
+    ref = st.beta(a, b).ppf(u)
+    np.testing.assert_allclose(vp.Beta(a, b).icdf(u), ref, rtol=1e-10)
 
 
 def test_reported_tail_values():

@@ -4,6 +4,7 @@ scipy.special over the laws' whole shape range."""
 import hypothesis
 import hypothesis.strategies as hst
 import jax
+import mpmath
 import numpy as np
 import pytest
 import scipy.special as ss
@@ -70,6 +71,22 @@ def test_log_beta_against_scipy():
     a = np.array([0.01, 1.0, 1.0, 2.5, 30.0])
     b = np.array([0.5, 10.0, 1.0, 7.0, 20.0])
     np.testing.assert_allclose(log_beta(a, b), ss.betaln(a, b), rtol=1e-14)
+    # One shape far above the other, where a gammaln sum cancels (scipy's
+    # betaln too: both are off by 1e-11 at (0.01, 1e4)); against mpmath at 40
+    # digits, to 1e-14 absolute (B's relative error) or log B's own rounding.
+    small = [0.01, 0.0316, 0.178, 3.0, 9.9, 0.5]
+    large = [1e4, 1e4, 1e4, 250.0, 10.0, 1e3]
+    with mpmath.workdps(40):
+        ref = np.array(
+            [
+                float(mpmath.log(mpmath.beta(a, b)))
+                for a, b in zip(small, large, strict=True)
+            ]
+        )
+    for a, b in [(small, large), (large, small)]:
+        np.testing.assert_allclose(
+            log_beta(np.array(a), np.array(b)), ref, rtol=2e-15, atol=1e-14
+        )
 
 
 @pytest.mark.parametrize("u", [1e-300, 1e-12, 0.3, 0.5, 0.7, 1.0 - 1e-12])

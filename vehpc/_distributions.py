@@ -108,8 +108,10 @@ def _scalar(name: str, value) -> Array:
 #    Halley's method from asymptotic or normal starting points;
 # 2. for each requested `u`, a cubic Hermite interpolant of that table (slopes
 #    `dy/dr` from the same solve) and one Halley step, whose cubic convergence
-#    takes the interpolant's ~1e-6 error to rounding. One evaluation of the
-#    regularised incomplete function's logarithm per point (`_special.py`: the
+#    takes the interpolant's ~1e-6 error to rounding; where that step was not
+#    small (laws of extreme shape, e.g. Beta(0.03, 0.01), whose quantile jumps
+#    within a table interval), more. One evaluation of the regularised
+#    incomplete function's logarithm per point and step (`_special.py`: the
 #    tail that point needs, by the series or fraction that converges there).
 #
 # Beta(1/2, 1/2), the arcsine law, is inverted in closed form instead.
@@ -127,8 +129,11 @@ _DEEP = -460.0  # log(1e-200)
 _HALLEY_ITERS = 40
 _MAX_STEP = 30.0
 # Halley steps of a re-solve started within rounding of the root, or from the
-# leading tail term where that start underflowed.
+# leading tail term where that start underflowed; also the most steps after the
+# interpolant's first (each taken only after one above `_CLOSE`, after which
+# cubic convergence leaves an error ~1e-15).
 _REFINE_ITERS = 4
+_CLOSE = 1e-5
 
 
 def _halley_table(tail, asymptote, guess, direction, log_v, r):
@@ -251,8 +256,23 @@ def _solve_tail(tail_fn, asymptote_fn, guess_fn, direction_fn, u):
     end_slope = jnp.where(upper, slopes[1][-1], slopes[0][-1])
     y0 = jnp.where(beyond, end + end_slope * (r - _R_MAX), y0)
     y0 = jnp.where(deep, asymptote, y0)
-    step = _halley_step(*tail_fn(upper, log_v, y0))
-    return upper, y0 + jnp.where(deep | beyond, 0.0, step)
+    fixed = deep | beyond
+    step = jnp.where(fixed, 0.0, _halley_step(*tail_fn(upper, log_v, y0)))
+
+    # Where the interpolant was far off (a law of extreme shape, whose quantile
+    # jumps within a table interval), more steps until each is below `_CLOSE`.
+    def far(state):
+        i, _, step = state
+        return (i < _REFINE_ITERS) & jnp.any(jnp.abs(step) > _CLOSE)
+
+    def refine(state):
+        i, y, step = state
+        again = _halley_step(*tail_fn(upper, log_v, y))
+        again = jnp.where(fixed | (jnp.abs(step) <= _CLOSE), 0.0, again)
+        return i + 1, y + again, again
+
+    _, y, _ = jax.lax.while_loop(far, refine, (0, y0 + step, step))
+    return upper, y
 
 
 @functools.partial(jax.custom_jvp, nondiff_argnums=(0, 1))
@@ -375,8 +395,10 @@ def _beta_quantile(a, b, u):
 
     def tail_fn(upper, log_v, y):
         p, q = swap(upper)
+        # `1 - z` from the logit: for a law massed at the far end (Beta(1, 0.01)
+        # near u = 1/2) the root has 1 - z below float64's resolution of z.
         z = jax.nn.sigmoid(y)
-        log_i = log_betainc(p, q, z)
+        log_i = log_betainc(p, q, z, jax.nn.sigmoid(-y))
         log_z, log_1mz = -jax.nn.softplus(-y), -jax.nn.softplus(y)
         # d log I / dy = z (1 - z) f(z) / I, log(z (1 - z) f) = p log z + q
         # log(1 - z) - log B.
@@ -404,8 +426,8 @@ def _beta_quantile(a, b, u):
         return jnp.ones(upper.shape)
 
     def solve(u_):
-        upper, y = _solve_tail(tail_fn, asymptote_fn, guess_fn, direction_fn, u_)
-        z = jax.nn.sigmoid(y)
+        upper, logit = _solve_tail(tail_fn, asymptote_fn, guess_fn, direction_fn, u_)
+        z = jax.nn.sigmoid(logit)
         # An upper-tail point whose quantile `1 - z` is small (a law massed near 0,
         # e.g. Beta(0.01, 1) at u = 0.8) would keep only the digits of `z`'s distance
         # from 1: below 2**-10 (relative error past 1e-13) it is solved again on the
@@ -414,7 +436,7 @@ def _beta_quantile(a, b, u):
 
         def lower_tail(z):
             lower, log_u = jnp.zeros_like(upper), jnp.log(jnp.where(below, u_, 0.5))
-            start = jnp.log1p(-z) - jnp.log(z)  # logit(1 - z)
+            start = -logit  # logit(1 - z)
             guess = asymptote_fn(lower, log_u)
             y = jnp.where(jnp.isfinite(start), jnp.maximum(start, guess), guess)
             for _ in range(_REFINE_ITERS):

@@ -21,10 +21,36 @@ from jaxtyping import Array, ArrayLike, Float
 _MAX_TERMS = 4000
 
 
+# From this larger argument on, `log B` takes `log Gamma(b) - log Gamma(a + b)`
+# from Stirling's series, whose next term is below 2e-14 there.
+_STIRLING = 10.0
+
+
+def _stirling_tail(x):
+    """`log Gamma(x) - ((x - 1/2) log x - x + log(2 pi) / 2)` for `x >= 10`."""
+    r = 1.0 / (x * x)
+    return (1 / 12 - r * (1 / 360 - r * (1 / 1260 - r * (1 / 1680 - r / 1188)))) / x
+
+
 def log_beta(a: ArrayLike, b: ArrayLike) -> Array:
-    """`log B(a, b)` as a sum of `gammaln`; not `jax.scipy.special.betaln`, which
-    at (1, 10) is off by 4e-7."""
-    return jsp.gammaln(a) + jsp.gammaln(b) - jsp.gammaln(jnp.add(a, b))
+    """`log B(a, b)`; not `jax.scipy.special.betaln`, which at (1, 10) is off by
+    4e-7. A sum of `gammaln` while both are below 10; else `log Gamma(small)`
+    plus `log Gamma(large) - log Gamma(small + large)` in a form without the
+    cancellation of the two (at (0.03, 1e4) the sum is off by 1e-11)."""
+    a, b = jnp.asarray(a), jnp.asarray(b)
+    small, large = jnp.minimum(a, b), jnp.maximum(a, b)
+    summed = jsp.gammaln(a) + jsp.gammaln(b) - jsp.gammaln(a + b)
+    big = large >= _STIRLING
+    x = jnp.where(big, large, _STIRLING)
+    whole = x + small
+    difference = (
+        -(x - 0.5) * jnp.log1p(small / x)
+        - small * jnp.log(whole)
+        + small
+        + _stirling_tail(x)
+        - _stirling_tail(whole)
+    )
+    return jnp.where(big, jsp.gammaln(small) + difference, summed)
 
 
 def _until_converged(body, init, done):
@@ -92,19 +118,26 @@ def log_betainc(
     a: Float[ArrayLike, "*shape"],
     b: Float[ArrayLike, "*shape"],
     x: Float[Array, "*shape"],
+    complement: Float[Array, "*shape"] | None = None,
 ) -> Float[Array, "*shape"]:
     """`log I_x(a, b)`, the regularised incomplete beta function, for `a, b > 0`
     and `0 < x < 1`.
 
     The continued fraction of DLMF 8.17(v), two terms a step, at `x` where
     `x < (a + 1) / (a + b + 2)` and through `I_x(a, b) = 1 - I_{1-x}(b, a)`
-    elsewhere."""
+    elsewhere. `complement`, if given, is `1 - x` to full precision: near
+    `x = 1`, where `x` itself has lost the digits of `1 - x` (or rounds to 1),
+    the result is taken from it."""
     finfo = jnp.finfo(x.dtype)
     a = jnp.broadcast_to(jnp.asarray(a, x.dtype), x.shape)
     b = jnp.broadcast_to(jnp.asarray(b, x.dtype), x.shape)
     direct = x < (a + 1.0) / (a + b + 2.0)
     p, q = jnp.where(direct, a, b), jnp.where(direct, b, a)
-    y = jnp.where(direct, x, 1.0 - x)
+    y = jnp.where(direct, x, 1.0 - x if complement is None else complement)
+    if complement is None:
+        log_1my = jnp.log1p(-y)
+    else:
+        log_1my = jnp.log(jnp.where(direct, complement, x))
     pq = p + q
 
     def step(state):
@@ -124,6 +157,6 @@ def log_betainc(
     d = 1.0 / _floor(1.0 - pq * y / (p + 1.0), finfo.tiny)
     start = (jnp.ones_like(y), d, d)
     *_, h, _ = _until_converged(step, start, jnp.zeros(y.shape, bool))
-    log_front = p * jnp.log(y) + q * jnp.log1p(-y) - log_beta(p, q) - jnp.log(p)
+    log_front = p * jnp.log(y) + q * log_1my - log_beta(p, q) - jnp.log(p)
     log_r = log_front + jnp.log(h)
     return jnp.where(direct, log_r, jnp.log1p(-jnp.exp(log_r)))
