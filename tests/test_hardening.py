@@ -525,8 +525,9 @@ FLOAT32 = textwrap.dedent(
     assert len(said) == 1, [str(w.message) for w in caught]
     me = vp.megpc(problem, 3, elements=2)  # normal input: conditional laws in float32
     assert np.all(np.isfinite(np.asarray(me.std)))
-    # Adaptive: the split callback's packed arrays keep float32.
-    me = vp.megpc(problem, 3, vp.AdaptiveSplitting(theta1=1e-4))
+    # Adaptive with tensor Gauss nodes and a normal input, which split through
+    # the host callback: its packed arrays keep float32.
+    me = vp.megpc(problem, 3, vp.AdaptiveSplitting(theta1=1e-4), nodes="gauss")
     assert me.std.dtype == jnp.float32 and len(me.elements) > 1
     assert np.all(np.isfinite(np.asarray(me.std)))
     # Uniform inputs: the split is made on the device, in float32 too.

@@ -469,9 +469,9 @@ def test_adaptive_window_loop_compiles_once_per_capacity(monkeypatch, restart):
     traced = []
     body = _adaptive._advance.__wrapped__
 
-    def counting(fixed, history, y):
-        traced.append(fixed[5].xi.shape[0])
-        return body(fixed, history, y)
+    def counting(fixed, history, y, dt):
+        traced.append(fixed[4].xi.shape[0])
+        return body(fixed, history, y, dt)
 
     monkeypatch.setattr(
         _adaptive, "_advance", eqx.filter_jit(counting, donate="all-except-first")
@@ -482,6 +482,14 @@ def test_adaptive_window_loop_compiles_once_per_capacity(monkeypatch, restart):
     # 22 intervals in windows of 4: the last window is padded from 2 to 4.
     a = vp.megpc(problem, 2, vp.AdaptiveSplitting(1e-3, 0.5, 0.5, 4, restart=restart))
     b = vp.megpc(problem, 2, vp.AdaptiveSplitting(1e-2, 0.5, 0.5, 4, restart=restart))
+    # A progress meter stops the pass to report between calls of the same program.
+    c = vp.megpc(
+        problem,
+        2,
+        vp.AdaptiveSplitting(1e-3, 0.5, 0.5, 4, restart=restart),
+        progress=vp.TextProgressMeter(),
+    )
+    np.testing.assert_array_equal(c.coefficients, a.coefficients)
     assert len(a.elements) > _adaptive._MIN_CAPACITY  # more than one capacity
     assert len(a.elements) != len(b.elements)
     assert len(traced) == len(set(traced))

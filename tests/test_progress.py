@@ -2,6 +2,7 @@
 
 import jax
 import jax.numpy as jnp
+import numpy as np
 import pytest
 from helpers import Decay
 
@@ -46,11 +47,25 @@ def test_monte_carlo_reports_each_chunk():
     assert calls[-2][3] == "40/40 samples"
 
 
-def test_adaptive_megpc_reports_time_reached():
-    calls = []
-    vp.megpc(ADAPT, 2, SPLIT, progress=Recorder(calls))
-    _check_calls(calls, "megpc", 5.0)
-    assert "elements" in calls[-2][3]
+@pytest.mark.parametrize("restart", ["deferred", "project"])
+def test_adaptive_megpc_reports_time_reached(monkeypatch, restart):
+    # Every call of the adaptive pass counts as slow (`_REPORT_EVERY`: one
+    # window per call, an update after each) or fast (twice as many windows at
+    # each call): the same partition and bits as without a meter.
+    from vehpc._megpc import _adaptive
+
+    split = vp.AdaptiveSplitting(1e-2, 0.5, check_every=5, restart=restart)
+    silent = vp.megpc(ADAPT, 2, split)
+    for every, n_updates in [(-np.inf, 10), (np.inf, 4)]:
+        monkeypatch.setattr(_adaptive, "_REPORT_EVERY", every)
+        calls = []
+        me = vp.megpc(ADAPT, 2, split, progress=Recorder(calls))
+        _check_calls(calls, "megpc", 5.0)
+        assert "elements" in calls[-2][3]
+        assert len(calls) - 2 >= n_updates
+        assert me.split_times.tolist() == silent.split_times.tolist()
+        assert me.member_steps == silent.member_steps
+        np.testing.assert_array_equal(me.coefficients, silent.coefficients)
 
 
 def test_bad_arguments_start_no_meter():

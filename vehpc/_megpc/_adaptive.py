@@ -31,6 +31,7 @@ cost, which the host callback would pay at every split).
 
 import dataclasses
 import functools
+import time
 import warnings
 from typing import NamedTuple
 
@@ -66,6 +67,9 @@ _GROWTH = 2
 # Split on the device where the inputs allow it (`_device_split`); off, every
 # inline split goes through the host callback.
 _DEVICE_SPLIT = True
+# With a progress meter, the seconds between its updates that the adaptive pass
+# aims at (it stops and reports between compiled calls, `adaptive`).
+_REPORT_EVERY = 0.25
 
 
 def _capacity(n: int) -> int:
@@ -131,22 +135,13 @@ class _Run(NamedTuple):
     score: Float[Array, " C"]
     dims: Bool[Array, "C d"]
     narrow: Bool[Array, "C d"]
-    c: Float[Array, "C terms states"]
     steps: Int[Array, ""]
     narrow_at: Int[Array, ""]
     count_at: Int[Array, ""]
     counts: Int[Array, " times"]
 
 
-_ACTIVE: list = []  # the run in progress, for the callbacks
-
-
-def _report(t, count, checking):
-    """The meter's update from the adaptive pass (not from re-solves)."""
-    if _ACTIVE and checking:
-        loop = _ACTIVE[0]
-        done = float(t) - loop.ts[0]
-        loop.meter.update(loop.bar, done, f"t = {float(t):.4g}, {int(count)} elements")
+_ACTIVE: list = []  # the run in progress, for the split callback
 
 
 def _host_split(like, flat):
@@ -191,7 +186,8 @@ def _unpack(like, flat):
 
 class _Call(NamedTuple):
     """What every window of one `_advance` call shares: the solve, the output
-    times padded by a window (`ts_pad`), where to stop, the traced flags and
+    times padded by a window (`ts_pad`), where to stop (traced: a call may end
+    at any window), the traced flags and
     thresholds, eq 9's `loc` and `scale` of the laws, whether the children's
     past is restricted from their parents' (`project`), the multi-indices, and
     the tables of the splits made on the device (else `None`)."""
@@ -202,7 +198,6 @@ class _Call(NamedTuple):
     order: int
     noise: float
     width: int
-    progress: bool
     ts_pad: Float[Array, " times"]
     stop: Int[Array, ""]
     checking: Bool[Array, ""]
@@ -245,17 +240,16 @@ class _Events(NamedTuple):
         """Append the slots in `mask` of a split at `ts[i]`: the appended children
         first (descending slots), since the first child's slot is its
         parent's."""
-        n_cap = mask.shape[0]
-        slot = jnp.arange(n_cap, dtype=jnp.int32)
-        order = jnp.argsort(jnp.where(mask, -slot, n_cap), stable=True)
-        m = jnp.sum(mask, dtype=jnp.int32)
-        at = jnp.where(slot < m, self.n + slot, self.i.shape[0])
+        slot = jnp.arange(mask.shape[0], dtype=jnp.int32)
+        # A slot's place: how many recorded slots are above it (no sort).
+        above = jnp.cumsum(mask[::-1].astype(jnp.int32))[::-1] - 1
+        at = jnp.where(mask, self.n + above, self.i.shape[0])
         return _Events(
-            self.n + m,
+            self.n + jnp.sum(mask, dtype=jnp.int32),
             self.i.at[at].set(jnp.asarray(i, jnp.int32), mode="drop"),
-            self.slot.at[at].set(order.astype(jnp.int32), mode="drop"),
-            self.source.at[at].set(source[order], mode="drop"),
-            self.restrict.at[at].set(restrict[order], mode="drop"),
+            self.slot.at[at].set(slot, mode="drop"),
+            self.source.at[at].set(source, mode="drop"),
+            self.restrict.at[at].set(restrict, mode="drop"),
         )
 
     def apply(self, history):
@@ -282,7 +276,8 @@ class _Carry(NamedTuple):
     held a split back (-1 if none), the element count after each split by
     output index (-1 where none was), each member's next first step, whether
     no window was solved yet (`fresh`: the first pass only checks eqs 22-24 at
-    the starting index), and the children's pasts to restrict (`_Events`)."""
+    the starting index), the children's pasts to restrict (`_Events`) and the
+    verdict of eqs 22-24 at `i` before any split there."""
 
     i: Int[Array, ""]
     slots: _Slots
@@ -298,6 +293,9 @@ class _Carry(NamedTuple):
     dt: Float[Array, " members"]
     fresh: Bool[Array, ""]
     events: _Events
+    score: Float[Array, " C"]
+    dims: Bool[Array, "C d"]
+    narrow: Bool[Array, "C d"]
 
 
 def _columns(call: _Call, slots: _Slots):
@@ -499,9 +497,6 @@ def _window(call: _Call, carry: _Carry) -> _Carry:
     slots, y, need, held, counts, events = _split_here(
         call, i, slots, y, c, v, need, held, carry.counts, carry.events
     )
-    if call.progress:
-        report = call.checking & ~fresh
-        jax.debug.callback(_report, call.ts_pad[i], slots.count, report)
     return carry._replace(
         slots=slots,
         y=y,
@@ -511,32 +506,44 @@ def _window(call: _Call, carry: _Carry) -> _Carry:
         count_at=jnp.where((carry.count_at < 0) & held, i, carry.count_at),
         counts=counts,
         fresh=jnp.asarray(False),
+        score=v.score,
+        dims=v.dims,
+        narrow=v.narrow,
     )
 
 
 @eqx.filter_jit(donate="all-except-first")
-def _advance(fixed, history, y):
+def _advance(fixed, history, y, dt):
     """Integrate from output index `i0` window by window until `stop`, or until
     a window fails (which is then not committed), splitting inside if `inline`
     (all flags are traced: one compilation per capacity serves every use).
     `y` `(C, n, S)` are the nodal states at `ts[i0]`, or are replaced by the
-    initial states if `from_initial`. Checks eqs 22-24 at `i0` only if
+    initial states if `from_initial`; `dt` `(C n,)` each member's first step
+    (0: a hundredth of the first window). Checks eqs 22-24 at `i0` only if
     `check_first`, and at all only if `checking`. Splits on the device if the
-    tables (`fixed[8]`) are not `None`."""
-    (model, names, integrator), order, noise, width, progress, slots, ts_pad = fixed[:7]
-    i0, stop, check_first, checking, from_initial, inline = fixed[7][:6]
-    split, loc, scale, project = fixed[7][6:]
-    device = fixed[8]
+    tables (`fixed[7]`) are not `None`. A call that ends at `stop` leaves
+    what the next one needs to go on as if uninterrupted (the children's pasts
+    restricted, the members' next first steps)."""
+    (model, names, integrator), order, noise, width, slots, ts_pad = fixed[:6]
+    i0, stop, check_first, checking, from_initial, inline = fixed[6][:6]
+    split, loc, scale, project = fixed[6][6:]
+    device = fixed[7]
     n_cap, n_nodes, dim = slots.xi.shape
     index = total_degree(dim, order)
     call = _Call(
-        model, names, integrator, order, noise, width, progress, ts_pad, stop,
+        model, names, integrator, order, noise, width, ts_pad, stop,
         checking, check_first, inline, split, loc, scale, project, index, device,
     )  # fmt: skip
     start = initial_states(model, names, _columns(call, slots))
     y = jnp.where(from_initial, start.reshape(y.shape), y)
-    c = _coefficients(slots, y)
-    history = jax.lax.dynamic_update_slice(history, c[:, :, None], (0, 0, i0, 0))
+    # The history at `ts[i0]`: the initial coefficients, else as the window that
+    # ended there wrote it (a call that goes on leaves the run as if uninterrupted).
+    at = (0, 0, i0, 0)
+    here = jax.lax.dynamic_slice(history, at, history.shape[:2] + (1,) + y.shape[2:])
+    first = _coefficients(slots, y)[:, :, None]
+    history = jax.lax.dynamic_update_slice(
+        history, jnp.where(from_initial, first, here), at
+    )
     none = jnp.asarray(-1)
     carry = _Carry(
         i=jnp.asarray(i0),
@@ -550,9 +557,12 @@ def _advance(fixed, history, y):
         narrow_at=none,
         count_at=none,
         counts=jnp.full(call.n_times, -1, dtype=slots.count.dtype),
-        dt=jnp.zeros(n_cap * n_nodes, dtype=ts_pad.dtype),
+        dt=dt,
         fresh=jnp.asarray(True),
         events=_Events.empty(n_cap, slots.projection.shape[1], history.dtype),
+        score=jnp.zeros(n_cap, history.dtype),
+        dims=jnp.zeros((n_cap, dim), bool),
+        narrow=jnp.zeros((n_cap, dim), bool),
     )
     carry = jax.lax.while_loop(
         lambda k: ((k.i < stop) | k.fresh) & ~k.need & ~k.failed,
@@ -560,24 +570,21 @@ def _advance(fixed, history, y):
         carry,
     )
     history = carry.events.apply(carry.history)
-    c = _coefficients(carry.slots, carry.y)
-    v, _, _, _ = _judge(call, carry.slots, c, carry.i)
     run = _Run(
         carry.i,
         carry.slots,
         carry.need,
         carry.failed,
         carry.ok,
-        v.score,
-        v.dims,
-        v.narrow,
-        c,
+        carry.score,
+        carry.dims,
+        carry.narrow,
         carry.steps,
         carry.narrow_at,
         carry.count_at,
         carry.counts,
     )
-    return run, history, carry.y
+    return run, history, carry.y, carry.dt
 
 
 @eqx.filter_jit(donate="all-except-first")
@@ -615,6 +622,8 @@ class _Loop:
         self.project = np.asarray(split.restart == "project")
         self.meter = meter
         self.progress = not isinstance(meter, NoProgressMeter)
+        self.dt = None  # the members' next first steps, after each call
+        self.chunk = 1  # windows per call of the adaptive pass with a meter
         self.builder = LocalBuilder(problem.distributions, order, rule)
         self.tables, self.rows = None, None  # the device split's (`prepare`)
         # Traced, so that other thresholds reuse the compiled loop.
@@ -657,20 +666,21 @@ class _Loop:
             count=np.asarray(low.shape[0]),
         )
 
-    def _call(self, problem, slots, history, y, scalars):
+    def _call(self, problem, slots, history, y, dt, scalars):
         fixed = (
             (problem.model, problem.names, problem.integrator),
             self.order,
             self.noise,
             self.width,
-            self.progress,
             slots,
             self.ts_pad,
             tuple(np.asarray(v) for v in scalars)
             + (self.criterion, self.loc, self.scale, self.project),
             self.tables,
         )
-        run, history, y = _advance(fixed, history, y)
+        if dt is None:
+            dt = on_device(np.zeros(y.shape[0] * y.shape[1], self.ts.dtype))
+        run, history, y, self.dt = _advance(fixed, history, y, dt)
         # The slots stay on the device for the next call.
         run = jax.device_get(run._replace(slots=None))._replace(slots=run.slots)
         self.steps += int(run.steps)
@@ -679,13 +689,15 @@ class _Loop:
         self._warn(run)
         return run, history, y
 
-    def run(self, slots, history, y, i0, stop, *, check_first, checking):
-        """`_advance` from `ts[i0]` (from the initial states if `i0` is 0), with
-        `solve_ensemble`'s fallback: a failed stacked window is solved again
-        member by member, and on success the run goes on in that layout."""
+    def run(self, slots, history, y, i0, stop, *, check_first, checking, dt=None):
+        """`_advance` from `ts[i0]` (from the initial states if `i0` is 0; first
+        steps `dt`, by default a hundredth of the first window; `self.dt` holds
+        the next ones), with `solve_ensemble`'s fallback: a failed stacked window
+        is solved again member by member, and on success the run goes on in
+        that layout."""
         inline = self.inline and checking
         scalars = (i0, stop, check_first, checking, i0 == 0, inline)
-        run, history, y = self._call(self.problem, slots, history, y, scalars)
+        run, history, y = self._call(self.problem, slots, history, y, dt, scalars)
         if not run.failed:
             return run, history, y
         if self.problem.integrator.layout != "stacked":
@@ -694,12 +706,31 @@ class _Loop:
         problem = eqx.tree_at(lambda p: p.integrator, self.problem, vmap)
         # The failed window was not committed: it starts again where it failed.
         scalars = (int(run.i), stop, False, checking, False, inline)
-        run, history, y = self._call(problem, run.slots, history, y, scalars)
+        run, history, y = self._call(problem, run.slots, history, y, None, scalars)
         if run.failed:
             self._raise(problem, run)
         warnings.warn(STACKED_FAILED, RuntimeWarning, stacklevel=4)
         self.problem = problem
         return run, history, y
+
+    def stop(self, i: int) -> int:
+        """Where the adaptive pass from `ts[i]` stops: at the end, or with a meter
+        after `self.chunk` windows (it then goes on from there as if
+        uninterrupted: the same program and results)."""
+        end = self.ts.shape[0] - 1
+        return min(i + self.chunk * self.width, end) if self.progress else end
+
+    def report(self, i: int, slots: _Slots, started: float) -> None:
+        """The meter's update after a call of the adaptive pass that `started`:
+        the time reached and the element count; the next call's windows, for
+        about `_REPORT_EVERY` seconds a call."""
+        if not self.progress:
+            return
+        t = self.ts[i]
+        text = f"t = {t:.4g}, {int(slots.count)} elements"
+        self.meter.update(self.bar, t - self.ts[0], text)
+        fast = time.perf_counter() - started < _REPORT_EVERY
+        self.chunk = self.chunk * 2 if fast else max(1, self.chunk // 2)
 
     def _warn(self, run: _Run) -> None:
         if run.narrow_at >= 0 and "width" not in self.warned:
@@ -873,22 +904,29 @@ def adaptive(
     n_states = jax.eval_shape(problem.model.initial_state).shape[-1]
     shape = (n_terms, n_times + loop.width, n_states)
     history, y = _zeros((cap,) + shape, (cap, n_nodes, n_states))
-    i, check_first = 0, True
+    i, check_first, dt = 0, True, None
     _ACTIVE[:] = [loop]
     try:
         while True:
+            started = time.perf_counter()
             run, history, y = loop.run(
                 slots,
                 history,
                 y,
                 i,
-                n_times - 1,
+                loop.stop(i),
                 check_first=check_first,
                 checking=True,
+                dt=dt,
             )
             i, slots = int(run.i), run.slots
+            loop.report(i, slots, started)
             if not run.need:
+                if i < n_times - 1:  # the meter's stop
+                    check_first, dt = False, loop.dt
+                    continue
                 break
+            dt = None
             if loop.inline:
                 # The children did not fit: grow, then split at `ts[i]` again.
                 cap *= _GROWTH
