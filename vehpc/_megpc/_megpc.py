@@ -107,7 +107,10 @@ def megpc(
       shorthand `"ecm"` (default) or `"gauss"`.
     - `progress`: adaptive only: a progress meter of the time reached and the
       element count, e.g. `TextProgressMeter()` (also `True`) or
-      `TqdmProgressMeter()`; `False` (default) shows nothing.
+      `TqdmProgressMeter()`; `False` (default) shows nothing. The meter is
+      updated between compiled calls of the window loop (every few windows,
+      about a quarter second apart): the same program, and the same results,
+      as without it.
 
     **Returns:** a `MEgPCResult`.
 
