@@ -11,7 +11,8 @@ must split:
   a host callback plans it exactly as eqs 22-24 say and builds the children's
   local bases (`LocalBuilder`, tabulated), and the children start from the
   parent's expansion at their nodes (eqs 25-27). The call returns to the host
-  only when the children would not fit its capacity, or at the end. With
+  only when the children would not fit its capacity, or at the end (with a
+  progress meter, also every few windows, to report). With
   `"deferred"` every final element's nodes are then solved again from the first
   output time by the same compiled call, so all trajectories are exact.
 - with `"deferred"` and `"project"` the same split is made on the device
@@ -187,10 +188,10 @@ def _unpack(like, flat):
 class _Call(NamedTuple):
     """What every window of one `_advance` call shares: the solve, the output
     times padded by a window (`ts_pad`), where to stop (traced: a call may end
-    at any window), the traced flags and
-    thresholds, eq 9's `loc` and `scale` of the laws, whether the children's
-    past is restricted from their parents' (`project`), the multi-indices, and
-    the tables of the splits made on the device (else `None`)."""
+    at any window), the traced flags and thresholds, eq 9's `loc` and `scale`
+    of the laws, whether the children's past is restricted from their parents'
+    (`project`), the multi-indices, and the tables of the splits made on the
+    device (else `None`)."""
 
     model: object
     names: tuple
