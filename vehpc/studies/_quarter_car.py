@@ -309,11 +309,11 @@ def reproduce_quarter_car(
         "a bound on the reference's own error.",
         "",
         "Timing note: our gPC is one batched solve of 10 nodes, so its time is "
-        "mostly fixed overhead; MEgPC's window loop is one compiled call per "
+        "mostly fixed overhead; MEgPC's window loop is one compiled program per "
         "element capacity, and its time over gPC's is set by the restarts at "
-        "window boundaries, the host callback at each split and the padding of "
-        "the element arrays (member-steps against gPC's in "
-        "`benchmarks/bench_megpc.py`).",
+        "window boundaries, the padding of the element arrays to their capacity "
+        "and the final re-solve of the default restart (member-steps against "
+        "gPC's in `benchmarks/bench_megpc.py`).",
     ]
     tables = []
     for variant in variants:
