@@ -257,13 +257,13 @@ def _solve_tail(tail_fn, asymptote_fn, guess_fn, direction_fn, u):
     y0 = jnp.where(beyond, end + end_slope * (r - _R_MAX), y0)
     y0 = jnp.where(deep, asymptote, y0)
     fixed = deep | beyond
-    step = jnp.where(fixed, 0.0, _halley_step(*tail_fn(upper, log_v, y0)))
 
-    # Where the interpolant was far off (a law of extreme shape, whose quantile
-    # jumps within a table interval), more steps until each is below `_CLOSE`.
+    # One step at every point but the fixed ones; where the interpolant was far
+    # off (a law of extreme shape, whose quantile jumps within a table
+    # interval), more, until each is below `_CLOSE`.
     def far(state):
         i, _, step = state
-        return (i < _REFINE_ITERS) & jnp.any(jnp.abs(step) > _CLOSE)
+        return (i <= _REFINE_ITERS) & jnp.any(jnp.abs(step) > _CLOSE)
 
     def refine(state):
         i, y, step = state
@@ -271,7 +271,8 @@ def _solve_tail(tail_fn, asymptote_fn, guess_fn, direction_fn, u):
         again = jnp.where(fixed | (jnp.abs(step) <= _CLOSE), 0.0, again)
         return i + 1, y + again, again
 
-    _, y, _ = jax.lax.while_loop(far, refine, (0, y0 + step, step))
+    first = jnp.where(fixed, 0.0, jnp.inf)
+    _, y, _ = jax.lax.while_loop(far, refine, (0, y0, first))
     return upper, y
 
 
