@@ -211,11 +211,15 @@ def test_divide_against_the_host(seed, problem):
     assert bool(out.overflow) == bool(new.overflow)
     assert bool(out.held) == bool(new.held)
     for name in ("low", "high", "node", "born", "count"):
-        np.testing.assert_array_equal(getattr(out, name), getattr(new.slots, name))
+        np.testing.assert_array_equal(
+            getattr(out.slots, name), getattr(new.slots, name)
+        )
     # `shift + scale * z`: the compiled program may fuse it (one rounding).
-    np.testing.assert_allclose(out.xi, new.slots.xi, rtol=4e-16, atol=0)
+    np.testing.assert_allclose(out.slots.xi, new.slots.xi, rtol=4e-16, atol=0)
     # The host inverts the ECM matrix, the device takes it from Gram-Schmidt.
-    np.testing.assert_allclose(out.projection, new.slots.projection, rtol=0, atol=1e-12)
+    np.testing.assert_allclose(
+        out.slots.projection, new.slots.projection, rtol=0, atol=1e-12
+    )
     changed = new.rows[new.rows < n_cap]
     np.testing.assert_array_equal(np.flatnonzero(out.changed), np.sort(changed))
     np.testing.assert_array_equal(

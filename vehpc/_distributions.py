@@ -95,6 +95,12 @@ def _scalar(name: str, value) -> Array:
     return on_device(value, float)
 
 
+def _positive(law: str, name: str, value) -> Array:
+    """`value` as a scalar array, checked positive (staged under `jit`)."""
+    message = f"{law} `{name}` must be positive"
+    return check_value(lambda v: v > 0, _scalar(name, value), message)
+
+
 # Inverse CDFs of the Gamma and Beta laws.
 #
 # Each is solved on the tail nearer the point, in a variable where the law is
@@ -595,12 +601,10 @@ class Normal(AbstractDistribution):
     sigma: Array
 
     def __init__(self, mean: float, std: float):
-        self.mu = _scalar("mean", mean)
-        self.sigma = _scalar("std", std)
-        self.mu = check_value(lambda v: True, self.mu, "Normal `mean` must be finite")
-        self.sigma = check_value(
-            lambda v: v > 0, self.sigma, "Normal `std` must be positive"
+        self.mu = check_value(
+            lambda v: True, _scalar("mean", mean), "Normal `mean` must be finite"
         )
+        self.sigma = _positive("Normal", "std", std)
 
     def polynomials(self) -> AbstractPolynomials:
         return Hermite()
@@ -631,12 +635,8 @@ class Gamma(AbstractDistribution):
     theta: Array
 
     def __init__(self, shape: float, scale: float):
-        self.shape = _scalar("shape", shape)
-        self.theta = _scalar("scale", scale)
-        self.shape = _check_shape("Gamma `shape`", self.shape)
-        self.theta = check_value(
-            lambda v: v > 0, self.theta, "Gamma `scale` must be positive"
-        )
+        self.shape = _check_shape("Gamma `shape`", _scalar("shape", shape))
+        self.theta = _positive("Gamma", "scale", scale)
 
     def polynomials(self) -> AbstractPolynomials:
         return Laguerre(alpha=_concrete_shape("Gamma", "shape", self.shape) - 1.0)

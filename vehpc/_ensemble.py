@@ -544,3 +544,25 @@ def solve_ensemble(
             if np.asarray(ok).all():
                 warnings.warn(STACKED_FAILED, RuntimeWarning, stacklevel=2)
     return check_solved(problem, columns, ok, ys, labels=labels)
+
+
+def solve_at_nodes(
+    problem: Problem,
+    xi: Float[Array, "nodes dim"],
+    project,
+    projection: Array,
+    *,
+    labels,
+) -> PyTree:
+    """Solve `problem` at the standard points `xi` and return
+    `project(ys, projection)`, computed in the compiled solve on the stored
+    trajectories: for collocation's few nodes, reducing at each saved time
+    costs more than it saves."""
+    return solve_ensemble(
+        problem,
+        problem.from_standard_columns(xi),
+        labels=labels,
+        reduce=project,
+        reduce_args=on_device(projection),
+        reduce_at_times=False,
+    )

@@ -8,7 +8,7 @@ from jaxtyping import Array, ArrayLike, Float, PRNGKeyArray
 
 from ._basis import PolynomialBasis
 from ._collocation import AbstractCollocation, Design, collocation_of
-from ._ensemble import solve_ensemble
+from ._ensemble import solve_at_nodes
 from ._misc import on_device
 from ._problem import Problem
 from ._sampling import AbstractSampler, check_key, sampler_of
@@ -144,8 +144,7 @@ def _moments(coefficients: Float[Array, "terms times states"]):
 
 def _project(ys: Float[Array, "nodes times states"], projection):
     """The trajectories and their gPC coefficients (projection onto the basis),
-    in the compiled solve. On the stored trajectories, not at each saved time,
-    which costs more than it saves for a handful of nodes."""
+    in the compiled solve."""
     return ys, jnp.tensordot(projection, ys, axes=1)
 
 
@@ -179,13 +178,8 @@ def gpc(
     rule = collocation_of(nodes)
     xi = on_device(des.nodes)
     labels = [f"collocation node {k}" for k in range(xi.shape[0])]
-    ys, coefficients = solve_ensemble(
-        problem,
-        problem.from_standard_columns(xi),
-        labels=labels,
-        reduce=_project,
-        reduce_args=on_device(des.projection),
-        reduce_at_times=False,
+    ys, coefficients = solve_at_nodes(
+        problem, xi, _project, des.projection, labels=labels
     )
     return GPCResult(
         coefficients=coefficients,

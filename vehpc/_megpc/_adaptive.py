@@ -53,7 +53,7 @@ from .._misc import on_device
 from .._multiindex import total_degree
 from .._problem import Problem, affine
 from .._progress import NoProgressMeter
-from ._device_split import Tables, divide as device_divide, rows_of, tables
+from ._device_split import Slots, Tables, divide as device_divide, rows_of, tables
 from ._element import children
 from ._local import Local, LocalBuilder
 from ._splitting import AdaptiveSplitting, verdict
@@ -80,28 +80,13 @@ def _capacity(n: int) -> int:
     return cap
 
 
-class _Slots(NamedTuple):
-    """The elements of one capacity `C`: boxes in `u` `(C, d)`, their intervals'
-    rows in the device split's tables (`node`, zeros without them), birth
-    times, standard nodes `xi` `(C, n, d)` and projections `(C, terms, n)`; the
-    first `count` slots are real, the rest copies of slot 0."""
-
-    low: Float[Array, "C d"]
-    high: Float[Array, "C d"]
-    node: Int[Array, "C d"]
-    born: Float[Array, " C"]
-    xi: Float[Array, "C n d"]
-    projection: Float[Array, "C terms n"]
-    count: Int[Array, ""]
-
-
 class _Split(NamedTuple):
     """A split made by the host callback: the new slots, the children's slots
     (`rows`, out of range where unused), their parents' slots, the parents'
     bases at the children's nodes (`values`, `(C, n, terms)`), and whether the
     children did not fit the capacity (then nothing changed)."""
 
-    slots: _Slots
+    slots: Slots
     rows: Int[Array, " C"]
     parents: Int[Array, " C"]
     values: Float[Array, "C n terms"]
@@ -129,7 +114,7 @@ class _Run(NamedTuple):
     each split made inside, by output index (-1 where none was)."""
 
     i: Int[Array, ""]
-    slots: _Slots
+    slots: Slots
     need: Bool[Array, ""]
     failed: Bool[Array, ""]
     ok: Bool[Array, " members"]
@@ -270,36 +255,20 @@ class _Events(NamedTuple):
 
 
 class _Carry(NamedTuple):
-    """The window loop's state: the output index reached, the elements, their
-    nodal states and coefficient history, whether a split is due that the call
-    did not make (`need`) or a window failed, the last window's members' `ok`
-    flags, member-steps, the first index where `min_width` or `max_elements`
-    held a split back (-1 if none), the element count after each split by
-    output index (-1 where none was), each member's next first step, whether
-    no window was solved yet (`fresh`: the first pass only checks eqs 22-24 at
-    the starting index), the children's pasts to restrict (`_Events`) and the
-    verdict of eqs 22-24 at `i` before any split there."""
+    """The window loop's state: what the call returns (`_Run`), the nodal states
+    and coefficient history, each member's next first step, whether no window
+    was solved yet (`fresh`: the first pass only checks eqs 22-24 at the
+    starting index) and the children's pasts to restrict (`_Events`)."""
 
-    i: Int[Array, ""]
-    slots: _Slots
+    run: _Run
     y: Float[Array, "C n S"]
     history: Float[Array, "C terms times S"]
-    need: Bool[Array, ""]
-    failed: Bool[Array, ""]
-    ok: Bool[Array, " members"]
-    steps: Int[Array, ""]
-    narrow_at: Int[Array, ""]
-    count_at: Int[Array, ""]
-    counts: Int[Array, " times"]
     dt: Float[Array, " members"]
     fresh: Bool[Array, ""]
     events: _Events
-    score: Float[Array, " C"]
-    dims: Bool[Array, "C d"]
-    narrow: Bool[Array, "C d"]
 
 
-def _columns(call: _Call, slots: _Slots):
+def _columns(call: _Call, slots: Slots):
     """The members' physical parameters: every law is an affine image of its
     standard one (paper eq 9)."""
     dim = slots.xi.shape[-1]
@@ -307,11 +276,11 @@ def _columns(call: _Call, slots: _Slots):
     return tuple(call.loc[i] + call.scale[i] * xi[:, i] for i in range(dim))
 
 
-def _coefficients(slots: _Slots, y):
+def _coefficients(slots: Slots, y):
     return jnp.einsum("kjn,kns->kjs", slots.projection, y)
 
 
-def _judge(call: _Call, slots: _Slots, c, i):
+def _judge(call: _Call, slots: Slots, c, i):
     """Eqs 22-24 at `ts[i]`: the verdict, whether a split is due, whether an
     element too narrow to halve asked for one, and whether `max_elements` held
     one back."""
@@ -330,7 +299,7 @@ def _judge(call: _Call, slots: _Slots, c, i):
     return v, on & jnp.any(fits), narrow, held
 
 
-def _divide(call: _Call, i, slots: _Slots, y, c, v):
+def _divide(call: _Call, i, slots: Slots, y, c, v):
     """The host callback's split at `ts[i]`, children from eqs 25-27."""
     n_cap, n_nodes, _ = slots.xi.shape
     n_terms = slots.projection.shape[1]
@@ -367,17 +336,16 @@ def _divide(call: _Call, i, slots: _Slots, y, c, v):
     )
 
 
-def _divide_here(call: _Call, i, slots: _Slots, y, c, v):
+def _divide_here(call: _Call, i, slots: Slots, y, c, v):
     """The same split made on the device (`call.tables`)."""
     t = call.ts_pad[i]
     out = device_divide(call.tables, call.index, call.order, t, slots, v, call.split)
     kids = jnp.einsum("cnl,cls->cns", out.values, c[out.source])
     # Only the children's states change (as the callback's `rows`).
     y = jnp.where(out.changed[:, None, None], kids, y)
-    count = out.count.astype(slots.count.dtype)
-    new = _Slots(out.low, out.high, out.node, out.born, out.xi, out.projection, count)
+    new = out.slots._replace(count=out.slots.count.astype(slots.count.dtype))
     # Each child's coefficients as its parent's restricted to it (eq 27).
-    restrict = jnp.einsum("cjn,cnl->cjl", out.projection, out.values)
+    restrict = jnp.einsum("cjn,cnl->cjl", out.slots.projection, out.values)
     source = out.source.astype(jnp.int32)
     return (
         new,
@@ -388,7 +356,7 @@ def _divide_here(call: _Call, i, slots: _Slots, y, c, v):
     )
 
 
-def _unrestricted(slots: _Slots):
+def _unrestricted(slots: Slots):
     """No child's past to restrict: a split's restrictions for no slot."""
     n_cap, n_terms = slots.projection.shape[:2]
     eye = jnp.broadcast_to(
@@ -397,7 +365,7 @@ def _unrestricted(slots: _Slots):
     return jnp.zeros(n_cap, bool), jnp.zeros(n_cap, jnp.int32), eye
 
 
-def _split_here(call: _Call, i, slots: _Slots, y, c, v, need, held, counts, events):
+def _split_here(call: _Call, i, slots: Slots, y, c, v, need, held, counts, events):
     """Where a split is due and `inline`: split now (on the device if
     `call.tables`, else by the host callback), recording the new count at `i`
     and the children's pasts to restrict (`events`); `need` stays set only if
@@ -428,7 +396,7 @@ def _solve(call: _Call, carry: _Carry, old):
     history block after `ts[i]`, whether a member failed (then the states and
     `old`, the block there now, stay), the members' `ok` flags, the member-steps
     and the next first steps."""
-    i, slots, y = carry.i, carry.slots, carry.y
+    i, slots, y = carry.run.i, carry.run.slots, carry.y
     n_cap, n_nodes, _ = slots.xi.shape
     window = jax.lax.dynamic_slice(call.ts_pad, (i,), (call.width + 1,))
     # Unless the integrator fixes `dt0`, each window starts with the mean step
@@ -454,7 +422,7 @@ def _solve(call: _Call, carry: _Carry, old):
     block = jnp.einsum("kjn,knws->kjws", slots.projection, ys[:, :, 1:])
     per_member = jnp.broadcast_to(stats["num_steps"], members.shape)
     taken = jnp.sum(per_member * members.astype(per_member.dtype))
-    taken = jnp.where(failed, 0, taken).astype(carry.steps.dtype)
+    taken = jnp.where(failed, 0, taken).astype(carry.run.steps.dtype)
     y = jnp.where(failed, y, ys[:, :, -1])
     return y, jnp.where(failed, old, block), failed, ok, taken, dt
 
@@ -463,25 +431,24 @@ def _solve_window(call: _Call, carry: _Carry) -> _Carry:
     """One window from `ts[i]` for every member, committed unless a member
     failed (then `i`, `y` and the history stay as they were); none in the
     loop's first pass (`fresh`)."""
-    i, slots, history = carry.i, carry.slots, carry.history
+    run, history = carry.run, carry.history
+    i, slots = run.i, run.slots
     shape = (slots.xi.shape[0], slots.projection.shape[1], call.width)
     old = jax.lax.dynamic_slice(history, (0, 0, i + 1, 0), shape + history.shape[3:])
     # Only the window's block passes through the branch, not the history.
-    skip = (carry.y, old, jnp.asarray(False), carry.ok, carry.steps * 0, carry.dt)
+    skip = (carry.y, old, jnp.asarray(False), run.ok, run.steps * 0, carry.dt)
     y, block, failed, ok, taken, dt = jax.lax.cond(
         carry.fresh, lambda: skip, lambda: _solve(call, carry, old)
     )
     history = jax.lax.dynamic_update_slice(history, block, (0, 0, i + 1, 0))
     moved = ~failed & ~carry.fresh
-    return carry._replace(
+    run = run._replace(
         i=jnp.where(moved, jnp.minimum(i + call.width, call.n_times - 1), i),
-        y=y,
-        history=history,
         failed=failed,
         ok=ok,
-        steps=carry.steps + taken,
-        dt=dt,
+        steps=run.steps + taken,
     )
+    return carry._replace(run=run, y=y, history=history, dt=dt)
 
 
 def _window(call: _Call, carry: _Carry) -> _Carry:
@@ -490,27 +457,26 @@ def _window(call: _Call, carry: _Carry) -> _Carry:
     split has this one place in the program, which compiles it once."""
     fresh = carry.fresh
     carry = _solve_window(call, carry)
-    i, slots, y, failed = carry.i, carry.slots, carry.y, carry.failed
+    run, y = carry.run, carry.y
+    i, slots, failed = run.i, run.slots, run.failed
     c = _coefficients(slots, y)
     v, need, narrow, held = _judge(call, slots, c, i)
     gate = ~failed & (~fresh | call.check_first)
     need, narrow, held = need & gate, narrow & gate, held & gate
     slots, y, need, held, counts, events = _split_here(
-        call, i, slots, y, c, v, need, held, carry.counts, carry.events
+        call, i, slots, y, c, v, need, held, run.counts, carry.events
     )
-    return carry._replace(
+    run = run._replace(
         slots=slots,
-        y=y,
         need=need,
-        events=events,
-        narrow_at=jnp.where((carry.narrow_at < 0) & narrow, i, carry.narrow_at),
-        count_at=jnp.where((carry.count_at < 0) & held, i, carry.count_at),
+        narrow_at=jnp.where((run.narrow_at < 0) & narrow, i, run.narrow_at),
+        count_at=jnp.where((run.count_at < 0) & held, i, run.count_at),
         counts=counts,
-        fresh=jnp.asarray(False),
         score=v.score,
         dims=v.dims,
         narrow=v.narrow,
     )
+    return carry._replace(run=run, y=y, events=events, fresh=jnp.asarray(False))
 
 
 @eqx.filter_jit(donate="all-except-first")
@@ -546,46 +512,29 @@ def _advance(fixed, history, y, dt):
         history, jnp.where(from_initial, first, here), at
     )
     none = jnp.asarray(-1)
-    carry = _Carry(
+    run = _Run(
         i=jnp.asarray(i0),
         slots=slots,
-        y=y,
-        history=history,
         need=jnp.asarray(False),
         failed=jnp.asarray(False),
         ok=jnp.ones(n_cap * n_nodes, dtype=bool),
+        score=jnp.zeros(n_cap, history.dtype),
+        dims=jnp.zeros((n_cap, dim), bool),
+        narrow=jnp.zeros((n_cap, dim), bool),
         steps=jnp.asarray(0),
         narrow_at=none,
         count_at=none,
         counts=jnp.full(call.n_times, -1, dtype=slots.count.dtype),
-        dt=dt,
-        fresh=jnp.asarray(True),
-        events=_Events.empty(n_cap, slots.projection.shape[1], history.dtype),
-        score=jnp.zeros(n_cap, history.dtype),
-        dims=jnp.zeros((n_cap, dim), bool),
-        narrow=jnp.zeros((n_cap, dim), bool),
     )
+    events = _Events.empty(n_cap, slots.projection.shape[1], history.dtype)
+    carry = _Carry(run, y, history, dt, jnp.asarray(True), events)
     carry = jax.lax.while_loop(
-        lambda k: ((k.i < stop) | k.fresh) & ~k.need & ~k.failed,
+        lambda k: ((k.run.i < stop) | k.fresh) & ~k.run.need & ~k.run.failed,
         lambda k: _window(call, k),
         carry,
     )
     history = carry.events.apply(carry.history)
-    run = _Run(
-        carry.i,
-        carry.slots,
-        carry.need,
-        carry.failed,
-        carry.ok,
-        carry.score,
-        carry.dims,
-        carry.narrow,
-        carry.steps,
-        carry.narrow_at,
-        carry.count_at,
-        carry.counts,
-    )
-    return run, history, carry.y, carry.dt
+    return carry.run, history, carry.y, carry.dt
 
 
 @eqx.filter_jit(donate="all-except-first")
@@ -654,10 +603,10 @@ class _Loop:
             return np.zeros(low.shape, np.int32)
         return rows_of(self.rows, low, high)
 
-    def slots(self, low, high, born, capacity: int) -> _Slots:
+    def slots(self, low, high, born, capacity: int) -> Slots:
         """Host arrays of the elements `low`, `high` padded to `capacity`."""
         local = self.builder(low, high)
-        return _Slots(
+        return Slots(
             low=_pad_rows(low, capacity),
             high=_pad_rows(high, capacity),
             node=_pad_rows(self.node(low, high), capacity),
@@ -721,7 +670,7 @@ class _Loop:
         end = self.ts.shape[0] - 1
         return min(i + self.chunk * self.width, end) if self.progress else end
 
-    def report(self, i: int, slots: _Slots, started: float) -> None:
+    def report(self, i: int, slots: Slots, started: float) -> None:
         """The meter's update after a call of the adaptive pass that `started`:
         the time reached and the element count; the next call's windows, for
         about `_REPORT_EVERY` seconds a call."""
@@ -792,7 +741,7 @@ class _Loop:
             plan[int(k)] = left
         return plan, held
 
-    def divide(self, i: int, slots: _Slots, score, dims, narrow):
+    def divide(self, i: int, slots: Slots, score, dims, narrow):
         """Split the slots' elements by `plan` at `ts[i]`: the new boxes and birth
         times (the first child in its parent's slot, the others appended), the
         children's slots and parents, and whether `max_elements` held a split
@@ -861,7 +810,7 @@ class _Loop:
             x = np.array(getattr(slots, name))
             x[fill] = kid[pick]
             new[name] = x
-        new = _Slots(**new, count=np.asarray(low.shape[0], slots.count.dtype))
+        new = Slots(**new, count=np.asarray(low.shape[0], slots.count.dtype))
         values = self.parent_values(old, kids)
         out_rows = np.full(n_cap, n_cap, dtype=np.int32)
         out_rows[: rows.shape[0]] = rows
@@ -932,7 +881,7 @@ def adaptive(
                 # The children did not fit: grow, then split at `ts[i]` again.
                 cap *= _GROWTH
                 history, y, *rows = _padded(cap, history, y, *slots[:-1])
-                slots = _Slots(*rows, count=slots.count)
+                slots = Slots(*rows, count=slots.count)
                 check_first = True
                 continue
             low, high, born, rows, _, held = loop.divide(
@@ -967,7 +916,7 @@ def adaptive(
     return low, high, born, local, history, n_active, split_times, loop.steps
 
 
-def _real(slots: _Slots):
+def _real(slots: Slots):
     """The real elements' boxes and birth times, on the host."""
     slots = jax.device_get(slots)
     count = int(slots.count)

@@ -316,12 +316,11 @@ def _designs(t: Tables, index: np.ndarray, node, changed, nodes, projection):
     return nodes, projection
 
 
-class DeviceSplit(NamedTuple):
-    """A split made on the device: the new boxes, table rows, birth times,
-    standard nodes, projections and count, the slots that hold new children
-    (`changed`), their parents' slots (`source`), the parents' bases at the
-    children's nodes (`values`), whether the children did not fit the capacity
-    (then nothing changed) and whether `max_elements` held one back."""
+class Slots(NamedTuple):
+    """The elements of one capacity `C`: boxes in `u` `(C, d)`, their intervals'
+    rows in the device split's tables (`node`, zeros without them), birth
+    times, standard nodes `xi` `(C, n, d)` and projections `(C, terms, n)`; the
+    first `count` slots are real, the rest copies of slot 0."""
 
     low: Float[Array, "C d"]
     high: Float[Array, "C d"]
@@ -330,6 +329,15 @@ class DeviceSplit(NamedTuple):
     xi: Float[Array, "C n d"]
     projection: Float[Array, "C terms n"]
     count: Int[Array, ""]
+
+
+class DeviceSplit(NamedTuple):
+    """A split made on the device: the new slots, the slots that hold new
+    children (`changed`), their parents' slots (`source`), the parents' bases
+    at the children's nodes (`values`), whether the children did not fit the
+    capacity (then nothing changed) and whether `max_elements` held one back."""
+
+    slots: Slots
     changed: Bool[Array, " C"]
     source: Int[Array, " C"]
     values: Float[Array, "C n terms"]
@@ -340,7 +348,7 @@ class DeviceSplit(NamedTuple):
 def divide(
     t: Tables, index: np.ndarray, order: int, time, slots, v, split
 ) -> DeviceSplit:
-    """Split the elements of `slots` (`_Slots`) by the verdict `v` and the
+    """Split the elements of `slots` by the verdict `v` and the
     thresholds `split` (`_Criterion`) at `time`, as `_Loop.split_in_place`
     (bases of total degree `order`, multi-indices `index`); padding slots stay
     copies of slot 0."""
@@ -387,4 +395,4 @@ def divide(
             (projection, slots.projection),
         )
     ]
-    return DeviceSplit(*new, count, changed, source, values, overflow, p.held)
+    return DeviceSplit(Slots(*new, count), changed, source, values, overflow, p.held)

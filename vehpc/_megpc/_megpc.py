@@ -9,7 +9,7 @@ from jaxtyping import Array, Float
 
 from .._basis import PolynomialBasis
 from .._collocation import ECM, AbstractCollocation, TensorGauss, collocation_of
-from .._ensemble import solve_ensemble
+from .._ensemble import solve_at_nodes
 from .._misc import is_traced, on_device
 from .._model import AbstractHostModel
 from .._polynomials import Legendre
@@ -54,13 +54,8 @@ def _fixed(problem: Problem, order: int, rule: ECM | TensorGauss, elements):
         f"element {k} node {j}" for k in range(n_elements) for j in range(n_nodes)
     ]
     xi = on_device(local.standard().reshape(-1, problem.dim))
-    coefficients = solve_ensemble(
-        problem,
-        problem.from_standard_columns(xi),
-        labels=labels,
-        reduce=_project,
-        reduce_args=on_device(local.projection),
-        reduce_at_times=False,
+    coefficients = solve_at_nodes(
+        problem, xi, _project, local.projection, labels=labels
     )
     n_times = problem.ts.shape[0]
     born = np.full(n_elements, np.asarray(problem.ts)[0])
