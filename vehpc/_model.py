@@ -4,6 +4,7 @@ import abc
 from typing import ClassVar
 
 import equinox as eqx
+import jax
 import numpy as np
 from jaxtyping import Array, Float, Real
 
@@ -89,3 +90,26 @@ def substitute(model: eqx.Module, names: tuple[str, ...], values):
         model,
         [values[i] for i in range(len(names))],
     )
+
+
+# `state_shape`'s answers, by model structure and leaf shapes (bounded).
+_STATE_SHAPES: dict = {}
+_STATE_SHAPES_KEPT = 64
+
+
+def state_shape(model: AbstractModel) -> tuple[int, ...]:
+    """The shape of `model.initial_state()`, from a trace of it, remembered by
+    the model's structure and leaf shapes (a trace costs milliseconds, which a
+    warm `monte_carlo` or `megpc` call would pay each time)."""
+    leaves, treedef = jax.tree.flatten(model)
+    key = (treedef, tuple((np.shape(x), getattr(x, "dtype", type(x))) for x in leaves))
+    try:
+        return _STATE_SHAPES[key]
+    except KeyError:
+        pass
+    except TypeError:  # a static field that cannot be hashed
+        return jax.eval_shape(model.initial_state).shape
+    if len(_STATE_SHAPES) >= _STATE_SHAPES_KEPT:
+        _STATE_SHAPES.clear()
+    shape = _STATE_SHAPES[key] = jax.eval_shape(model.initial_state).shape
+    return shape

@@ -10,7 +10,7 @@ from jaxtyping import Array, Float, PRNGKeyArray
 
 from ._ensemble import SolveError, save_each, solve_ensemble
 from ._misc import check_int, is_traced
-from ._model import AbstractModel
+from ._model import AbstractModel, state_shape
 from ._problem import Problem, per_column
 from ._progress import AbstractProgressMeter, progress_meter_of
 from ._sampling import AbstractSampler, check_key, sampler_of
@@ -164,7 +164,7 @@ def _check_histogram(problem: Problem, histogram):
     if not np.all(np.isfinite(edges)) or not np.all(np.diff(edges, axis=-1) > 0):
         raise ValueError("histogram edges must be finite and strictly increasing")
     if edges.ndim == 2 and isinstance(problem.model, AbstractModel):
-        states = jax.eval_shape(problem.model.initial_state).shape[0]
+        states = state_shape(problem.model)[0]
         if edges.shape[0] != states:
             raise ValueError(
                 f"histogram edges have {edges.shape[0]} rows, the model has "
@@ -189,7 +189,7 @@ def _check_memory(problem: Problem, n: int, keep: int) -> None:
     if total is None:
         return
     n_states = (
-        int(np.prod(jax.eval_shape(problem.model.initial_state).shape))
+        int(np.prod(state_shape(problem.model)))
         if isinstance(problem.model, AbstractModel)
         else len(problem.model.output_names or ()) or 1
     )

@@ -50,6 +50,7 @@ from .._ensemble import (
     trajectories,
 )
 from .._misc import on_device
+from .._model import state_shape
 from .._multiindex import total_degree
 from .._problem import Problem, affine
 from .._progress import NoProgressMeter
@@ -851,7 +852,7 @@ def adaptive(
     loop.prepare(low, high)
     slots = loop.slots(low, high, np.full(low.shape[0], ts[0]), cap)
     n_nodes, n_terms = slots.xi.shape[1], slots.projection.shape[1]
-    n_states = jax.eval_shape(problem.model.initial_state).shape[-1]
+    n_states = state_shape(problem.model)[-1]
     shape = (n_terms, n_times + loop.width, n_states)
     history, y = _zeros((cap,) + shape, (cap, n_nodes, n_states))
     i, check_first, dt = 0, True, None
