@@ -172,3 +172,76 @@ def test_programs_compiled_per_call(tmp_path):
     assert counts["problem"] <= 2, counts
     assert counts["gpc"] <= 5, counts
     assert counts["monte_carlo"] <= 7, counts
+
+
+_SMALL = """
+import hashlib, json
+import jax
+events = {}
+jax.monitoring.register_event_listener(
+    lambda name, **kw: events.__setitem__(name, events.get(name, 0) + 1)
+)
+jax.config.update("jax_enable_x64", True)
+import numpy as np
+import vehpc as vp
+from vehpc.studies import quarter_car_problem
+
+p = quarter_car_problem("step", "uniform", "table2")
+out = [vp.gpc(p, 2).std, vp.monte_carlo(p, 64, key=jax.random.key(0)).std]
+digest = hashlib.sha256(b"".join(np.asarray(x).tobytes() for x in out)).hexdigest()
+print(json.dumps({
+    "digest": digest,
+    "written": events.get("/jax/compilation_cache/cache_misses", 0),
+}))
+"""
+
+
+@pytest.mark.slow
+def test_the_cache_is_trimmed_to_its_size_limit(tmp_path):
+    """A folder past `VEHPC_COMPILATION_CACHE_MAX_SIZE` is trimmed at import:
+    the process compiles again what was deleted, and gives the same bits."""
+    folder = tmp_path / "cache"
+    env = _env(VEHPC_COMPILATION_CACHE=str(folder))
+    full = _run(_SMALL, {**env, "VEHPC_COMPILATION_CACHE_MAX_SIZE": "-1"})
+    total = sum(f.stat().st_size for f in folder.glob("*-cache"))
+    assert full["written"] == len(list(folder.glob("*-cache"))) > 5
+    again = _run(_SMALL, {**env, "VEHPC_COMPILATION_CACHE_MAX_SIZE": "-1"})
+    assert again["written"] == 0
+    trimmed = _run(_SMALL, {**env, "VEHPC_COMPILATION_CACHE_MAX_SIZE": str(total // 2)})
+    assert 0 < trimmed["written"] < full["written"]
+    assert trimmed["digest"] == full["digest"]
+
+
+def test_trim_deletes_the_least_recently_used_first(tmp_path):
+    from vehpc._cache import trim
+
+    sizes = [300, 200, 100, 400, 250]
+    for k, size in enumerate(sizes):
+        path = tmp_path / f"jit_f-{k}-cache"
+        path.write_bytes(b"x" * size)
+        os.utime(path, ns=(10**18 + k * 10**9,) * 2)  # k-th oldest
+    other = tmp_path / "notes.txt"
+    other.write_bytes(b"y" * 5000)
+    trim(str(tmp_path / "missing"), 10)  # no folder: nothing to do
+    trim(str(tmp_path), -1)
+    trim(str(tmp_path), sum(sizes))
+    assert len(list(tmp_path.glob("*-cache"))) == len(sizes)
+    # 1250 bytes over a limit of 1000: trimmed to at most 750, oldest first.
+    trim(str(tmp_path), 1000)
+    left = sorted(p.name for p in tmp_path.glob("*-cache"))
+    assert left == ["jit_f-2-cache", "jit_f-3-cache", "jit_f-4-cache"]
+    assert other.exists()
+
+
+def test_cache_size_limit_format():
+    from vehpc._cache import max_size
+
+    assert max_size("-1") == -1
+    assert max_size("1000") == 1000
+    assert max_size("2K") == 2048
+    assert max_size("512M") == 512 * 2**20
+    assert max_size(" 1g ") == 2**30
+    assert max_size("1GiB") == 2**30
+    for bad in ("", "abc", "-2", "-1G", "1T", "1.5G"):
+        with pytest.raises(ValueError, match="VEHPC_COMPILATION_CACHE_MAX_SIZE"):
+            max_size(bad)

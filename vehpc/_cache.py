@@ -10,6 +10,11 @@ positive `dt0`, positive window spans in adaptive MEgPC), and reports every
 member whose solve failed or is not finite (`SolveError`), so `diffeqsolve` is
 traced with equinox's checks turning a violated one into NaNs (`checks_as_nan`),
 which vehpc then reports. vehpc's own staged checks keep raising.
+
+vehpc's folder is kept to a size limit (`trim`, at import), which JAX's own
+limit (`jax_compilation_cache_max_size`) would do at every write by scanning
+the whole folder, and only in folders whose every entry it wrote with that
+limit on.
 """
 
 import contextlib
@@ -24,6 +29,30 @@ import jax
 # (`JAX_COMPILATION_CACHE_DIR` or `jax.config`) wins over both.
 ENV = "VEHPC_COMPILATION_CACHE"
 _OFF = ("0", "off", "false", "no")
+# The folder's size limit, bytes with an optional K, M or G (powers of 1024);
+# -1: none. The whole test suite's programs take about 70 MB, one study's
+# 10-20 MB. A folder past it is trimmed when vehpc is imported (`trim`).
+SIZE_ENV = "VEHPC_COMPILATION_CACHE_MAX_SIZE"
+DEFAULT_MAX_SIZE = "1G"
+# The suffixes of JAX's cache files.
+_SUFFIXES = ("-cache", "-atime")
+_UNITS = {"": 1, "K": 1 << 10, "M": 1 << 20, "G": 1 << 30}
+
+
+def max_size(text: str) -> int:
+    """A size limit in bytes from `text` (e.g. `"512M"`, `"2G"`, `"-1"`)."""
+    value = text.strip().upper().removesuffix("B").removesuffix("I")
+    number, unit = value.rstrip("KMG"), value[len(value.rstrip("KMG")) :]
+    try:
+        size = int(number) * _UNITS[unit] if number != "-1" else -1
+    except (ValueError, KeyError):
+        size = None
+    if size is None or size < -1 or (size == -1 and unit):
+        raise ValueError(
+            f"{SIZE_ENV} must be a size in bytes with an optional K, M or G, or -1 "
+            f"for no limit, e.g. 512M; got {text!r}"
+        )
+    return size
 
 
 def default_dir() -> str:
@@ -37,8 +66,9 @@ def default_dir() -> str:
 
 def enable_default() -> str | None:
     """Point JAX's persistent compilation cache at vehpc's folder unless it is
-    set already or `VEHPC_COMPILATION_CACHE` turns it off; the folder in use
-    (`None`: off)."""
+    set already or `VEHPC_COMPILATION_CACHE` turns it off, trimmed to
+    `VEHPC_COMPILATION_CACHE_MAX_SIZE` (default `DEFAULT_MAX_SIZE`); the folder
+    in use (`None`: off)."""
     setting = os.environ.get(ENV, "").strip()
     if setting.lower() in _OFF:
         return None
@@ -46,11 +76,43 @@ def enable_default() -> str | None:
     if own:
         return own
     path = setting if setting and setting.lower() not in ("1", "on") else default_dir()
+    trim(path, max_size(os.environ.get(SIZE_ENV, DEFAULT_MAX_SIZE)))
     jax.config.update("jax_compilation_cache_dir", path)
     # Every program, not only those compiling for a second or more: a first
     # call compiles dozens of small ones, which together cost about as much.
     jax.config.update("jax_persistent_cache_min_compile_time_secs", 0.0)
     return path
+
+
+def trim(path: str, limit: int) -> None:
+    """If JAX's cache files in `path` take more than `limit` bytes (-1: no
+    limit), delete the least recently used (by the later of their access and
+    modification times) until they take at most three quarters of it, so that
+    a folder near the limit is not trimmed at every import. A process may pass
+    the limit while it runs; the next import trims it back. A file another
+    process deletes first is skipped (a deleted program is compiled again)."""
+    if limit < 0:
+        return
+    try:
+        entries = [e for e in os.scandir(path) if e.name.endswith(_SUFFIXES)]
+    except OSError:  # no folder yet
+        return
+    files = []
+    for entry in entries:
+        try:
+            stat = entry.stat()
+        except OSError:
+            continue
+        files.append((max(stat.st_atime_ns, stat.st_mtime_ns), stat.st_size, entry))
+    total = sum(size for _, size, _ in files)
+    if total <= limit:
+        return
+    for _, size, entry in sorted(files, key=lambda f: f[:2]):
+        if total <= limit * 3 // 4:
+            break
+        with contextlib.suppress(OSError):
+            os.remove(entry.path)
+        total -= size
 
 
 @functools.cache
