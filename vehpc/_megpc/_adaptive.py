@@ -452,20 +452,16 @@ def _solve_window(call: _Call, carry: _Carry) -> _Carry:
     return carry._replace(run=run, y=y, history=history, dt=dt)
 
 
-def _window(call: _Call, carry: _Carry) -> _Carry:
-    """The loop's body: one window (none in the first pass, `fresh`), then eqs
-    22-24 and any split at its end (at the start only if `check_first`). The
-    split has this one place in the program, which compiles it once."""
-    fresh = carry.fresh
-    carry = _solve_window(call, carry)
-    run, y = carry.run, carry.y
+def _check(call: _Call, run: _Run, y, events, fresh):
+    """Eqs 22-24 at the end of the window just solved (at the start only if
+    `check_first`) and any split there."""
     i, slots, failed = run.i, run.slots, run.failed
     c = _coefficients(slots, y)
     v, need, narrow, held = _judge(call, slots, c, i)
     gate = ~failed & (~fresh | call.check_first)
     need, narrow, held = need & gate, narrow & gate, held & gate
     slots, y, need, held, counts, events = _split_here(
-        call, i, slots, y, c, v, need, held, run.counts, carry.events
+        call, i, slots, y, c, v, need, held, run.counts, events
     )
     run = run._replace(
         slots=slots,
@@ -476,6 +472,22 @@ def _window(call: _Call, carry: _Carry) -> _Carry:
         score=v.score,
         dims=v.dims,
         narrow=v.narrow,
+    )
+    return run, y, events
+
+
+def _window(call: _Call, carry: _Carry) -> _Carry:
+    """The loop's body: one window (none in the first pass, `fresh`), then, if
+    `checking`, eqs 22-24 and any split at its end. The split has this one
+    place in the program, which compiles it once; a pass that does not check
+    (a re-solve) skips it all in one branch, not operation by operation."""
+    fresh = carry.fresh
+    carry = _solve_window(call, carry)
+    # The history stays out of the branch (a branch holding it copies it).
+    run, y, events = jax.lax.cond(
+        call.checking,
+        lambda: _check(call, carry.run, carry.y, carry.events, fresh),
+        lambda: (carry.run, carry.y, carry.events),
     )
     return carry._replace(run=run, y=y, events=events, fresh=jnp.asarray(False))
 
