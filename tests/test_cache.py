@@ -245,3 +245,22 @@ def test_cache_size_limit_format():
     for bad in ("", "abc", "-2", "-1G", "1T", "1.5G"):
         with pytest.raises(ValueError, match="VEHPC_COMPILATION_CACHE_MAX_SIZE"):
             max_size(bad)
+
+
+def test_cpu_kernel_emitters_flag(monkeypatch):
+    from vehpc._cache import use_cpu_kernel_emitters
+
+    monkeypatch.delenv("VEHPC_XLA_FLAGS", raising=False)
+    monkeypatch.setenv("XLA_FLAGS", "--xla_cpu_enable_fast_math=false")
+    assert use_cpu_kernel_emitters()
+    assert os.environ["XLA_FLAGS"] == (
+        "--xla_cpu_enable_fast_math=false --xla_cpu_use_fusion_emitters=false"
+    )
+    assert not use_cpu_kernel_emitters()  # set already: left as it is
+    monkeypatch.setenv("XLA_FLAGS", "--xla_cpu_use_fusion_emitters=true")
+    assert not use_cpu_kernel_emitters()
+    assert os.environ["XLA_FLAGS"] == "--xla_cpu_use_fusion_emitters=true"
+    monkeypatch.delenv("XLA_FLAGS")
+    monkeypatch.setenv("VEHPC_XLA_FLAGS", "0")
+    assert not use_cpu_kernel_emitters()
+    assert "XLA_FLAGS" not in os.environ

@@ -17,19 +17,28 @@ ROOT = pathlib.Path(__file__).resolve().parent.parent
 PACKAGE = ROOT / "vehpc"
 
 IMPORT_VEHPC = """
-import json, sys
+import json, os, sys
 import jax
+from jax._src import xla_bridge
 import vehpc
 print(json.dumps({
     "file": vehpc.__file__,
     "modules": sorted(sys.modules),
     "x64": bool(jax.config.jax_enable_x64),
+    "backends": list(xla_bridge._backends),
+    "xla_flags": os.environ.get("XLA_FLAGS", ""),
 }))
 """
 
 
 def test_import_vehpc_loads_no_study_no_matplotlib_and_keeps_float32():
-    env = {k: v for k, v in os.environ.items() if k != "JAX_ENABLE_X64"}
+    """Nor does it start a JAX backend: XLA reads the flags that `import vehpc`
+    sets (`_cache.use_cpu_kernel_emitters`) when it first compiles."""
+    env = {
+        k: v
+        for k, v in os.environ.items()
+        if k not in ("JAX_ENABLE_X64", "XLA_FLAGS", "VEHPC_XLA_FLAGS")
+    }
     env["JAX_PLATFORMS"] = "cpu"
     env["PYTHONPATH"] = os.pathsep.join(
         [str(ROOT), *filter(None, [os.environ.get("PYTHONPATH")])]
@@ -49,6 +58,8 @@ def test_import_vehpc_loads_no_study_no_matplotlib_and_keeps_float32():
     assert studies == []
     assert [m for m in found["modules"] if m.split(".")[0] == "matplotlib"] == []
     assert found["x64"] is False
+    assert found["backends"] == []
+    assert found["xla_flags"] == "--xla_cpu_use_fusion_emitters=false"
 
 
 def _imported_modules(source: str, module: str, is_package: bool) -> set[str]:

@@ -78,6 +78,11 @@ try:
 except importlib.metadata.PackageNotFoundError:  # a source tree, not installed
     __version__ = "unknown"
 
-from ._cache import enable_default as _enable_default_cache  # noqa: E402
+from ._cache import (  # noqa: E402
+    enable_default as _enable_default_cache,
+    use_cpu_kernel_emitters as _use_cpu_kernel_emitters,
+)
 
+# Importing vehpc compiles nothing, and XLA reads its flags at the first compile.
+_use_cpu_kernel_emitters()
 _enable_default_cache()

@@ -15,6 +15,13 @@ vehpc's folder is kept to a size limit (`trim`, at import), which JAX's own
 limit (`jax_compilation_cache_max_size`) would do at every write by scanning
 the whole folder, and only in folders whose every entry it wrote with that
 limit on.
+
+`import vehpc` also asks XLA's CPU compiler for its LLVM IR kernel emitters
+instead of its MLIR fusion emitters (`use_cpu_kernel_emitters`): they compile
+vehpc's programs in about half the time, run them as fast and agree to
+rounding (`benchmarks/README.md`, "compile time"). XLA reads the option when
+the process compiles its first program, so it takes effect only if vehpc is
+imported before that.
 """
 
 import contextlib
@@ -53,6 +60,22 @@ def max_size(text: str) -> int:
             f"for no limit, e.g. 512M; got {text!r}"
         )
     return size
+
+
+# `VEHPC_XLA_FLAGS=0` (or off, false, no) leaves `XLA_FLAGS` as it is.
+FLAGS_ENV = "VEHPC_XLA_FLAGS"
+_EMITTERS = "xla_cpu_use_fusion_emitters"
+
+
+def use_cpu_kernel_emitters() -> bool:
+    """Add `--xla_cpu_use_fusion_emitters=false` to `XLA_FLAGS` unless it sets
+    that option already or `VEHPC_XLA_FLAGS` is off; whether it was added.
+    Other platforms than the CPU do not read it."""
+    flags = os.environ.get("XLA_FLAGS", "")
+    if os.environ.get(FLAGS_ENV, "").strip().lower() in _OFF or _EMITTERS in flags:
+        return False
+    os.environ["XLA_FLAGS"] = f"{flags} --{_EMITTERS}=false".strip()
+    return True
 
 
 def default_dir() -> str:

@@ -181,7 +181,6 @@ def per_column(
 
 
 @eqx.filter_jit
-@eqx.filter_jit
 def affine(distributions) -> tuple[Float[Array, " dim"], Float[Array, " dim"]]:
     """Eq 9's `loc` and `scale` of every law, in one compiled call."""
     return tuple(
