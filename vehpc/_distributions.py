@@ -559,21 +559,16 @@ class AbstractDistribution(eqx.Module):
         return jnp.sqrt(self.var)
 
 
-class Uniform(AbstractDistribution):
-    """Uniform on `[low, high]`; standard variable U(-1, 1), Legendre chaos."""
+class _AbstractOnInterval(AbstractDistribution):
+    """A law on `[low, high]` (`width = high - low`): the affine image of a
+    standard law on [-1, 1] (eq 9)."""
 
-    low: Array
-    width: Array
-
-    def __init__(self, low: float, high: float):
-        self.low, self.width = _interval("Uniform", low, high)
+    low: eqx.AbstractVar[Array]
+    width: eqx.AbstractVar[Array]
 
     @property
     def high(self) -> Array:
         return self.low + self.width
-
-    def polynomials(self) -> AbstractPolynomials:
-        return Legendre()
 
     @property
     def loc(self) -> Array:
@@ -582,6 +577,19 @@ class Uniform(AbstractDistribution):
     @property
     def scale(self) -> Array:
         return 0.5 * self.width
+
+
+class Uniform(_AbstractOnInterval):
+    """Uniform on `[low, high]`; standard variable U(-1, 1), Legendre chaos."""
+
+    low: Array
+    width: Array
+
+    def __init__(self, low: float, high: float):
+        self.low, self.width = _interval("Uniform", low, high)
+
+    def polynomials(self) -> AbstractPolynomials:
+        return Legendre()
 
     def standard_icdf(self, u):
         return 2.0 * real_array(u) - 1.0
@@ -672,7 +680,7 @@ class Gamma(AbstractDistribution):
         return _gamma_cdf(real_array(xi), self.shape)
 
 
-class Beta(AbstractDistribution):
+class Beta(_AbstractOnInterval):
     """Beta(a, b) stretched to `[low, high]`; Jacobi chaos.
 
     The standard variable lives on [-1, 1] with density proportional to
@@ -689,22 +697,10 @@ class Beta(AbstractDistribution):
         self.b = _check_shape("Beta `b`", _scalar("b", b))
         self.low, self.width = _interval("Beta", low, high)
 
-    @property
-    def high(self) -> Array:
-        return self.low + self.width
-
     def polynomials(self) -> AbstractPolynomials:
         a = _concrete_shape("Beta", "a", self.a)
         b = _concrete_shape("Beta", "b", self.b)
         return Jacobi(alpha=b - 1.0, beta=a - 1.0)
-
-    @property
-    def loc(self) -> Array:
-        return self.low + 0.5 * self.width
-
-    @property
-    def scale(self) -> Array:
-        return 0.5 * self.width
 
     @property
     def mean(self) -> Array:
