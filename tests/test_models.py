@@ -1,6 +1,7 @@
 """Vehicle models: the quarter car against an independent transcription."""
 
 import equinox as eqx
+import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
@@ -74,3 +75,30 @@ def test_dotted_field_and_tree_at():
     assert float(changed.model.c) == 550.0 and float(problem.model.c) == 600.0
     # Response to the road height at fixed springs: the spread grows from 0.
     assert float(pc.std[0, 0]) == 0.0 and float(pc.std[-1, 0]) > 0.0
+
+
+class _Chain(vp.AbstractModel):
+    """A chain of `n` decaying states (`n` static, so it shapes the state)."""
+
+    k: float = 1.0
+    n: int = eqx.field(static=True, default=2)
+
+    def vector_field(self, t, y):
+        return -self.k * y
+
+    def initial_state(self):
+        return jnp.ones(self.n)
+
+
+def test_state_shape_follows_the_model_structure():
+    from vehpc._model import state_shape
+
+    assert state_shape(_Chain(n=2)) == (2,)
+    assert state_shape(_Chain(n=3)) == (3,)
+    assert state_shape(_Chain(k=2.0, n=2)) == (2,)  # remembered, still right
+    assert state_shape(_Chain(k=jnp.ones(()), n=3)) == (3,)
+    # Traced leaves (inside `jax.jit`): their shapes make the key.
+    traced = jax.jit(lambda k: jnp.zeros(state_shape(_Chain(k=k, n=3))))
+    assert traced(1.0).shape == (3,)
+    car = vp.models.QuarterCar()
+    assert state_shape(car) == jax.eval_shape(car.initial_state).shape == (4,)
