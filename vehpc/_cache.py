@@ -18,7 +18,7 @@ limit on.
 
 `import vehpc` also asks XLA's CPU compiler for its LLVM IR kernel emitters
 instead of its MLIR fusion emitters (`use_cpu_kernel_emitters`): they compile
-vehpc's programs in about half the time, run them as fast and agree to
+vehpc's programs in a third less time, run them as fast and agree to
 rounding (`benchmarks/README.md`, `bench_compile.py`). XLA reads the option when
 the process compiles its first program, so it takes effect only if vehpc is
 imported before that.
