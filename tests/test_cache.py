@@ -10,7 +10,7 @@ import sys
 
 import pytest
 
-_RUN = """
+_TEMPLATE = """
 import hashlib, json
 import jax
 events = {}
@@ -23,11 +23,7 @@ import vehpc as vp
 from vehpc.studies import quarter_car_problem
 
 p = quarter_car_problem("step", "uniform", "table2")
-out = [
-    vp.gpc(p, 2).std,
-    vp.monte_carlo(p, 64, key=jax.random.key(0)).std,
-    vp.megpc(p, 2, vp.AdaptiveSplitting(theta1=1e-2)).std,
-]
+out = [CALLS]
 digest = hashlib.sha256(b"".join(np.asarray(x).tobytes() for x in out)).hexdigest()
 prefix = "/jax/compilation_cache/"
 print(json.dumps({
@@ -36,6 +32,13 @@ print(json.dumps({
     **{k[len(prefix):]: v for k, v in events.items() if k.startswith(prefix)},
 }))
 """
+# A gPC, a Monte Carlo and an adaptive MEgPC call; a gPC call alone.
+_RUN = _TEMPLATE.replace(
+    "CALLS",
+    "vp.gpc(p, 2).std, vp.monte_carlo(p, 64, key=jax.random.key(0)).std, "
+    "vp.megpc(p, 2, vp.AdaptiveSplitting(theta1=1e-2)).std",
+)
+_SMALL = _TEMPLATE.replace("CALLS", "vp.gpc(p, 2).std")
 
 
 def _env(**extra):
@@ -174,28 +177,6 @@ def test_programs_compiled_per_call(tmp_path):
     assert counts["monte_carlo"] <= 7, counts
 
 
-_SMALL = """
-import hashlib, json
-import jax
-events = {}
-jax.monitoring.register_event_listener(
-    lambda name, **kw: events.__setitem__(name, events.get(name, 0) + 1)
-)
-jax.config.update("jax_enable_x64", True)
-import numpy as np
-import vehpc as vp
-from vehpc.studies import quarter_car_problem
-
-p = quarter_car_problem("step", "uniform", "table2")
-out = [vp.gpc(p, 2).std]
-digest = hashlib.sha256(b"".join(np.asarray(x).tobytes() for x in out)).hexdigest()
-print(json.dumps({
-    "digest": digest,
-    "written": events.get("/jax/compilation_cache/cache_misses", 0),
-}))
-"""
-
-
 @pytest.mark.slow
 def test_the_cache_is_trimmed_to_its_size_limit(tmp_path):
     """A folder past `VEHPC_COMPILATION_CACHE_MAX_SIZE` is trimmed at import:
@@ -204,9 +185,9 @@ def test_the_cache_is_trimmed_to_its_size_limit(tmp_path):
     env = _env(VEHPC_COMPILATION_CACHE=str(folder))
     full = _run(_SMALL, {**env, "VEHPC_COMPILATION_CACHE_MAX_SIZE": "-1"})
     total = sum(f.stat().st_size for f in folder.glob("*-cache"))
-    assert full["written"] == len(list(folder.glob("*-cache"))) >= 3
+    assert full["cache_misses"] == len(list(folder.glob("*-cache"))) >= 3
     trimmed = _run(_SMALL, {**env, "VEHPC_COMPILATION_CACHE_MAX_SIZE": str(total // 2)})
-    assert 0 < trimmed["written"] < full["written"]
+    assert 0 < trimmed.get("cache_misses", 0) < full["cache_misses"]
     assert trimmed["digest"] == full["digest"]
 
 

@@ -284,7 +284,7 @@ def _coefficients(slots: Slots, y):
 def _judge(call: _Call, slots: Slots, c, i):
     """Eqs 22-24 at `ts[i]`: the verdict, whether a split is due, whether an
     element too narrow to halve asked for one, and whether `max_elements` held
-    one back."""
+    one back (none at the last output time). Only a pass that checks runs it."""
     n_cap = slots.xi.shape[0]
     width_u = slots.high - slots.low
     volume = jnp.prod(width_u, axis=1)
@@ -293,7 +293,7 @@ def _judge(call: _Call, slots: Slots, c, i):
     active = jnp.arange(n_cap) < slots.count
     fits = v.fits(slots.count, split.max_elements) & active
     candidate = v.candidate & active
-    on = call.checking & (i < call.n_times - 1)
+    on = i < call.n_times - 1
     narrow = on & jnp.any(candidate[:, None] & v.narrow)
     left = jnp.any(v.dims & ~v.narrow, axis=1)
     held = on & jnp.any(candidate & left & ~fits)
