@@ -457,15 +457,10 @@ def test_adaptive_bounds_warn():
     assert min(widths) >= 0.125
 
 
-@pytest.mark.parametrize("restart", ["project", "resolve", "deferred"])
-def test_adaptive_window_loop_compiles_once_per_capacity(monkeypatch, restart):
-    """Windows of one length, elements padded to capacities that double (here
-    from 16): the window loop is traced once per capacity (splitting inside or
-    not, re-solves and the deferred final solve alike), never twice, whatever
-    the thresholds."""
+def _traced_capacities(monkeypatch):
+    """The capacity of every trace of the window loop, from now on."""
     from vehpc._megpc import _adaptive
 
-    monkeypatch.setattr(_adaptive, "_MIN_CAPACITY", 16)
     traced = []
     body = _adaptive._advance.__wrapped__
 
@@ -476,26 +471,78 @@ def test_adaptive_window_loop_compiles_once_per_capacity(monkeypatch, restart):
     monkeypatch.setattr(
         _adaptive, "_advance", eqx.filter_jit(counting, donate="all-except-first")
     )
-    problem = vp.Problem(
-        Decay(), {"k": vp.Uniform(-1.0, 1.0)}, jnp.linspace(0.0, 5.0, 23), TIGHT
-    )
-    # 22 intervals in windows of 4: the last window is padded from 2 to 4.
-    a = vp.megpc(problem, 2, vp.AdaptiveSplitting(1e-3, 0.5, 0.5, 4, restart=restart))
-    b = vp.megpc(problem, 2, vp.AdaptiveSplitting(1e-2, 0.5, 0.5, 4, restart=restart))
+    return traced
+
+
+# 22 intervals in windows of 4: the last window is padded from 2 to 4.
+GROWING = vp.Problem(
+    Decay(), {"k": vp.Uniform(-1.0, 1.0)}, jnp.linspace(0.0, 5.0, 23), TIGHT
+)
+
+
+@pytest.mark.parametrize("restart", ["project", "resolve", "deferred"])
+def test_adaptive_window_loop_compiles_once_per_capacity(monkeypatch, restart):
+    """Windows of one length, elements padded to a capacity (here 16): the
+    window loop is traced once per capacity (splitting inside or not, re-solves
+    and the deferred final solve alike), never twice, whatever the thresholds.
+    Splitting inside (`project`, `deferred`), a run that outgrows the capacity
+    goes on in groups of it: one capacity, one trace."""
+    from vehpc._megpc import _adaptive
+
+    monkeypatch.setattr(_adaptive, "_MIN_CAPACITY", 16)
+    traced = _traced_capacities(monkeypatch)
+    a = vp.megpc(GROWING, 2, vp.AdaptiveSplitting(1e-3, 0.5, 0.5, 4, restart=restart))
+    b = vp.megpc(GROWING, 2, vp.AdaptiveSplitting(1e-2, 0.5, 0.5, 4, restart=restart))
     # A progress meter stops the pass to report between calls of the same program.
     c = vp.megpc(
-        problem,
+        GROWING,
         2,
         vp.AdaptiveSplitting(1e-3, 0.5, 0.5, 4, restart=restart),
         progress=vp.TextProgressMeter(),
     )
     np.testing.assert_array_equal(c.coefficients, a.coefficients)
-    assert len(a.elements) > _adaptive._MIN_CAPACITY  # more than one capacity
+    assert len(a.elements) > _adaptive._MIN_CAPACITY  # past the first capacity
     assert len(a.elements) != len(b.elements)
     assert len(traced) == len(set(traced))
     capacities = set(traced)
-    assert capacities <= {_adaptive._MIN_CAPACITY * 2**k for k in range(8)}
-    assert max(capacities) < 2 * len(a.elements)
+    if restart == "resolve":
+        assert capacities <= {_adaptive._MIN_CAPACITY * 2**k for k in range(8)}
+        assert max(capacities) < 2 * len(a.elements)
+    else:
+        assert traced == [_adaptive._MIN_CAPACITY]
+
+
+@pytest.mark.parametrize("restart", ["project", "deferred"])
+def test_adaptive_groups_are_one_partition(monkeypatch, restart):
+    """A run that outgrows its capacity (16) and goes on in groups makes the
+    partition, element counts and statistics of the same run in one group (a
+    capacity of 64 that holds it all), to the solver's tolerance: the groups'
+    stacked solves choose their own steps. `max_elements` bounds the groups'
+    elements together."""
+    from vehpc._megpc import _adaptive
+
+    split = vp.AdaptiveSplitting(1e-3, 0.5, 0.5, 4, restart=restart)
+    monkeypatch.setattr(_adaptive, "_MIN_CAPACITY", 64)
+    whole = vp.megpc(GROWING, 2, split)
+    monkeypatch.setattr(_adaptive, "_MIN_CAPACITY", 16)
+    traced = _traced_capacities(monkeypatch)
+    groups = vp.megpc(GROWING, 2, split)
+    assert traced == [16] and 16 < len(whole.elements) <= 64
+    key = lambda e: (float(e.low[0]), float(e.high[0]))  # noqa: E731
+    assert sorted(map(key, groups.elements)) == sorted(map(key, whole.elements))
+    np.testing.assert_array_equal(groups.n_elements, whole.n_elements)
+    np.testing.assert_array_equal(groups.split_times, whole.split_times)
+    # The solves' rtol is 1e-10 (TIGHT).
+    np.testing.assert_allclose(groups.mean, whole.mean, rtol=1e-9, atol=1e-12)
+    np.testing.assert_allclose(groups.var, whole.var, rtol=1e-9, atol=1e-12)
+    limit = len(whole.elements) - 5
+    capped = vp.AdaptiveSplitting(
+        1e-3, 0.5, 0.5, 4, max_elements=limit, restart=restart
+    )
+    with pytest.warns(RuntimeWarning, match=f"max_elements={limit}"):
+        held = vp.megpc(GROWING, 2, capped)
+    assert len(held.elements) <= limit
+    assert int(np.max(held.n_elements)) == len(held.elements)
 
 
 # --- validation on the Kraichnan-Orszag problem and the quarter car -------------

@@ -11,8 +11,10 @@ must split:
   a host callback plans it exactly as eqs 22-24 say and builds the children's
   local bases (`LocalBuilder`, tabulated), and the children start from the
   parent's expansion at their nodes (eqs 25-27). The call returns to the host
-  only when the children would not fit its capacity, or at the end (with a
-  progress meter, also every few windows, to report). With
+  only when the children would not fit its capacity (the elements then go on
+  as two groups of that capacity, each through the same compiled call:
+  `adaptive`), or at the end (with a progress meter, also every few windows,
+  to report). With
   `"deferred"` every final element's nodes are then solved again from the first
   output time by the same compiled call, so all trajectories are exact.
 - with `"deferred"` and `"project"` the same split is made on the device
@@ -61,9 +63,10 @@ from ._splitting import AdaptiveSplitting, verdict
 
 # The slot capacities: 32, 64, 128, ... elements. A stacked solve of a few hundred
 # members costs little more than its per-step overhead, and each capacity is a
-# compilation of the whole window loop (4-6 s on 2 CPU cores), so the smallest
-# is not small: the paper's quarter-car cases end with 16-27 elements, and from
-# 16 most of them paid a second compilation (`benchmarks/README.md`).
+# compilation of the whole window loop (2-6 s on 2 CPU cores), so the smallest
+# is not small: the paper's quarter-car cases end with 16-27 elements. A run
+# starts at the capacity of its initial elements and, splitting inside, goes on
+# in groups of it; only an element whose own children do not fit grows it.
 _MIN_CAPACITY = 32
 _GROWTH = 2
 # Split on the device where the inputs allow it (`_device_split`); off, every
@@ -598,7 +601,11 @@ class _Loop:
         )
         self.warned: set = set()
         self.steps = 0
-        self.counts: dict = {}  # output index of a split -> elements after it
+        # The elements a group may hold (`adaptive`): `max_elements` less the
+        # other groups' elements.
+        self.budget = split.max_elements
+        self.counts: dict = {}  # the group's: output index -> elements from it
+        self.split_at: set = set()  # output indices of every split
         self.bar = meter.start("megpc", self.ts[-1] - self.ts[0])
 
     def prepare(self, low, high) -> None:
@@ -629,6 +636,11 @@ class _Loop:
             count=np.asarray(low.shape[0]),
         )
 
+    def criterion_now(self) -> _Criterion:
+        """The thresholds, `max_elements` as the group's budget."""
+        dtype = self.criterion.max_elements.dtype
+        return self.criterion._replace(max_elements=np.asarray(self.budget, dtype))
+
     def _call(self, problem, slots, history, y, dt, scalars):
         fixed = (
             (problem.model, problem.names, problem.integrator),
@@ -638,7 +650,7 @@ class _Loop:
             slots,
             self.ts_pad,
             tuple(np.asarray(v) for v in scalars)
-            + (self.criterion, self.loc, self.scale, self.project),
+            + (self.criterion_now(), self.loc, self.scale, self.project),
             self.tables,
         )
         if dt is None:
@@ -649,6 +661,7 @@ class _Loop:
         self.steps += int(run.steps)
         for i in np.flatnonzero(run.counts >= 0):
             self.counts[int(i)] = int(run.counts[i])
+            self.split_at.add(int(i))
         self._warn(run)
         return run, history, y
 
@@ -683,14 +696,14 @@ class _Loop:
         end = self.ts.shape[0] - 1
         return min(i + self.chunk * self.width, end) if self.progress else end
 
-    def report(self, i: int, slots: Slots, started: float) -> None:
+    def report(self, i: int, count: int, started: float) -> None:
         """The meter's update after a call of the adaptive pass that `started`:
-        the time reached and the element count; the next call's windows, for
-        about `_REPORT_EVERY` seconds a call."""
+        the time every element has reached and the element count; the next
+        call's windows, for about `_REPORT_EVERY` seconds a call."""
         if not self.progress:
             return
         t = self.ts[i]
-        text = f"t = {t:.4g}, {int(slots.count)} elements"
+        text = f"t = {t:.4g}, {count} elements"
         self.meter.update(self.bar, t - self.ts[0], text)
         fast = time.perf_counter() - started < _REPORT_EVERY
         self.chunk = self.chunk * 2 if fast else max(1, self.chunk // 2)
@@ -747,7 +760,7 @@ class _Loop:
             if not left.any():
                 continue
             extra = 2 ** int(left.sum()) - 1
-            if count + extra > self.split.max_elements:
+            if count + extra > self.budget:
                 held = True
                 continue
             count += extra
@@ -841,6 +854,23 @@ class _Loop:
         return tensor_values(recurrences, z, self.order, self.builder.index)
 
 
+class _Group(NamedTuple):
+    """Elements advanced together by one compiled call, in slots of one capacity:
+    their slots, coefficient history and nodal states (on the device), the
+    output index they have reached, whether eqs 22-24 are due there
+    (`check_first`), the members' next first steps (`None`: a hundredth of the
+    window) and the element count from each output index on, from the group's
+    first (`counts`)."""
+
+    slots: Slots
+    history: Float[Array, "C terms times S"]
+    y: Float[Array, "C n S"]
+    i: int
+    check_first: bool
+    dt: Float[Array, " members"] | None
+    counts: dict
+
+
 def adaptive(
     problem: Problem,
     order: int,
@@ -850,6 +880,14 @@ def adaptive(
     meter,
 ):
     """Integrate window by window, splitting elements between windows.
+
+    Elements evolve independently (eqs 22-24 are local to each), so when a
+    split's children do not fit the slots' capacity (`restart="deferred"` or
+    `"project"`), the elements are halved into two groups of the same capacity,
+    each advanced on its own from that output time by the same compiled loop
+    (a larger capacity would be a new compilation); only a single element that
+    cannot fit grows the capacity. `max_elements` is shared: a group may hold
+    what the others do not.
 
     Returns the final elements' boxes, birth times and local data, their
     coefficient histories `(elements, terms, times, states)`, the active count
@@ -867,66 +905,157 @@ def adaptive(
     n_states = state_shape(problem.model)[-1]
     shape = (n_terms, n_times + loop.width, n_states)
     history, y = _zeros((cap,) + shape, (cap, n_nodes, n_states))
-    i, check_first, dt = 0, True, None
+    pending = [_Group(slots, history, y, 0, True, None, {0: low.shape[0]})]
+    done: list[_Group] = []
+    spans: list[tuple[dict, int]] = []  # each group's counts, to where it ended
     _ACTIVE[:] = [loop]
     try:
-        while True:
-            started = time.perf_counter()
-            run, history, y = loop.run(
-                slots,
-                history,
-                y,
-                i,
-                loop.stop(i),
-                check_first=check_first,
-                checking=True,
-                dt=dt,
-            )
-            i, slots = int(run.i), run.slots
-            loop.report(i, slots, started)
-            if not run.need:
-                if i < n_times - 1:  # the meter's stop
-                    check_first, dt = False, loop.dt
-                    continue
-                break
-            dt = None
-            if loop.inline:
-                # The children did not fit: grow, then split at `ts[i]` again.
-                cap *= _GROWTH
-                history, y, *rows = _padded(cap, history, y, *slots[:-1])
-                slots = Slots(*rows, count=slots.count)
-                check_first = True
-                continue
-            low, high, born, rows, _, held = loop.divide(
-                i, jax.device_get(slots), run.score, run.dims, run.narrow
-            )
-            if held:
-                loop.warn_held(i)
-            check_first = False
-            if rows.shape[0] == 0:
-                continue
-            loop.counts[i] = low.shape[0]
-            cap = max(cap, _capacity(low.shape[0]))
-            history, y = _grow(history, y, cap)
-            slots = loop.slots(low, high, born, cap)
-            history, y = _resolve(loop, low[rows], high[rows], rows, i, history, y)
+        while pending:
+            group = pending.pop()
+            others = sum(int(g.slots.count) for g in pending + done)
+            loop.budget, loop.counts = split.max_elements - others, group.counts
+            group, halves = _advance_group(loop, group, others, pending)
+            if halves:
+                spans.append((group.counts, group.i))
+                pending += halves[::-1]
+            else:
+                spans.append((group.counts, n_times))
+                done.append(group)
         if split.restart == "deferred":
-            # Every slot's history is written again from the first output time.
-            run, history, _ = loop.run(
-                slots, history, y, 0, n_times - 1, check_first=False, checking=False
-            )
+            # Every element's history is written again from the first output time.
+            done = [_resolve_all(loop, g) for g in _regroup(done)]
     finally:
         loop.meter.close(loop.bar)
         _ACTIVE.clear()
-    low, high, born = _real(slots)
-    count = low.shape[0]
-    n_active = np.full(n_times, len(elements))
-    for i, count_after in sorted(loop.counts.items()):
-        n_active[i:] = count_after
-    split_times = ts[sorted(loop.counts)]
-    history = history[:count, :, :n_times]
+    boxes = [_real(g.slots) for g in done]
+    low, high, born = (np.concatenate(parts) for parts in zip(*boxes, strict=True))
+    history = [g.history[: int(g.slots.count), :, :n_times] for g in done]
+    history = history[0] if len(history) == 1 else jnp.concatenate(history)
+    n_active = np.zeros(n_times, dtype=int)
+    for counts, end in spans:
+        active = np.zeros(n_times, dtype=int)
+        for i, count in sorted(counts.items()):
+            active[i:end] = count
+        n_active += active
+    split_times = ts[sorted(loop.split_at)]
     local = loop.builder(low, high)
     return low, high, born, local, history, n_active, split_times, loop.steps
+
+
+def _advance_group(loop: _Loop, group: _Group, others: int, pending: list):
+    """Run `group` to the last output time, or until its children do not fit
+    (then it returns its two halves, each to go on from there)."""
+    n_times = loop.ts.shape[0]
+    slots, history, y = group.slots, group.history, group.y
+    i, check_first, dt = group.i, group.check_first, group.dt
+    while True:
+        started = time.perf_counter()
+        run, history, y = loop.run(
+            slots,
+            history,
+            y,
+            i,
+            loop.stop(i),
+            check_first=check_first,
+            checking=True,
+            dt=dt,
+        )
+        i, slots = int(run.i), run.slots
+        reached = min([i] + [g.i for g in pending])
+        loop.report(reached, int(slots.count) + others, started)
+        group = group._replace(slots=slots, history=history, y=y, i=i)
+        if not run.need:
+            if i < n_times - 1:  # the meter's stop
+                check_first, dt = False, loop.dt
+                continue
+            return group, None
+        dt = None
+        if loop.inline:
+            if int(slots.count) > 1:
+                return group, _halve(group)
+            # One element whose children do not fit: grow, then split again.
+            cap = y.shape[0] * _GROWTH
+            history, y, *rows = _padded(cap, history, y, *slots[:-1])
+            slots = Slots(*rows, count=slots.count)
+            check_first = True
+            continue
+        low, high, born, rows, _, held = loop.divide(
+            i, jax.device_get(slots), run.score, run.dims, run.narrow
+        )
+        if held:
+            loop.warn_held(i)
+        check_first = False
+        if rows.shape[0] == 0:
+            continue
+        loop.counts[i] = low.shape[0]
+        loop.split_at.add(i)
+        cap = max(y.shape[0], _capacity(low.shape[0]))
+        history, y = _grow(history, y, cap)
+        slots = loop.slots(low, high, born, cap)
+        history, y = _resolve(loop, low[rows], high[rows], rows, i, history, y)
+
+
+def _halve(group: _Group) -> list[_Group]:
+    """`group`'s elements as two groups of the same capacity, from its output
+    index on, where eqs 22-24 are checked again."""
+    count, cap = int(group.slots.count), group.y.shape[0]
+    parts = np.array_split(np.arange(count), 2)
+    rows = [np.pad(p, (0, cap - p.shape[0]), constant_values=p[0]) for p in parts]
+    arrays = (group.history, group.y, *group.slots[:-1])
+    halves = []
+    for part, taken in zip(parts, _take(np.stack(rows), *arrays), strict=True):
+        history, y, *fields = taken
+        slots = Slots(*fields, count=np.asarray(part.shape[0]))
+        counts = {group.i: part.shape[0]}
+        halves.append(_Group(slots, history, y, group.i, True, None, counts))
+    return halves
+
+
+@eqx.filter_jit(donate="all-except-first")
+def _take(rows, *arrays):
+    """For each row of `rows`, the slots of `arrays` it names."""
+    return [tuple(x[r] for x in arrays) for r in rows]
+
+
+def _regroup(groups: list[_Group]) -> list[_Group]:
+    """The final elements of `groups` packed into as few groups of the first
+    capacity as hold them (one group stays as it is), for the deferred
+    re-solve from the first output time."""
+    if len(groups) == 1:
+        return groups
+    cap = groups[0].y.shape[0]
+    host = [jax.device_get(g.slots) for g in groups]
+    rows = [
+        np.concatenate([np.asarray(getattr(s, name))[: int(s.count)] for s in host])
+        for name in Slots._fields[:-1]
+    ]
+    n = rows[0].shape[0]
+    packed = []
+    for start in range(0, n, cap):
+        take = [x[start : start + cap] for x in rows]
+        count = take[0].shape[0]
+        slots = Slots(*(_pad_rows(x, cap) for x in take), count=np.asarray(count))
+        history, y = _zeros(
+            (cap,) + groups[0].history.shape[1:], (cap,) + groups[0].y.shape[1:]
+        )
+        packed.append(_Group(slots, history, y, 0, False, None, {}))
+    return packed
+
+
+def _resolve_all(loop: _Loop, group: _Group) -> _Group:
+    """`restart="deferred"`: the group's elements solved again from the first
+    output time, by the same compiled loop without checks."""
+    n_times = loop.ts.shape[0]
+    _, history, y = loop.run(
+        group.slots,
+        group.history,
+        group.y,
+        0,
+        n_times - 1,
+        check_first=False,
+        checking=False,
+    )
+    return group._replace(history=history, y=y)
 
 
 def _real(slots: Slots):
