@@ -32,6 +32,14 @@ from ._gpc import (
     gpc as gpc,
     gpc_design as gpc_design,
 )
+from ._marginals import (
+    Exponential as Exponential,
+    LogNormal as LogNormal,
+    LogUniform as LogUniform,
+    Triangular as Triangular,
+    TruncatedNormal as TruncatedNormal,
+    Weibull as Weibull,
+)
 from ._megpc import (
     AdaptiveSplitting as AdaptiveSplitting,
     Element as Element,

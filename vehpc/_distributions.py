@@ -10,6 +10,9 @@ under an affine map `X = loc + scale * xi` (paper eq 9):
 | `Gamma(shape, scale)`   | Gamma(shape, 1) on (0, inf)        | Laguerre(shape-1) |
 | `Beta(a, b, low, high)` | ~ (1-x)^(b-1) (1+x)^(a-1), [-1, 1] | Jacobi(b-1, a-1)  |
 
+More laws, with families built numerically where the Askey scheme has none,
+are in `_marginals.py`.
+
 The parameters are JAX arrays, so statistics are differentiable with respect
 to them (for `Gamma` and `Beta`, with respect to `scale`, `low` and `high`; the
 shape parameters fix the polynomial family).
@@ -50,12 +53,12 @@ def _check_order(name: str, low, high):
     )
 
 
-def _interval(law: str, low, high) -> tuple[Array, Array]:
+def interval(law: str, low, high) -> tuple[Array, Array]:
     """`(low, width)` of `[low, high]`, checked finite and ordered (staged when
     traced). The width is taken from the given values in float64 before they
     are stored, so that with float32 arrays (x64 off) a narrow interval far
     from 0, e.g. `[1e6, 1e6 + 0.05]`, keeps its width and std."""
-    low_, high_ = _scalar("low", low), _scalar("high", high)
+    low_, high_ = scalar("low", low), scalar("high", high)
     low_ = check_value(lambda v: True, low_, f"{law} `low` must be finite")
     high_ = check_value(lambda v: True, high_, f"{law} `high` must be finite")
     if not is_traced(low_) and not is_traced(high_):
@@ -74,7 +77,7 @@ def _interval(law: str, low, high) -> tuple[Array, Array]:
     return _check_order(law, low_, high_), high_ - low_
 
 
-def _concrete_shape(law: str, name: str, value) -> float:
+def concrete_shape(law: str, name: str, value) -> float:
     """A shape parameter that fixes the polynomial family, as a float."""
     if is_traced(value):
         raise TypeError(
@@ -85,7 +88,7 @@ def _concrete_shape(law: str, name: str, value) -> float:
     return float(value)
 
 
-def _scalar(name: str, value) -> Array:
+def scalar(name: str, value) -> Array:
     if isinstance(value, bool) or not isinstance(
         value, (int, float, np.ndarray, np.generic, jax.Array)
     ):
@@ -95,10 +98,10 @@ def _scalar(name: str, value) -> Array:
     return on_device(value, float)
 
 
-def _positive(law: str, name: str, value) -> Array:
+def positive(law: str, name: str, value) -> Array:
     """`value` as a scalar array, checked positive (staged under `jit`)."""
     message = f"{law} `{name}` must be positive"
-    return check_value(lambda v: v > 0, _scalar(name, value), message)
+    return check_value(lambda v: v > 0, scalar(name, value), message)
 
 
 # Inverse CDFs of the Gamma and Beta laws.
@@ -559,7 +562,7 @@ class AbstractDistribution(eqx.Module):
         return jnp.sqrt(self.var)
 
 
-class _AbstractOnInterval(AbstractDistribution):
+class AbstractOnInterval(AbstractDistribution):
     """A law on `[low, high]` (`width = high - low`): the affine image of a
     standard law on [-1, 1] (eq 9)."""
 
@@ -579,14 +582,14 @@ class _AbstractOnInterval(AbstractDistribution):
         return 0.5 * self.width
 
 
-class Uniform(_AbstractOnInterval):
+class Uniform(AbstractOnInterval):
     """Uniform on `[low, high]`; standard variable U(-1, 1), Legendre chaos."""
 
     low: Array
     width: Array
 
     def __init__(self, low: float, high: float):
-        self.low, self.width = _interval("Uniform", low, high)
+        self.low, self.width = interval("Uniform", low, high)
 
     def polynomials(self) -> AbstractPolynomials:
         return Legendre()
@@ -610,9 +613,9 @@ class Normal(AbstractDistribution):
 
     def __init__(self, mean: float, std: float):
         self.mu = check_value(
-            lambda v: True, _scalar("mean", mean), "Normal `mean` must be finite"
+            lambda v: True, scalar("mean", mean), "Normal `mean` must be finite"
         )
-        self.sigma = _positive("Normal", "std", std)
+        self.sigma = positive("Normal", "std", std)
 
     def polynomials(self) -> AbstractPolynomials:
         return Hermite()
@@ -643,11 +646,11 @@ class Gamma(AbstractDistribution):
     theta: Array
 
     def __init__(self, shape: float, scale: float):
-        self.shape = _check_shape("Gamma `shape`", _scalar("shape", shape))
-        self.theta = _positive("Gamma", "scale", scale)
+        self.shape = _check_shape("Gamma `shape`", scalar("shape", shape))
+        self.theta = positive("Gamma", "scale", scale)
 
     def polynomials(self) -> AbstractPolynomials:
-        return Laguerre(alpha=_concrete_shape("Gamma", "shape", self.shape) - 1.0)
+        return Laguerre(alpha=concrete_shape("Gamma", "shape", self.shape) - 1.0)
 
     @property
     def loc(self) -> Array:
@@ -680,7 +683,7 @@ class Gamma(AbstractDistribution):
         return _gamma_cdf(real_array(xi), self.shape)
 
 
-class Beta(_AbstractOnInterval):
+class Beta(AbstractOnInterval):
     """Beta(a, b) stretched to `[low, high]`; Jacobi chaos.
 
     The standard variable lives on [-1, 1] with density proportional to
@@ -693,13 +696,13 @@ class Beta(_AbstractOnInterval):
     width: Array
 
     def __init__(self, a: float, b: float, low: float = 0.0, high: float = 1.0):
-        self.a = _check_shape("Beta `a`", _scalar("a", a))
-        self.b = _check_shape("Beta `b`", _scalar("b", b))
-        self.low, self.width = _interval("Beta", low, high)
+        self.a = _check_shape("Beta `a`", scalar("a", a))
+        self.b = _check_shape("Beta `b`", scalar("b", b))
+        self.low, self.width = interval("Beta", low, high)
 
     def polynomials(self) -> AbstractPolynomials:
-        a = _concrete_shape("Beta", "a", self.a)
-        b = _concrete_shape("Beta", "b", self.b)
+        a = concrete_shape("Beta", "a", self.a)
+        b = concrete_shape("Beta", "b", self.b)
         return Jacobi(alpha=b - 1.0, beta=a - 1.0)
 
     @property

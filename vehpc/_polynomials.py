@@ -323,20 +323,23 @@ def stieltjes(
     """Monic recurrence coefficients `(a, b)`, `(*batch, n)` each, of the discrete
     measures `sum_j weights_j delta(x - nodes_j)` (weights summing to one along
     the last axis), by the discretised Stieltjes procedure, in numpy float64.
-    Exact for the discrete measure while `n` is well below the number of nodes."""
+    Exact for the discrete measure while `n` is well below the number of nodes.
+
+    The procedure carries `sqrt(weights) * p_k(nodes)` of the orthonormal
+    polynomials `p_k`, vectors of unit norm, so that nodes far out in a tail
+    (where the monic polynomials would overflow) keep their share."""
     x, w = np.asarray(nodes, np.float64), np.asarray(weights, np.float64)
     batch = np.broadcast_shapes(x.shape, w.shape)[:-1]
+    x = np.broadcast_to(x, batch + x.shape[-1:])
     a, b = np.zeros(batch + (n,)), np.zeros(batch + (n,))
     b[..., 0] = 1.0
-    p_prev, p = np.zeros_like(x), np.ones_like(x)
-    norm = np.sum(w * p * p, axis=-1)
+    q_prev = np.zeros(batch + x.shape[-1:])
+    q = np.broadcast_to(np.sqrt(w), q_prev.shape)
     for k in range(n):
-        a[..., k] = np.sum(w * x * p * p, axis=-1) / norm
+        a[..., k] = np.sum(x * q * q, axis=-1)
         if k + 1 == n:
             break
-        previous = b[..., k, None] * p_prev if k else 0.0
-        p_prev, p = p, (x - a[..., k, None]) * p - previous
-        new_norm = np.sum(w * p * p, axis=-1)
-        b[..., k + 1] = new_norm / norm
-        norm = new_norm
+        r = (x - a[..., k, None]) * q - np.sqrt(b[..., k, None]) * q_prev * (k > 0)
+        b[..., k + 1] = np.sum(r * r, axis=-1)
+        q_prev, q = q, r / np.sqrt(b[..., k + 1, None])
     return a, b

@@ -237,8 +237,9 @@ class Problem(eqx.Module):
             _check_field(model, name)
             if not isinstance(dist, AbstractDistribution):
                 raise TypeError(
-                    f"uncertain[{name!r}] must be a vehpc distribution (Uniform, "
-                    f"Normal, Gamma, Beta), got {type(dist).__name__}"
+                    f"uncertain[{name!r}] must be a vehpc distribution (a "
+                    f"vehpc.AbstractDistribution such as vehpc.Uniform or "
+                    f"vehpc.LogNormal), got {type(dist).__name__}"
                 )
         if integrator is None:
             integrator = Integrator()

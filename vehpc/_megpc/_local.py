@@ -90,7 +90,7 @@ def _law_key(dist) -> tuple:
     and parameters (concrete, checked when the family is built)."""
     family = dist.polynomials()
     return (type(dist).__name__,) + tuple(
-        float(np.asarray(v)) for v in jax.tree.leaves(family)
+        tuple(np.asarray(v, float).ravel().tolist()) for v in jax.tree.leaves(family)
     )
 
 

@@ -1,0 +1,505 @@
+"""Input laws beyond the paper's Table 1, with their polynomial families.
+
+Each law is, as in `_distributions.py`, the affine image `X = loc + scale * xi`
+of a standard variable `xi` (paper eq 9):
+
+| distribution                  | standard variable xi                 | polynomials |
+|-------------------------------|--------------------------------------|-------------|
+| `Exponential(scale)`          | Exp(1) on (0, inf)                   | Laguerre(0) |
+| `LogNormal(mu, sigma)`        | exp(sigma Z), Z ~ N(0, 1)            | Stieltjes   |
+| `Weibull(shape, scale)`       | Weibull(shape, 1) on (0, inf)        | Stieltjes   |
+| `TruncatedNormal(m, s, a, b)` | N(0, 1) on [(a - m)/s, (b - m)/s]    | Stieltjes   |
+| `Triangular(low, mode, high)` | triangular on [-1, 1], its mode c    | Stieltjes   |
+| `LogUniform(low, high)`       | log-uniform on [low, high], on [-1, 1] | Stieltjes |
+
+Where the Askey scheme has no family, the orthonormal polynomials of the
+standard law are built numerically (arbitrary polynomial chaos): the
+discretised Stieltjes procedure (`stieltjes`) on a composite Gauss-Legendre
+rule in the normal score `s` of the law (`xi = F^-1(Phi(s))`, weights
+`phi(s) ds`), which maps both tails and any end-point singularity of the
+density (Weibull with shape below 1, LogUniform, Triangular at its ends) to the
+smooth tails of `phi`. The rule covers `|s| <= 37`, as far as float64 holds
+`phi`: the moments of degree `2k` are exact to rounding wherever the law's
+mass that they weigh lies there (for `LogNormal(mu, sigma)`, whose moment of
+degree `2k` is weighed near `s = 2 k sigma`, up to `k` of about `15 / sigma`).
+`_COEFFICIENTS` recurrence coefficients are kept (degree 39).
+
+The parameters that fix a numerical family (`sigma`, `shape`, the truncation
+points, the mode, the ratio `high / low`) must be concrete in `gpc` and
+`megpc`; the others (`mu`, `scale`) are differentiable there. Monte Carlo,
+which only samples the law, differentiates with respect to all of them.
+"""
+
+import functools
+
+import equinox as eqx
+import jax.numpy as jnp
+import jax.scipy.special as jsp
+import numpy as np
+from jaxtyping import Array
+
+from ._distributions import (
+    AbstractDistribution,
+    AbstractOnInterval,
+    concrete_shape,
+    interval,
+    positive,
+    scalar,
+)
+from ._misc import check_value, is_traced, real_array
+from ._polynomials import AbstractPolynomials, Laguerre, Tabulated, stieltjes
+
+_COEFFICIENTS = 40
+_SCORE = 37.0  # phi(37) = 1.6e-298
+_PANELS = 148
+_POINTS = 16
+
+
+@functools.cache
+def _score_rule(breaks: tuple[float, ...]) -> tuple[np.ndarray, np.ndarray]:
+    """Composite Gauss-Legendre nodes and weights in the normal score `s` on
+    `[-_SCORE, _SCORE]`, panels also ending at `breaks` (the scores of kinks)."""
+    edges = np.linspace(-_SCORE, _SCORE, _PANELS + 1)
+    inner = [b for b in breaks if -_SCORE < b < _SCORE]
+    edges = np.unique(np.concatenate([edges, inner]))
+    x, w = np.polynomial.legendre.leggauss(_POINTS)
+    half = np.diff(edges)[:, None] / 2
+    mid = (edges[1:] + edges[:-1])[:, None] / 2
+    s = (mid + half * x).ravel()
+    weights = (half * w).ravel() * np.exp(-0.5 * s**2) / np.sqrt(2 * np.pi)
+    return s, weights / weights.sum()
+
+
+@eqx.filter_jit
+def _at_scores(law, s):
+    return law.standard_from_score(s)
+
+
+@functools.cache
+def _recurrence(law_type, params: tuple[float, ...]):
+    """The monic recurrence `(a, b)` of `law_type(*params)`'s standard law."""
+    law = law_type(*params)
+    s, w = _score_rule(law.score_breaks())
+    xi = np.asarray(_at_scores(law, jnp.asarray(s)), np.float64)
+    # A quantile beyond float64 (a tail probability below its range) weighs
+    # nothing there.
+    w = np.where(np.isfinite(xi), w, 0.0)
+    return stieltjes(np.where(np.isfinite(xi), xi, 0.0), w / w.sum(), _COEFFICIENTS)
+
+
+class _AbstractNumericalFamily(AbstractDistribution):
+    """A law whose orthonormal family is built by the Stieltjes procedure from
+    its standard quantile (see the module's docstring)."""
+
+    def _family_params(self) -> tuple[float, ...]:
+        """The constructor's arguments, concrete (they fix the family)."""
+        raise NotImplementedError
+
+    def polynomials(self) -> AbstractPolynomials:
+        a, b = _recurrence(type(self), self._family_params())
+        return Tabulated(jnp.asarray(a), jnp.asarray(b))
+
+    def score_breaks(self) -> tuple[float, ...]:
+        """Normal scores where the standard density has a kink."""
+        return ()
+
+    def standard_from_score(self, s):
+        """`xi` at normal score `s`, `F^-1(Phi(s))`, from the nearer tail."""
+        return self.standard_icdf(jsp.ndtr(s))
+
+
+class Exponential(AbstractDistribution):
+    """Exponential with mean `scale` (rate `1 / scale`); Laguerre chaos."""
+
+    theta: Array
+
+    def __init__(self, scale: float):
+        self.theta = positive("Exponential", "scale", scale)
+
+    def polynomials(self) -> AbstractPolynomials:
+        return Laguerre(alpha=0.0)
+
+    @property
+    def loc(self) -> Array:
+        return jnp.zeros(())
+
+    @property
+    def scale(self) -> Array:
+        return self.theta
+
+    @property
+    def mean(self) -> Array:
+        return self.theta
+
+    @property
+    def var(self) -> Array:
+        return self.theta**2
+
+    def standard_icdf(self, u):
+        return -jnp.log1p(-real_array(u))
+
+    def standard_pdf(self, xi):
+        xi = real_array(xi)
+        return jnp.where(xi >= 0, jnp.exp(-jnp.maximum(xi, 0.0)), 0.0)
+
+    def standard_cdf(self, xi):
+        return -jnp.expm1(-jnp.maximum(real_array(xi), 0.0))
+
+
+class LogNormal(_AbstractNumericalFamily):
+    """`X = exp(Y)`, `Y ~ Normal(mu, sigma)`; polynomials built numerically."""
+
+    mu: Array
+    sigma: Array
+
+    def __init__(self, mu: float, sigma: float):
+        self.mu = check_value(
+            lambda v: True, scalar("mu", mu), "LogNormal `mu` must be finite"
+        )
+        self.sigma = positive("LogNormal", "sigma", sigma)
+
+    def _family_params(self):
+        return (0.0, concrete_shape("LogNormal", "sigma", self.sigma))
+
+    @property
+    def loc(self) -> Array:
+        return jnp.zeros(())
+
+    @property
+    def scale(self) -> Array:
+        return jnp.exp(self.mu)
+
+    @property
+    def mean(self) -> Array:
+        return jnp.exp(self.mu + 0.5 * self.sigma**2)
+
+    @property
+    def var(self) -> Array:
+        return jnp.expm1(self.sigma**2) * jnp.exp(2 * self.mu + self.sigma**2)
+
+    def standard_from_score(self, s):
+        return jnp.exp(self.sigma * s)
+
+    def standard_icdf(self, u):
+        return jnp.exp(self.sigma * jsp.ndtri(real_array(u)))
+
+    def standard_pdf(self, xi):
+        xi = real_array(xi)
+        safe = jnp.where(xi > 0, xi, 1.0)
+        z = jnp.log(safe) / self.sigma
+        density = jnp.exp(-0.5 * z**2) / (safe * self.sigma * jnp.sqrt(2 * jnp.pi))
+        return jnp.where(xi > 0, density, 0.0)
+
+    def standard_cdf(self, xi):
+        xi = real_array(xi)
+        safe = jnp.where(xi > 0, xi, 1.0)
+        return jnp.where(xi > 0, jsp.ndtr(jnp.log(safe) / self.sigma), 0.0)
+
+
+class Weibull(_AbstractNumericalFamily):
+    """Weibull with `shape` k and `scale` lambda, `F(x) = 1 - exp(-(x/lambda)^k)`;
+    polynomials built numerically (`shape = 1` is `Exponential(scale)`)."""
+
+    shape: Array
+    theta: Array
+
+    def __init__(self, shape: float, scale: float):
+        self.shape = check_value(
+            lambda v: (v >= 0.1) & (v <= 100.0),
+            scalar("shape", shape),
+            "Weibull `shape` must lie in [0.1, 100]",
+        )
+        self.theta = positive("Weibull", "scale", scale)
+
+    def _family_params(self):
+        return (concrete_shape("Weibull", "shape", self.shape), 1.0)
+
+    @property
+    def loc(self) -> Array:
+        return jnp.zeros(())
+
+    @property
+    def scale(self) -> Array:
+        return self.theta
+
+    @property
+    def mean(self) -> Array:
+        return self.theta * jnp.exp(jsp.gammaln(1 + 1 / self.shape))
+
+    @property
+    def var(self) -> Array:
+        g1 = jnp.exp(jsp.gammaln(1 + 1 / self.shape))
+        g2 = jnp.exp(jsp.gammaln(1 + 2 / self.shape))
+        return self.theta**2 * (g2 - g1**2)
+
+    def standard_from_score(self, s):
+        # -log(1 - Phi(s)) from the tail that keeps its digits.
+        upper = -jnp.log(jsp.ndtr(-s))
+        lower = -jnp.log1p(-jsp.ndtr(s))
+        return jnp.where(s > 0, upper, lower) ** (1 / self.shape)
+
+    def standard_icdf(self, u):
+        return (-jnp.log1p(-real_array(u))) ** (1 / self.shape)
+
+    def standard_pdf(self, xi):
+        xi = real_array(xi)
+        safe = jnp.where(xi > 0, xi, 1.0)
+        k = self.shape
+        density = k * safe ** (k - 1) * jnp.exp(-(safe**k))
+        return jnp.where(xi > 0, density, 0.0)
+
+    def standard_cdf(self, xi):
+        xi = jnp.maximum(real_array(xi), 0.0)
+        return -jnp.expm1(-(xi**self.shape))
+
+
+def _phi(z):
+    """The standard normal density, 0 at infinite `z`."""
+    finite = jnp.isfinite(z)
+    z = jnp.where(finite, z, 0.0)
+    return jnp.where(finite, jnp.exp(-0.5 * z**2) / jnp.sqrt(2 * jnp.pi), 0.0)
+
+
+class TruncatedNormal(_AbstractNumericalFamily):
+    """`Normal(mean, std)` conditioned on `[low, high]` (either may be infinite,
+    not both); polynomials built numerically."""
+
+    mu: Array
+    sigma: Array
+    alpha: Array
+    beta: Array
+
+    def __init__(
+        self, mean: float, std: float, low: float = -np.inf, high: float = np.inf
+    ):
+        self.mu = check_value(
+            lambda v: True,
+            scalar("mean", mean),
+            "TruncatedNormal `mean` must be finite",
+        )
+        self.sigma = positive("TruncatedNormal", "std", std)
+        low_, high_ = scalar("low", low), scalar("high", high)
+        self.alpha = (low_ - self.mu) / self.sigma
+        self.beta = (high_ - self.mu) / self.sigma
+        if any(is_traced(v) for v in (low_, high_, self.mu, self.sigma)):
+            return
+        if not (np.isfinite(float(low_)) or np.isfinite(float(high_))):
+            raise ValueError(
+                "TruncatedNormal needs a finite `low` or `high`; without either "
+                "it is vehpc.Normal"
+            )
+        if not float(low_) < float(high_):
+            raise ValueError(
+                f"TruncatedNormal needs `low < high`, got low={float(low_)}, "
+                f"high={float(high_)}"
+            )
+        mass = float(self._tail_mass())
+        if not mass > 1e-300:
+            raise ValueError(
+                f"TruncatedNormal: [low, high] holds probability {mass:.3g} of "
+                "Normal(mean, std), which float64 cannot represent; move the "
+                "bounds towards the mean"
+            )
+
+    def _family_params(self):
+        a = concrete_shape("TruncatedNormal", "low", self.alpha)
+        b = concrete_shape("TruncatedNormal", "high", self.beta)
+        return (0.0, 1.0, a, b)
+
+    @property
+    def loc(self) -> Array:
+        return self.mu
+
+    @property
+    def scale(self) -> Array:
+        return self.sigma
+
+    def _mass(self):
+        """`Phi(beta) - Phi(alpha)` and the density at both bounds (zero where
+        infinite)."""
+        return self._tail_mass(), _phi(self.alpha), _phi(self.beta)
+
+    def _tail_mass(self):
+        """`Phi(beta) - Phi(alpha)`, from the tail where it keeps its digits."""
+        upper = self.alpha > 0
+        return jnp.where(
+            upper,
+            jsp.ndtr(-self.alpha) - jsp.ndtr(-self.beta),
+            jsp.ndtr(self.beta) - jsp.ndtr(self.alpha),
+        )
+
+    @property
+    def mean(self) -> Array:
+        z, pa, pb = self._mass()
+        return self.mu + self.sigma * (pa - pb) / z
+
+    @property
+    def var(self) -> Array:
+        z, pa, pb = self._mass()
+        a = jnp.where(jnp.isfinite(self.alpha), self.alpha, 0.0)
+        b = jnp.where(jnp.isfinite(self.beta), self.beta, 0.0)
+        m = (pa - pb) / z
+        return self.sigma**2 * (1 + (a * pa - b * pb) / z - m**2)
+
+    def standard_icdf(self, u):
+        u = real_array(u)
+        z = self._tail_mass()
+        # Above the mean, the quantile of the upper tail's probability.
+        upper = -jsp.ndtri(jsp.ndtr(-self.alpha) - u * z)
+        lower = jsp.ndtri(jsp.ndtr(self.alpha) + u * z)
+        x = jnp.where(self.alpha > 0, upper, lower)
+        return jnp.clip(x, self.alpha, self.beta)
+
+    def standard_from_score(self, s):
+        # The probability above `s`'s point from the upper end where s > 0.
+        z = self._tail_mass()
+        return jnp.where(
+            s > 0,
+            self._from_upper(jsp.ndtr(-s) * z),
+            self.standard_icdf(jsp.ndtr(s)),
+        )
+
+    def _from_upper(self, v):
+        """The point with probability `v` of the law above it."""
+        upper = -jsp.ndtri(jsp.ndtr(-self.beta) + v)
+        lower = jsp.ndtri(jsp.ndtr(self.beta) - v)
+        x = jnp.where(self.beta > 0, upper, lower)
+        return jnp.clip(x, self.alpha, self.beta)
+
+    def standard_pdf(self, xi):
+        xi = real_array(xi)
+        inside = (xi >= self.alpha) & (xi <= self.beta)
+        density = jnp.exp(-0.5 * xi**2) / jnp.sqrt(2 * jnp.pi) / self._tail_mass()
+        return jnp.where(inside, density, 0.0)
+
+    def standard_cdf(self, xi):
+        xi = jnp.clip(real_array(xi), self.alpha, self.beta)
+        z = self._tail_mass()
+        upper = (jsp.ndtr(-self.alpha) - jsp.ndtr(-xi)) / z
+        lower = (jsp.ndtr(xi) - jsp.ndtr(self.alpha)) / z
+        return jnp.clip(jnp.where(self.alpha > 0, upper, lower), 0.0, 1.0)
+
+
+class Triangular(_AbstractNumericalFamily, AbstractOnInterval):
+    """Triangular on `[low, high]` with its peak at `mode`; polynomials built
+    numerically."""
+
+    low: Array
+    width: Array
+    c: Array
+
+    def __init__(self, low: float, mode: float, high: float):
+        self.low, self.width = interval("Triangular", low, high)
+        mode_ = scalar("mode", mode)
+        self.c = 2 * (mode_ - self.low) / self.width - 1
+        if is_traced(self.c):
+            return
+        if not float(low) <= float(mode_) <= float(high):
+            raise ValueError(
+                f"Triangular needs low <= mode <= high, got low={float(low)}, "
+                f"mode={float(mode_)}, high={float(high)}"
+            )
+
+    def _family_params(self):
+        c = concrete_shape("Triangular", "mode", self.c)
+        return (-1.0, c, 1.0)
+
+    def score_breaks(self):
+        return (float(jsp.ndtri((float(self.c) + 1) / 2)),)
+
+    @property
+    def mean(self) -> Array:
+        return self.loc + self.scale * self.c / 3
+
+    @property
+    def var(self) -> Array:
+        return self.scale**2 * (3 + self.c**2) / 18
+
+    def _quantile(self, u, v):
+        """The point with probability `u` below it and `v = 1 - u` above it."""
+        c = self.c
+        left = u <= (c + 1) / 2
+        # The branch not taken gets a positive argument (no inf * 0 gradient).
+        below = jnp.where(left, 2 * u * (c + 1), 1.0)
+        above = jnp.where(left, 1.0, 2 * v * (1 - c))
+        return jnp.where(left, -1 + jnp.sqrt(below), 1 - jnp.sqrt(above))
+
+    def standard_icdf(self, u):
+        u = real_array(u)
+        return self._quantile(u, 1 - u)
+
+    def standard_from_score(self, s):
+        return self._quantile(jsp.ndtr(s), jsp.ndtr(-s))
+
+    def standard_pdf(self, xi):
+        xi = real_array(xi)
+        c = self.c
+        left = (xi + 1) / jnp.where(c > -1, c + 1, 1.0)
+        right = (1 - xi) / jnp.where(c < 1, 1 - c, 1.0)
+        density = jnp.where(xi <= c, left, right)
+        return jnp.where(jnp.abs(xi) <= 1, density, 0.0)
+
+    def standard_cdf(self, xi):
+        xi = jnp.clip(real_array(xi), -1.0, 1.0)
+        c = self.c
+        left = (xi + 1) ** 2 / (2 * jnp.where(c > -1, c + 1, 1.0))
+        right = 1 - (1 - xi) ** 2 / (2 * jnp.where(c < 1, 1 - c, 1.0))
+        return jnp.where(xi <= c, left, right)
+
+
+class LogUniform(_AbstractNumericalFamily, AbstractOnInterval):
+    """`X = exp(U)`, `U ~ Uniform(log low, log high)`, `0 < low < high`: uniform
+    on a log scale; polynomials built numerically."""
+
+    low: Array
+    width: Array
+
+    def __init__(self, low: float, high: float):
+        self.low, self.width = interval("LogUniform", low, high)
+        if not is_traced(self.low) and not float(low) > 0:
+            raise ValueError(f"LogUniform needs `low > 0`, got low={float(low)}")
+
+    @property
+    def log_ratio(self) -> Array:
+        return jnp.log1p(self.width / self.low)
+
+    def _family_params(self):
+        ratio = concrete_shape("LogUniform", "high / low", self.high / self.low)
+        return (1.0, ratio)
+
+    @property
+    def mean(self) -> Array:
+        return self.width / self.log_ratio
+
+    @property
+    def var(self) -> Array:
+        second = self.width * (self.high + self.low) / (2 * self.log_ratio)
+        return second - self.mean**2
+
+    def icdf(self, u):
+        return self.low * jnp.exp(real_array(u) * self.log_ratio)
+
+    def cdf(self, x):
+        x = jnp.clip(real_array(x), self.low, self.high)
+        return jnp.log(x / self.low) / self.log_ratio
+
+    def pdf(self, x):
+        x = real_array(x)
+        inside = (x >= self.low) & (x <= self.high)
+        safe = jnp.where(inside, x, self.low)
+        return jnp.where(inside, 1 / (safe * self.log_ratio), 0.0)
+
+    def standard_icdf(self, u):
+        return self.to_standard(self.icdf(u))
+
+    def standard_from_score(self, s):
+        # Each end from its own tail probability.
+        near_low = self.low * jnp.exp(jsp.ndtr(s) * self.log_ratio)
+        near_high = self.high * jnp.exp(-jsp.ndtr(-s) * self.log_ratio)
+        return self.to_standard(jnp.where(s > 0, near_high, near_low))
+
+    def standard_pdf(self, xi):
+        return self.pdf(self.from_standard(xi)) * self.scale
+
+    def standard_cdf(self, xi):
+        return self.cdf(self.from_standard(xi))
