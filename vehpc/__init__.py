@@ -16,6 +16,7 @@ from ._collocation import (
     Regression as Regression,
     TensorGauss as TensorGauss,
 )
+from ._dependence import GaussianCopula as GaussianCopula
 from ._design import with_design as with_design
 from ._distributions import (
     AbstractDistribution as AbstractDistribution,

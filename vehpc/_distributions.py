@@ -511,6 +511,13 @@ class AbstractDistribution(eqx.Module):
     def standard_cdf(self, xi: Float[ArrayLike, "*shape"]) -> Float[Array, "*shape"]:
         """CDF of the standard variable."""
 
+    def standard_from_score(
+        self, s: Float[ArrayLike, "*shape"]
+    ) -> Float[Array, "*shape"]:
+        """The standard variable at normal score `s`, `F^-1(Phi(s))` (laws with
+        a closed form compute it from the nearer tail)."""
+        return self.standard_icdf(jsp.ndtr(real_array(s)))
+
     def from_standard(self, xi: Float[ArrayLike, "*shape"]) -> Float[Array, "*shape"]:
         """Map standard points to physical values (paper eq 9)."""
         return self.loc + self.scale * real_array(xi)
@@ -630,6 +637,9 @@ class Normal(AbstractDistribution):
 
     def standard_icdf(self, u):
         return jsp.ndtri(real_array(u))
+
+    def standard_from_score(self, s):
+        return real_array(s)
 
     def standard_pdf(self, xi):
         xi = real_array(xi)

@@ -37,7 +37,9 @@ class GPCResult(eqx.Module):
     - `evaluations`: the solutions at the nodes, `(n_nodes, times, states)`.
     - `rule`: the `AbstractCollocation` that chose the nodes (an object also
       when `nodes` was a string, e.g. `ECM()` for `"ecm"`).
-    - `basis`, `names`, `distributions`, `ts`.
+    - `distributions`: the laws of the standard variables (the germs:
+      `Problem.germs`, the inputs' own laws when they are independent).
+    - `basis`, `names`, `ts`.
 
     Calling the result evaluates the surrogate at standard points.
     """
@@ -186,7 +188,7 @@ def gpc(
         basis=basis,
         nodes=xi,
         evaluations=ys,
-        distributions=problem.distributions,
+        distributions=problem.germs,
         ts=problem.ts,
         names=problem.names,
         rule=rule,

@@ -103,10 +103,6 @@ class _AbstractNumericalFamily(AbstractDistribution):
         """Normal scores where the standard density has a kink."""
         return ()
 
-    def standard_from_score(self, s):
-        """`xi` at normal score `s`, `F^-1(Phi(s))`, from the nearer tail."""
-        return self.standard_icdf(jsp.ndtr(s))
-
 
 class Exponential(AbstractDistribution):
     """Exponential with mean `scale` (rate `1 / scale`); Laguerre chaos."""

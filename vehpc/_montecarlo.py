@@ -11,7 +11,7 @@ from jaxtyping import Array, Float, PRNGKeyArray
 from ._ensemble import SolveError, save_each, solve_ensemble
 from ._misc import check_int, is_traced
 from ._model import AbstractModel, state_shape
-from ._problem import Problem, per_column
+from ._problem import Problem, physical_columns
 from ._progress import AbstractProgressMeter, progress_meter_of
 from ._sampling import AbstractSampler, check_key, sampler_of
 from ._statistics import Histogram, Moments, safe_sqrt
@@ -100,10 +100,11 @@ _mean_var = eqx.filter_jit(lambda m: (m.mean, m.var))
 
 
 @eqx.filter_jit
-def _samples(distributions, u: Float[Array, "n dim"]):
-    """Physical values at points `u` of the unit cube (each law's inverse CDF),
-    as columns and stacked, in one compiled call."""
-    columns = per_column("icdf", distributions, u)
+def _samples(distributions, dependence, u: Float[Array, "n dim"]):
+    """Physical values at points `u` of the unit cube (each law's inverse CDF,
+    through the copula if dependent), as columns and stacked, in one compiled
+    call."""
+    columns = physical_columns(distributions, dependence, u)
     return columns, jnp.stack(columns, axis=-1)
 
 
@@ -328,7 +329,8 @@ def monte_carlo(
     meter = progress_meter_of(progress)
     check_key(key)
     _check_memory(problem, n, keep)
-    columns, samples = _samples(problem.distributions, sampler(key, n, problem.dim))
+    u = sampler(key, n, problem.dim)
+    columns, samples = _samples(problem.distributions, problem.dependence, u)
     chunk = min(chunk_size, n)
     processes = jax.process_count()
     mesh = processes > 1 and across_processes == "mesh"

@@ -1,5 +1,6 @@
 """`Problem`: a model, its uncertain parameters, the output times, the integrator."""
 
+import functools
 from collections.abc import Mapping
 from typing import Literal
 
@@ -7,10 +8,12 @@ import diffrax
 import equinox as eqx
 import jax
 import jax.numpy as jnp
+import jax.scipy.special as jsp
 import numpy as np
 from jaxtyping import Array, ArrayLike, Float
 
-from ._distributions import AbstractDistribution
+from ._dependence import GaussianCopula
+from ._distributions import AbstractDistribution, Normal
 from ._misc import check_field, check_scalar_field, check_value, is_traced, on_device
 from ._model import AbstractHostModel, AbstractModel
 
@@ -180,6 +183,38 @@ def per_column(
     return tuple(getattr(d, method)(x[..., i]) for i, d in enumerate(distributions))
 
 
+@functools.cache
+def _standard_normal() -> Normal:
+    return Normal(0.0, 1.0)
+
+
+def physical_columns(
+    distributions, dependence: GaussianCopula | None, u: Float[Array, "n dim"]
+) -> tuple[Float[Array, " n"], ...]:
+    """The inputs at points `u` of the independent unit cube, one array per
+    column: each law's inverse CDF, through the copula's scores if dependent."""
+    if dependence is None:
+        return tuple(d.icdf(u[..., i]) for i, d in enumerate(distributions))
+    return _from_scores(distributions, dependence.scores(jsp.ndtri(u)))
+
+
+def _from_scores(distributions, w: Float[Array, "n dim"]):
+    return tuple(
+        d.from_standard(d.standard_from_score(w[..., i]))
+        for i, d in enumerate(distributions)
+    )
+
+
+@eqx.filter_jit
+def _from_germs(distributions, dependence: GaussianCopula, z: Float[Array, "n dim"]):
+    return _from_scores(distributions, dependence.scores(z))
+
+
+@eqx.filter_jit
+def _physical(distributions, dependence, u):
+    return physical_columns(distributions, dependence, u)
+
+
 @eqx.filter_jit
 def affine(distributions) -> tuple[Float[Array, " dim"], Float[Array, " dim"]]:
     """Eq 9's `loc` and `scale` of every law, in one compiled call."""
@@ -196,10 +231,17 @@ class Problem(eqx.Module):
     - `model`: an `AbstractModel`, or an `AbstractHostModel` simulated on the
       host (the `integrator` is then unused).
     - `uncertain`: a mapping from field names of `model` (dotted paths for nested
-      fields, e.g. `"road.height"`) to independent `AbstractDistribution`s. Its
-      order fixes the order of the random dimensions.
+      fields, e.g. `"road.height"`) to `AbstractDistribution`s, independent
+      unless `dependence` says otherwise. Its order fixes the order of the
+      random dimensions.
     - `ts`: strictly increasing output times; the solve starts at `ts[0]`.
     - `integrator`: an `Integrator` (Tsit5, rtol 1e-6, atol 1e-9, stacked layout).
+    - `dependence`: `None` (default), independent inputs; or a
+      `vehpc.GaussianCopula` of the inputs' normal scores (keyword only). The
+      methods then work in independent standard normal germs mapped to the
+      inputs by the Nataf transform (`vehpc._dependence`): `monte_carlo` and
+      `gpc` (Hermite chaos in the germs) and `megpc` on a fixed partition of
+      the germs' unit cube; adaptive `megpc` needs independent inputs.
 
     A `Problem` is a pytree: `eqx.tree_at(lambda q: q.model.c, problem, 550.0)`
     gives a new problem, and `jax.grad` reaches the model's fields and the
@@ -210,6 +252,7 @@ class Problem(eqx.Module):
     distributions: tuple[AbstractDistribution, ...]
     ts: Float[Array, " times"]
     integrator: Integrator
+    dependence: GaussianCopula | None
     names: tuple[str, ...] = eqx.field(static=True)
 
     def __init__(
@@ -218,6 +261,8 @@ class Problem(eqx.Module):
         uncertain: Mapping[str, AbstractDistribution],
         ts: Float[ArrayLike, " times"],
         integrator: Integrator | None = None,
+        *,
+        dependence: GaussianCopula | None = None,
     ):
         if not isinstance(model, (AbstractModel, AbstractHostModel)):
             raise TypeError(
@@ -256,6 +301,18 @@ class Problem(eqx.Module):
         self.distributions = tuple(uncertain.values())
         self.ts = _check_ts(ts)
         self.integrator = integrator
+        if dependence is not None:
+            if not isinstance(dependence, GaussianCopula):
+                raise TypeError(
+                    f"`dependence` must be a vehpc.GaussianCopula or None, got "
+                    f"{type(dependence).__name__}"
+                )
+            if dependence.dim != len(names):
+                raise ValueError(
+                    f"`dependence` correlates {dependence.dim} inputs, but "
+                    f"`uncertain` has {len(names)} ({names})"
+                )
+        self.dependence = dependence
 
     @property
     def uncertain(self) -> dict[str, AbstractDistribution]:
@@ -266,8 +323,17 @@ class Problem(eqx.Module):
         """Number of random dimensions."""
         return len(self.names)
 
+    @property
+    def germs(self) -> tuple[AbstractDistribution, ...]:
+        """The laws of the independent variables the methods work in: the inputs'
+        own laws, or standard normals under a `GaussianCopula`."""
+        if self.dependence is None:
+            return self.distributions
+        return (_standard_normal(),) * self.dim
+
     def from_standard(self, xi: Float[ArrayLike, "n dim"]) -> Float[Array, "n dim"]:
-        """Physical parameter values at standard points (paper eq 9, per column)."""
+        """Physical parameter values at standard points of the germs (paper eq 9
+        per column; through the copula if dependent)."""
         return jnp.stack(self.from_standard_columns(xi), axis=-1)
 
     def from_standard_columns(
@@ -278,13 +344,22 @@ class Problem(eqx.Module):
         tangent, so a column whose distribution does not depend on the
         differentiated inputs costs nothing (a stacked array would carry zeros
         for it through every step)."""
-        return per_column("from_standard", self.distributions, on_device(xi))
+        if self.dependence is None:
+            return per_column("from_standard", self.distributions, on_device(xi))
+        return _from_germs(self.distributions, self.dependence, on_device(xi))
+
+    def from_unit_columns(
+        self, u: Float[ArrayLike, "n dim"]
+    ) -> tuple[Float[Array, " n"], ...]:
+        """The inputs at points of the independent unit cube (Monte Carlo's
+        samples), one array per column."""
+        return _physical(self.distributions, self.dependence, on_device(u))
 
     def standard_icdf(self, u: Float[ArrayLike, "n dim"]) -> Float[Array, "n dim"]:
-        """Standard points from points of the unit cube (inverse CDF per column)."""
-        columns = per_column("standard_icdf", self.distributions, on_device(u))
+        """Standard points of the germs from points of the unit cube."""
+        columns = per_column("standard_icdf", self.germs, on_device(u))
         return jnp.stack(columns, axis=-1)
 
     def polynomials(self):
-        """The Askey family of each random dimension."""
-        return tuple(d.polynomials() for d in self.distributions)
+        """The orthonormal family of each germ (Askey where one exists)."""
+        return tuple(d.polynomials() for d in self.germs)

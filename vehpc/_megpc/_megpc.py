@@ -45,7 +45,7 @@ def _local_rule(nodes) -> ECM | TensorGauss:
 
 
 def _fixed(problem: Problem, order: int, rule: ECM | TensorGauss, elements):
-    builder = LocalBuilder(problem.distributions, order, rule)
+    builder = LocalBuilder(problem.germs, order, rule)
     low = np.stack([e.low for e in elements])
     high = np.stack([e.high for e in elements])
     local = builder(low, high)
@@ -147,6 +147,12 @@ def megpc(
                 "it once, then differentiate megpc(problem, order, "
                 "elements=result.elements) on that fixed partition"
             )
+        if problem.dependence is not None:
+            raise ValueError(
+                "adaptive megpc needs independent inputs (its compiled window loop "
+                "maps each germ to its input by eq 9 alone); with `dependence`, use "
+                "a fixed partition (splitting=None), gpc or monte_carlo"
+            )
         if isinstance(problem.model, AbstractHostModel):
             raise TypeError(
                 "adaptive megpc restarts elements from their states, which a host "
@@ -180,7 +186,7 @@ def megpc(
         local_b=b,
         local_shift=shift,
         local_scale=scale,
-        distributions=problem.distributions,
+        distributions=problem.germs,
         ts=problem.ts,
         born=born,
         n_elements=n_active,

@@ -1,0 +1,166 @@
+"""Dependent inputs through a Gaussian copula (`_dependence.py`): the sampled law
+against the copula's published rank correlation, gpc and megpc against closed
+forms for correlated normals and against scipy quadrature of the Nataf map."""
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+import scipy.stats as st
+from helpers import Decay
+
+import vehpc as vp
+
+TS = jnp.asarray([0.0, 1.0, 2.0])
+TIGHT = vp.Integrator(rtol=1e-11, atol=1e-13)
+# y(t) = y0 exp(-k t), with (y0, k) jointly normal.
+MY, SY, MK, SK = 1.0, 0.1, 0.5, 0.2
+
+
+def _copula(r):
+    return vp.GaussianCopula(jnp.asarray([[1.0, r], [r, 1.0]]))
+
+
+def _normal_problem(r):
+    uncertain = {"y0": vp.Normal(MY, SY), "k": vp.Normal(MK, SK)}
+    return vp.Problem(Decay(), uncertain, TS, TIGHT, dependence=_copula(r))
+
+
+def _normal_moments(r, t):
+    """Mean and variance of `Y exp(-K t)` for jointly normal `(Y, K)`: under the
+    measure tilted by `exp(b K)` (Stein's lemma), `Y` is normal with its mean
+    moved by `b cov(Y, K)` and its variance unchanged."""
+    cov = r * SY * SK
+
+    def tilted(b):  # E[exp(b K)], and E[Y], E[Y^2] under the tilt
+        m = MY + b * cov
+        return np.exp(b * MK + 0.5 * b**2 * SK**2), m, m**2 + SY**2
+
+    z1, m1, _ = tilted(-t)
+    z2, _, s2 = tilted(-2 * t)
+    mean = z1 * m1
+    return mean, z2 * s2 - mean**2
+
+
+@pytest.mark.parametrize("r", [-0.6, 0.0, 0.8])
+def test_gpc_of_correlated_normals(r):
+    """Hermite chaos in the germs, order 8, against the closed forms."""
+    pc = vp.gpc(_normal_problem(r), 8)
+    for i, t in enumerate(np.asarray(TS)[1:], start=1):
+        mean, var = _normal_moments(r, t)
+        # ECM's error is of the order of the first neglected Hermite term of
+        # exp(-k t), (SK t)**9 / sqrt(9!) = 4e-7 at t = 2 (measured: mean 7e-9,
+        # variance 1e-6, which sums the squares of 45 coefficients).
+        np.testing.assert_allclose(pc.mean[i, 0], mean, rtol=1e-7)
+        np.testing.assert_allclose(pc.var[i, 0], var, rtol=1e-5)
+
+
+def test_gradient_with_respect_to_the_correlation():
+    """d E[y(2)] / d r through gpc, against the closed form's derivative
+    `-t SY SK E[exp(-k t)]`."""
+    t = 2.0
+
+    def mean(r):
+        return vp.gpc(_normal_problem(r), 8).mean[-1, 0]
+
+    got = jax.grad(mean)(0.3)
+    want = -t * SY * SK * np.exp(-t * MK + 0.5 * (t * SK) ** 2)
+    # Order 8's truncation, as above (measured 1e-7).
+    np.testing.assert_allclose(got, want, rtol=1e-6)
+
+
+def test_megpc_fixed_partition_of_the_germs():
+    """MEgPC on a 2 x 2 partition of the germs' unit cube, order 6: the same
+    closed forms, within order 6's truncation on each element (measured at
+    t = 2: mean 4e-8, variance 1.5e-6)."""
+    me = vp.megpc(_normal_problem(0.5), 6, elements=2)
+    for i, t in enumerate(np.asarray(TS)[1:], start=1):
+        mean, var = _normal_moments(0.5, t)
+        np.testing.assert_allclose(me.mean[i, 0], mean, rtol=1e-6)
+        np.testing.assert_allclose(me.var[i, 0], var, rtol=2e-5)
+
+
+# Non-normal marginals: y0 uniform, k lognormal, normal-score correlation 0.7.
+MARGINALS = {"y0": vp.Uniform(0.8, 1.2), "k": vp.LogNormal(np.log(0.5), 0.3)}
+SCIPY = [st.uniform(0.8, 0.4), st.lognorm(0.3, scale=0.5)]
+R = 0.7
+
+
+def _nataf_moments(t, n=80):
+    """Mean and variance of `y0 exp(-k t)` by a tensor Gauss-Hermite rule over
+    the germs, with scipy's quantiles (an implementation of the Nataf map
+    independent of vehpc's)."""
+    x, w = np.polynomial.hermite_e.hermegauss(n)
+    w = w / w.sum()
+    z1, z2 = np.meshgrid(x, x, indexing="ij")
+    ww = np.outer(w, w)
+    s1, s2 = z1, R * z1 + np.sqrt(1 - R**2) * z2
+    y0, k = SCIPY[0].ppf(st.norm.cdf(s1)), SCIPY[1].ppf(st.norm.cdf(s2))
+    f = y0 * np.exp(-k * t)
+    mean = np.sum(ww * f)
+    return mean, np.sum(ww * f**2) - mean**2
+
+
+def test_gpc_of_non_normal_marginals():
+    """Uniform and LogNormal marginals through the copula: the Hermite chaos of
+    the Nataf map converges slowly for the uniform marginal (`Phi` has Hermite
+    coefficients that decay slowly). Measured, the variance at t = 1 (which the
+    uniform y0 dominates): order 4 1e-2, 6 4e-3, 8 7e-4, 10 1.7e-4; the mean
+    8e-7 at order 8 (2.5e-6 at t = 2)."""
+    problem = vp.Problem(Decay(), MARGINALS, TS, TIGHT, dependence=_copula(R))
+    pc = vp.gpc(problem, 8)
+    for i, t in enumerate(np.asarray(TS)[1:], start=1):
+        mean, var = _nataf_moments(t)
+        np.testing.assert_allclose(pc.mean[i, 0], mean, rtol=1e-5)
+        np.testing.assert_allclose(pc.var[i, 0], var, rtol=2e-3)
+
+
+def test_monte_carlo_samples_the_copula():
+    """Monte Carlo's inputs: the marginals (Kolmogorov-Smirnov) and Spearman's
+    rank correlation of a Gaussian copula, `6 / pi * arcsin(r / 2)` (Kruskal
+    1958); then the statistics of y(2) against the Gauss-Hermite reference."""
+    problem = vp.Problem(Decay(), MARGINALS, TS, TIGHT, dependence=_copula(R))
+    n = 20_000
+    u = vp.sample_unit(jax.random.key(7), n, 2, "random")
+    x = np.stack([np.asarray(c) for c in problem.from_unit_columns(u)], axis=1)
+    for column, ref in zip(x.T, SCIPY, strict=True):
+        # The KS statistic's 1e-6 quantile for n samples.
+        assert st.kstest(column, ref.cdf).statistic < np.sqrt(-np.log(5e-7) / (2 * n))
+    rho = st.spearmanr(x[:, 0], x[:, 1]).statistic
+    # Spearman's rho has standard error below 1 / sqrt(n - 1): 5 of them.
+    assert abs(rho - 6 / np.pi * np.arcsin(R / 2)) < 5 / np.sqrt(n - 1)
+    mc = vp.monte_carlo(problem, 4000, sampler="lhs", key=jax.random.key(1))
+    mean, var = _nataf_moments(2.0)
+    # Within 5 standard errors of the mean (LHS only lowers it).
+    assert abs(float(mc.mean[-1, 0]) - mean) < 5 * np.sqrt(var / 4000)
+
+
+@pytest.mark.parametrize(
+    "matrix, match",
+    [
+        ([[1.0, 0.5], [0.4, 1.0]], "symmetric"),
+        ([[2.0, 0.5], [0.5, 1.0]], "unit diagonal"),
+        ([[1.0, 1.0], [1.0, 1.0]], "positive definite"),
+        (
+            [[1.0, 0.9, -0.9], [0.9, 1.0, 0.9], [-0.9, 0.9, 1.0]],
+            "smallest eigenvalue is -0.8",
+        ),
+        ([1.0, 0.5], "square matrix"),
+        ([[1.0, np.nan], [np.nan, 1.0]], "finite"),
+    ],
+)
+def test_bad_correlation(matrix, match):
+    with pytest.raises(ValueError, match=match):
+        vp.GaussianCopula(matrix)
+
+
+def test_bad_dependence():
+    uncertain = {"y0": vp.Normal(1.0, 0.1), "k": vp.Normal(0.5, 0.1)}
+    three = vp.GaussianCopula(np.eye(3))
+    with pytest.raises(ValueError, match="correlates 3 inputs, but `uncertain` has 2"):
+        vp.Problem(Decay(), uncertain, TS, dependence=three)
+    with pytest.raises(TypeError, match="must be a vehpc.GaussianCopula"):
+        vp.Problem(Decay(), uncertain, TS, dependence=np.eye(2))
+    problem = vp.Problem(Decay(), uncertain, TS, dependence=_copula(0.3))
+    with pytest.raises(ValueError, match="adaptive megpc needs independent inputs"):
+        vp.megpc(problem, 3, vp.AdaptiveSplitting())
