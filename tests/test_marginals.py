@@ -8,6 +8,7 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 import scipy.integrate as si
+import scipy.optimize as so
 import scipy.stats as st
 from helpers import Decay
 
@@ -295,3 +296,98 @@ def test_megpc_with_a_lognormal_input():
         # Order 6 on a quarter of the law each: below 1e-10 (order 4: 1e-7).
         np.testing.assert_allclose(me.mean[i, 0], mean, rtol=1e-12)
         np.testing.assert_allclose(me.var[i, 0], second - mean**2, rtol=1e-8)
+
+
+# --- Empirical: a Gaussian kernel density estimate of measured samples --------
+
+DATA = np.concatenate(
+    [
+        np.random.default_rng(0).normal(0.0, 1.0, 300),
+        np.random.default_rng(1).normal(4.0, 0.5, 100),
+    ]
+)
+
+
+@functools.cache
+def _empirical():
+    law = vp.Empirical(DATA)
+    h = float(law.bandwidth)
+    # scipy's kernel standard deviation is bw_method times the data's std (ddof 1).
+    kde = st.gaussian_kde(DATA, bw_method=h / DATA.std(ddof=1))
+    return law, kde
+
+
+def test_empirical_density_cdf_and_moments():
+    law, kde = _empirical()
+    x = np.linspace(-5.0, 8.0, 27)
+    np.testing.assert_allclose(law.pdf(x), kde.pdf(x), rtol=1e-12)
+    cdf = [kde.integrate_box_1d(-np.inf, v) for v in x]
+    np.testing.assert_allclose(law.cdf(x), cdf, rtol=1e-12, atol=1e-15)
+    h = float(law.bandwidth)
+    # Silverman's rule, and the kernel estimate's moments in closed form.
+    iqr = np.subtract(*np.percentile(DATA, [75, 25]))
+    np.testing.assert_allclose(h, 0.9 * min(DATA.std(), iqr / 1.34) * 400**-0.2)
+    np.testing.assert_allclose(law.mean, DATA.mean(), rtol=1e-13)
+    np.testing.assert_allclose(law.var, DATA.var() + h**2, rtol=1e-13)
+
+
+def test_empirical_icdf():
+    """Against a root of scipy's kernel CDF (brentq), and d icdf / du."""
+    law, kde = _empirical()
+    u = np.array([1e-6, 1e-3, 0.1, 0.5, 0.74, 0.76, 0.9, 1 - 1e-3, 1 - 1e-6])
+    got = np.asarray(law.icdf(u))
+    want = [
+        so.brentq(
+            lambda x, p=p: kde.integrate_box_1d(-np.inf, x) - p, -20, 20, xtol=1e-14
+        )
+        for p in u
+    ]
+    # brentq's xtol, and the cdf's rounding over the density in the far tails.
+    np.testing.assert_allclose(got, want, rtol=1e-9, atol=1e-9)
+    d_u = np.asarray(jax.vmap(jax.grad(law.icdf))(jnp.asarray(u)))
+    np.testing.assert_allclose(d_u, 1 / kde.pdf(got), rtol=1e-8)
+    # Deep tails from the extreme kernels: finite and ordered.
+    deep = np.asarray(law.icdf(jnp.asarray([1e-300, 1e-100, 1 - 1e-16])))
+    assert np.all(np.isfinite(deep)) and np.all(np.diff(deep) > 0)
+
+
+def test_empirical_family_is_orthonormal():
+    """Arbitrary polynomial chaos: the family built from the kernel estimate is
+    orthonormal under scipy's kernel density, degrees 0-6."""
+    law, kde = _empirical()
+    p = _orthonormal(law, 6)
+    pieces = [
+        si.quad_vec(lambda x: np.outer(p(x), p(x)) * kde.pdf(x)[0], a, b, epsrel=1e-13)[
+            0
+        ]
+        for a, b in [(-15.0, -1.0), (-1.0, 1.0), (1.0, 3.0), (3.0, 5.0), (5.0, 15.0)]
+    ]
+    np.testing.assert_allclose(sum(pieces), np.eye(7), atol=1e-9)
+
+
+def test_gpc_of_decay_with_an_empirical_law():
+    """k from 500 measured values: gpc order 8 in the family built from their
+    kernel estimate, against scipy quadrature of exp(-k t) under the estimate."""
+    data = np.random.default_rng(2).lognormal(np.log(0.5), 0.3, 500)
+    law = vp.Empirical(data)
+    kde = st.gaussian_kde(data, bw_method=float(law.bandwidth) / data.std(ddof=1))
+    pc = vp.gpc(vp.Problem(Decay(), {"k": law}, TS, TIGHT), 8)
+    for i, t in enumerate(TS[1:], start=1):
+        f = lambda k, t=t: np.exp(-np.outer([1.0, 2.0], k) * t)[:, 0] * kde.pdf(k)[0]  # noqa: E731
+        mean, second = si.quad_vec(f, -1.0, 4.0, epsrel=1e-13)[0]
+        np.testing.assert_allclose(pc.mean[i, 0], mean, rtol=1e-9)
+        np.testing.assert_allclose(pc.var[i, 0], second - mean**2, rtol=1e-6)
+
+
+@pytest.mark.parametrize(
+    "samples, match",
+    [
+        (np.arange(9.0), "at least 10 samples"),
+        (np.full(20, 3.0), "degenerate"),
+        (np.r_[np.arange(20.0), np.nan], "finite"),
+        (np.ones((5, 4)), "1-D"),
+    ],
+)
+def test_empirical_bad_samples(samples, match):
+    with pytest.raises(ValueError, match=match):
+        vp.Empirical(samples)

@@ -34,6 +34,7 @@ from ._gpc import (
     gpc_design as gpc_design,
 )
 from ._marginals import (
+    Empirical as Empirical,
     Exponential as Exponential,
     LogNormal as LogNormal,
     LogUniform as LogUniform,

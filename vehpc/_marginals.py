@@ -11,6 +11,7 @@ of a standard variable `xi` (paper eq 9):
 | `TruncatedNormal(m, s, a, b)` | N(0, 1) on [(a - m)/s, (b - m)/s]    | Stieltjes   |
 | `Triangular(low, mode, high)` | triangular on [-1, 1], its mode c    | Stieltjes   |
 | `LogUniform(low, high)`       | log-uniform on [low, high], on [-1, 1] | Stieltjes |
+| `Empirical(samples)`          | its kernel density, standardised     | Stieltjes   |
 
 Where the Askey scheme has no family, the orthonormal polynomials of the
 standard law are built numerically (arbitrary polynomial chaos): the
@@ -19,9 +20,11 @@ rule in the normal score `s` of the law (`xi = F^-1(Phi(s))`, weights
 `phi(s) ds`), which maps both tails and any end-point singularity of the
 density (Weibull with shape below 1, LogUniform, Triangular at its ends) to the
 smooth tails of `phi`. The rule covers `|s| <= 37`, as far as float64 holds
-`phi`: the moments of degree `2k` are exact to rounding wherever the law's
-mass that they weigh lies there (for `LogNormal(mu, sigma)`, whose moment of
-degree `2k` is weighed near `s = 2 k sigma`, up to `k` of about `15 / sigma`).
+`phi`, in panels of 1/8 over `|s| <= 8.2` (where a law from data has the
+structure of its samples) and of 1/2 beyond: the moments of degree `2k` are
+exact to rounding wherever the law's mass that they weigh lies there (for
+`LogNormal(mu, sigma)`, whose moment of degree `2k` is weighed near
+`s = 2 k sigma`, up to `k` of about `15 / sigma`).
 `_COEFFICIENTS` recurrence coefficients are kept (degree 39).
 
 The parameters that fix a numerical family (`sigma`, `shape`, the truncation
@@ -33,10 +36,11 @@ which only samples the law, differentiates with respect to all of them.
 import functools
 
 import equinox as eqx
+import jax
 import jax.numpy as jnp
 import jax.scipy.special as jsp
 import numpy as np
-from jaxtyping import Array
+from jaxtyping import Array, Float
 
 from ._distributions import (
     AbstractDistribution,
@@ -51,7 +55,10 @@ from ._polynomials import AbstractPolynomials, Laguerre, Tabulated, stieltjes
 
 _COEFFICIENTS = 40
 _SCORE = 37.0  # phi(37) = 1.6e-298
-_PANELS = 148
+_BULK = 8.2  # Phi(-8.2) = 1.2e-16
+# Panels of the rule: `_FINE` wide over the bulk, where a law from data has the
+# structure of its samples, `_COARSE` in the far tails.
+_FINE, _COARSE = 0.125, 0.5
 _POINTS = 16
 
 
@@ -59,9 +66,10 @@ _POINTS = 16
 def _score_rule(breaks: tuple[float, ...]) -> tuple[np.ndarray, np.ndarray]:
     """Composite Gauss-Legendre nodes and weights in the normal score `s` on
     `[-_SCORE, _SCORE]`, panels also ending at `breaks` (the scores of kinks)."""
-    edges = np.linspace(-_SCORE, _SCORE, _PANELS + 1)
+    bulk = np.linspace(-_BULK, _BULK, round(2 * _BULK / _FINE) + 1)
+    tail = np.linspace(_BULK, _SCORE, round((_SCORE - _BULK) / _COARSE) + 1)
     inner = [b for b in breaks if -_SCORE < b < _SCORE]
-    edges = np.unique(np.concatenate([edges, inner]))
+    edges = np.unique(np.concatenate([-tail, bulk, tail, inner]))
     x, w = np.polynomial.legendre.leggauss(_POINTS)
     half = np.diff(edges)[:, None] / 2
     mid = (edges[1:] + edges[:-1])[:, None] / 2
@@ -493,6 +501,170 @@ class LogUniform(_AbstractNumericalFamily, AbstractOnInterval):
         near_low = self.low * jnp.exp(jsp.ndtr(s) * self.log_ratio)
         near_high = self.high * jnp.exp(-jsp.ndtr(-s) * self.log_ratio)
         return self.to_standard(jnp.where(s > 0, near_high, near_low))
+
+    def standard_pdf(self, xi):
+        return self.pdf(self.from_standard(xi)) * self.scale
+
+    def standard_cdf(self, xi):
+        return self.cdf(self.from_standard(xi))
+
+
+# Kernel sums run over the data in blocks of this many points, so that a call
+# on many points holds `points x _BLOCK` values at a time, not `points x data`.
+_BLOCK = 256
+_MIN_SAMPLES = 10
+_NEWTON = 4  # Newton steps of the inverse CDF from its interpolated start
+
+
+def _kernel_sum(x, data, weights, fn):
+    """`sum_i weights_i fn(x - data_i)` over the data, block by block."""
+    blocks = data.reshape(-1, _BLOCK), weights.reshape(-1, _BLOCK)
+
+    def step(total, block):
+        d, w = block
+        shape = (1,) * x.ndim + (-1,)
+        terms = w.reshape(shape) * fn(x[..., None] - d.reshape(shape))
+        return total + jnp.sum(terms, axis=-1), None
+
+    total, _ = jax.lax.scan(step, jnp.zeros(x.shape, x.dtype), blocks)
+    return total
+
+
+class Empirical(_AbstractNumericalFamily):
+    """A law from measured samples: their Gaussian kernel density estimate.
+
+    **Arguments:**
+
+    - `samples`: at least 10 finite values, not all equal (concrete: the law
+      is fixed by them).
+    - `bandwidth`: the kernels' standard deviation `h`; `None` (default) takes
+      Silverman's rule, `0.9 min(std, IQR / 1.34) n**(-1/5)`.
+
+    A kernel estimate rather than a histogram, because its density is smooth
+    and positive everywhere, which the numerically built polynomial family
+    (arbitrary polynomial chaos) and the inverse CDF's Newton steps need, and
+    because its moments are those of the data plus `h**2` in the variance.
+    Its tails are Gaussian beyond the extreme samples, so a positive quantity
+    measured near 0 gets some mass below 0: transform such data first (e.g.
+    `LogNormal`, or an `Empirical` of its logarithm mapped in the model).
+    """
+
+    data: Float[Array, " n"]
+    weights: Float[Array, " n"]
+    bandwidth: Array
+    count: int = eqx.field(static=True)
+
+    def __init__(self, samples, bandwidth: float | None = None):
+        if is_traced(samples):
+            raise TypeError(
+                "Empirical `samples` fix the law and its polynomial family, so they "
+                "cannot be traced (jax.grad, jax.jit or jax.vmap)"
+            )
+        x = np.asarray(samples, dtype=float)
+        if x.ndim != 1:
+            raise ValueError(f"`samples` must be 1-D, got shape {x.shape}")
+        if x.shape[0] < _MIN_SAMPLES:
+            raise ValueError(
+                f"Empirical needs at least {_MIN_SAMPLES} samples, got {x.shape[0]}"
+            )
+        if not np.all(np.isfinite(x)):
+            raise ValueError("Empirical `samples` must be finite")
+        spread = np.std(x)
+        if not spread > 1e-12 * max(1.0, np.max(np.abs(x))):
+            raise ValueError(
+                "Empirical `samples` are degenerate (all equal to rounding): a "
+                "constant is not an uncertain input"
+            )
+        if bandwidth is None:
+            iqr = np.subtract(*np.percentile(x, [75, 25]))
+            scale = min(spread, iqr / 1.34) if iqr > 0 else spread
+            bandwidth = 0.9 * scale * x.shape[0] ** -0.2
+        self.bandwidth = positive("Empirical", "bandwidth", bandwidth)
+        self.count = x.shape[0]
+        pad = -x.shape[0] % _BLOCK
+        self.data = jnp.asarray(np.pad(x, (0, pad), mode="edge"))
+        weights = np.full(x.shape[0], 1 / x.shape[0])
+        self.weights = jnp.asarray(np.pad(weights, (0, pad)))
+
+    def _family_params(self):
+        data = tuple(np.asarray(self.data)[: self.count].tolist())
+        return (data, float(self.bandwidth))
+
+    @property
+    def _sample_mean(self):
+        return jnp.sum(self.weights * self.data)
+
+    @property
+    def loc(self) -> Array:
+        return self._sample_mean
+
+    @property
+    def scale(self) -> Array:
+        return jnp.sqrt(self.var)
+
+    @property
+    def mean(self) -> Array:
+        return self._sample_mean
+
+    @property
+    def var(self) -> Array:
+        spread = jnp.sum(self.weights * (self.data - self._sample_mean) ** 2)
+        return spread + self.bandwidth**2
+
+    def pdf(self, x):
+        x = real_array(x)
+        h = self.bandwidth
+        kernel = lambda d: jnp.exp(-0.5 * (d / h) ** 2)  # noqa: E731
+        return _kernel_sum(x, self.data, self.weights, kernel) / (
+            h * jnp.sqrt(2 * jnp.pi)
+        )
+
+    def cdf(self, x):
+        x = real_array(x)
+        h = self.bandwidth
+        return _kernel_sum(x, self.data, self.weights, lambda d: jsp.ndtr(d / h))
+
+    def _survival(self, x):
+        h = self.bandwidth
+        return _kernel_sum(x, self.data, self.weights, lambda d: jsp.ndtr(-d / h))
+
+    def _quantile(self, u, v):
+        """The point with probability `u` below it and `v = 1 - u` above it, from
+        the nearer tail: a start interpolated in a table of that tail's
+        log-probability (beyond the table, the extreme kernel's tail), then
+        Newton steps on it; the derivative is that of the last step, `1 / pdf`."""
+        h, n = self.bandwidth, self.count
+        real = self.data[:n]
+        grid = jnp.linspace(jnp.min(real) - 8 * h, jnp.max(real) + 8 * h, 1024)
+        lower = u <= 0.5
+        tail = jnp.where(lower, u, v)
+        log_f, log_s = jnp.log(self.cdf(grid)), jnp.log(self._survival(grid))
+        from_low = jnp.interp(jnp.log(u), log_f, grid)
+        from_high = jnp.interp(-jnp.log(v), -log_s, grid)
+        ndtri = jsp.ndtri(jnp.clip(n * tail, 0.0, 0.5))
+        from_low = jnp.where(jnp.log(u) < log_f[0], jnp.min(real) + h * ndtri, from_low)
+        from_high = jnp.where(
+            jnp.log(v) < log_s[-1], jnp.max(real) - h * ndtri, from_high
+        )
+        x = jax.lax.stop_gradient(jnp.where(lower, from_low, from_high))
+        for k in range(_NEWTON):
+            if k < _NEWTON - 1:
+                x = jax.lax.stop_gradient(x)
+            p = jnp.where(lower, self.cdf(x), self._survival(x))
+            sign = jnp.where(lower, 1.0, -1.0)
+            step = sign * (jnp.log(p) - jnp.log(tail)) * p / self.pdf(x)
+            x = x - jnp.where(jnp.isfinite(step), step, 0.0)
+        return x
+
+    def icdf(self, u):
+        u = real_array(u)
+        return self._quantile(u, 1 - u)
+
+    def standard_icdf(self, u):
+        return self.to_standard(self.icdf(u))
+
+    def standard_from_score(self, s):
+        return self.to_standard(self._quantile(jsp.ndtr(s), jsp.ndtr(-s)))
 
     def standard_pdf(self, xi):
         return self.pdf(self.from_standard(xi)) * self.scale
