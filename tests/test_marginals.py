@@ -391,3 +391,85 @@ def test_gpc_of_decay_with_an_empirical_law():
 def test_empirical_bad_samples(samples, match):
     with pytest.raises(ValueError, match=match):
         vp.Empirical(samples)
+
+
+# --- GridDensity: a density given on a grid, linear between its points --------
+
+GRID = np.array([0.2, 0.4, 0.5, 0.8, 1.0, 1.5])
+DENSITY = np.array([0.0, 3.0, 2.0, 2.5, 1.0, 0.0])  # normalised by the law
+
+
+def _grid_pdf(x):
+    """The reference density: numpy's interpolation, normalised by quad."""
+    raw = lambda v: np.interp(v, GRID, DENSITY, left=0.0, right=0.0)  # noqa: E731
+    return raw(x) / si.quad(raw, GRID[0], GRID[-1], points=GRID[1:-1])[0]
+
+
+def _grid_quad(f):
+    return si.quad_vec(
+        lambda x: f(x) * _grid_pdf(x),
+        GRID[0],
+        GRID[-1],
+        epsrel=1e-13,
+        points=GRID[1:-1],
+    )[0]
+
+
+def test_grid_density_against_quadrature():
+    law = vp.GridDensity(GRID, DENSITY)
+    x = np.linspace(0.1, 1.6, 31)
+    np.testing.assert_allclose(law.pdf(x), _grid_pdf(x), rtol=1e-12, atol=1e-14)
+    ends = np.clip(x, GRID[0], GRID[-1])
+    cdf = [si.quad(_grid_pdf, GRID[0], v, points=GRID[1:-1])[0] for v in ends]
+    np.testing.assert_allclose(law.cdf(x), cdf, rtol=1e-12, atol=1e-14)
+    mean = _grid_quad(lambda x: x)
+    np.testing.assert_allclose(law.mean, mean, rtol=1e-12)
+    np.testing.assert_allclose(
+        law.var, _grid_quad(lambda x: (x - mean) ** 2), rtol=1e-11
+    )
+    u = np.array([1e-9, 0.01, 0.2, 0.5, 0.77, 0.99, 1 - 1e-9])
+    q = np.asarray(law.icdf(u))
+    # Roots of the reference CDF (quadrature of the reference density).
+    want = [
+        so.brentq(
+            lambda v, p=p: si.quad(_grid_pdf, GRID[0], v, points=GRID[1:-1])[0] - p,
+            GRID[0],
+            GRID[-1],
+            xtol=1e-15,
+        )
+        for p in u
+    ]
+    np.testing.assert_allclose(q, want, rtol=1e-10)
+    d_u = np.asarray(jax.vmap(jax.grad(law.icdf))(jnp.asarray(u[1:-1])))
+    np.testing.assert_allclose(d_u, 1 / _grid_pdf(q[1:-1]), rtol=1e-9)
+
+
+def test_grid_density_family_and_gpc():
+    """The family is orthonormal under the reference density (degrees 0-6),
+    and gpc order 8 of dy/dt = -k y matches quadrature of exp(-k t)."""
+    law = vp.GridDensity(GRID, DENSITY)
+    p = _orthonormal(law, 6)
+    gram = _grid_quad(lambda x: np.outer(p(x), p(x)))
+    np.testing.assert_allclose(gram, np.eye(7), atol=1e-10)
+    pc = vp.gpc(vp.Problem(Decay(), {"k": law}, TS, TIGHT), 8)
+    for i, t in enumerate(TS[1:], start=1):
+        mean, second = _grid_quad(lambda k, t=t: np.exp(-np.array([1.0, 2.0]) * k * t))
+        # exp(-k t) is entire: measured at t = 2, order 4 misses the mean by
+        # 1.5e-9 and the variance by 4.8e-6, order 8 by 5e-14 and 2e-13.
+        np.testing.assert_allclose(pc.mean[i, 0], mean, rtol=1e-11)
+        np.testing.assert_allclose(pc.var[i, 0], second - mean**2, rtol=1e-10)
+
+
+@pytest.mark.parametrize(
+    "x, density, match",
+    [
+        ([0.0], [1.0], "at least 2"),
+        ([0.0, 1.0], [1.0, 1.0, 1.0], "one length"),
+        ([0.0, 0.0, 1.0], [1.0, 1.0, 1.0], "strictly increasing"),
+        ([0.0, 1.0], [-1.0, 1.0], "non-negative"),
+        ([0.0, 1.0], [0.0, 0.0], "not all 0"),
+    ],
+)
+def test_grid_density_bad_input(x, density, match):
+    with pytest.raises(ValueError, match=match):
+        vp.GridDensity(x, density)

@@ -36,6 +36,7 @@ from ._gpc import (
 from ._marginals import (
     Empirical as Empirical,
     Exponential as Exponential,
+    GridDensity as GridDensity,
     LogNormal as LogNormal,
     LogUniform as LogUniform,
     Triangular as Triangular,

@@ -12,6 +12,7 @@ of a standard variable `xi` (paper eq 9):
 | `Triangular(low, mode, high)` | triangular on [-1, 1], its mode c    | Stieltjes   |
 | `LogUniform(low, high)`       | log-uniform on [low, high], on [-1, 1] | Stieltjes |
 | `Empirical(samples)`          | its kernel density, standardised     | Stieltjes   |
+| `GridDensity(x, density)`     | linear between grid points, [-1, 1]  | Stieltjes   |
 
 Where the Askey scheme has no family, the orthonormal polynomials of the
 standard law are built numerically (arbitrary polynomial chaos): the
@@ -665,6 +666,122 @@ class Empirical(_AbstractNumericalFamily):
 
     def standard_from_score(self, s):
         return self.to_standard(self._quantile(jsp.ndtr(s), jsp.ndtr(-s)))
+
+    def standard_pdf(self, xi):
+        return self.pdf(self.from_standard(xi)) * self.scale
+
+    def standard_cdf(self, xi):
+        return self.cdf(self.from_standard(xi))
+
+
+class GridDensity(_AbstractNumericalFamily, AbstractOnInterval):
+    """A law given by its density at the points of a grid, linear between them
+    and zero outside (normalised to probability 1); polynomials built
+    numerically.
+
+    **Arguments:**
+
+    - `x`: the grid, at least 2 strictly increasing finite points: the
+      support is `[x[0], x[-1]]`.
+    - `density`: the density at `x` (any positive multiple: it is normalised),
+      finite and non-negative, not all 0.
+
+    The CDF is piecewise quadratic and its inverse is in closed form, so all
+    of them, the mean and the variance are exact; the grid and the density fix
+    the polynomial family (concrete in gpc and megpc).
+    """
+
+    low: Array
+    width: Array
+    grid: Float[Array, " m"]
+    values: Float[Array, " m"]
+    cumulative: Float[Array, " m"]
+
+    def __init__(self, x, density):
+        if is_traced(x) or is_traced(density):
+            raise TypeError(
+                "GridDensity `x` and `density` fix the law's polynomial family, so "
+                "they cannot be traced"
+            )
+        grid, f = np.asarray(x, dtype=float), np.asarray(density, dtype=float)
+        if grid.ndim != 1 or grid.shape[0] < 2 or f.shape != grid.shape:
+            raise ValueError(
+                f"`x` and `density` must be 1-D of one length, at least 2, got "
+                f"shapes {grid.shape} and {f.shape}"
+            )
+        if not (np.all(np.isfinite(grid)) and np.all(np.diff(grid) > 0)):
+            raise ValueError("GridDensity `x` must be finite and strictly increasing")
+        if not (np.all(np.isfinite(f)) and np.all(f >= 0) and np.any(f > 0)):
+            raise ValueError(
+                "GridDensity `density` must be finite and non-negative, not all 0"
+            )
+        pieces = 0.5 * (f[1:] + f[:-1]) * np.diff(grid)
+        f = f / pieces.sum()
+        self.low, self.width = interval("GridDensity", grid[0], grid[-1])
+        self.grid, self.values = jnp.asarray(grid), jnp.asarray(f)
+        cumulative = np.concatenate([[0.0], np.cumsum(pieces / pieces.sum())])
+        self.cumulative = jnp.asarray(cumulative)
+
+    def _family_params(self):
+        grid, values = (tuple(np.asarray(v).tolist()) for v in (self.grid, self.values))
+        return (grid, values)
+
+    def score_breaks(self):
+        inner = np.asarray(self.cumulative)[1:-1]
+        return tuple(float(s) for s in jsp.ndtri(jnp.asarray(inner)))
+
+    def _segment_moments(self):
+        """`E X` and `E X**2`: Simpson's rule on each segment, exact for the
+        quadratic and cubic integrands."""
+        x0, x1 = self.grid[:-1], self.grid[1:]
+        f0, f1 = self.values[:-1], self.values[1:]
+        xm, fm = 0.5 * (x0 + x1), 0.5 * (f0 + f1)
+        h = (x1 - x0) / 6
+        first = jnp.sum(h * (x0 * f0 + 4 * xm * fm + x1 * f1))
+        second = jnp.sum(h * (x0**2 * f0 + 4 * xm**2 * fm + x1**2 * f1))
+        return first, second
+
+    @property
+    def mean(self) -> Array:
+        return self._segment_moments()[0]
+
+    @property
+    def var(self) -> Array:
+        first, second = self._segment_moments()
+        return second - first**2
+
+    def pdf(self, x):
+        return jnp.interp(real_array(x), self.grid, self.values, left=0.0, right=0.0)
+
+    def _segment(self, x):
+        m = self.grid.shape[0]
+        return jnp.clip(jnp.searchsorted(self.grid, x, side="right") - 1, 0, m - 2)
+
+    def cdf(self, x):
+        x = jnp.clip(real_array(x), self.grid[0], self.grid[-1])
+        k = self._segment(x)
+        x0, f0 = self.grid[k], self.values[k]
+        slope = (self.values[k + 1] - f0) / (self.grid[k + 1] - x0)
+        t = x - x0
+        return jnp.clip(self.cumulative[k] + f0 * t + 0.5 * slope * t**2, 0.0, 1.0)
+
+    def icdf(self, u):
+        u = jnp.clip(real_array(u), 0.0, 1.0)
+        m = self.grid.shape[0]
+        k = jnp.clip(jnp.searchsorted(self.cumulative, u, side="right") - 1, 0, m - 2)
+        x0, f0 = self.grid[k], self.values[k]
+        dx = self.grid[k + 1] - x0
+        slope = (self.values[k + 1] - f0) / dx
+        r = u - self.cumulative[k]
+        # The root of f0 t + slope t^2 / 2 = r without cancellation.
+        root = jnp.sqrt(jnp.maximum(f0**2 + 2 * slope * r, 0.0))
+        denominator = f0 + root
+        safe = jnp.where(denominator > 0, denominator, 1.0)
+        t = jnp.where(denominator > 0, 2 * r / safe, 0.0)
+        return x0 + jnp.clip(t, 0.0, dx)
+
+    def standard_icdf(self, u):
+        return self.to_standard(self.icdf(u))
 
     def standard_pdf(self, xi):
         return self.pdf(self.from_standard(xi)) * self.scale
