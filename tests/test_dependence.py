@@ -164,3 +164,92 @@ def test_bad_dependence():
     problem = vp.Problem(Decay(), uncertain, TS, dependence=_copula(0.3))
     with pytest.raises(ValueError, match="adaptive megpc needs independent inputs"):
         vp.megpc(problem, 3, vp.AdaptiveSplitting())
+
+
+A1, A2 = 2.0, -0.7
+
+
+class Linear(vp.AbstractModel):
+    """Constant states `a . x` and `x1 + x2`."""
+
+    x1: float | jax.Array = 0.0
+    x2: float | jax.Array = 0.0
+
+    def vector_field(self, t, y):
+        return jnp.zeros_like(y)
+
+    def initial_state(self):
+        x1, x2 = jnp.asarray(self.x1, float), jnp.asarray(self.x2, float)
+        return jnp.stack([A1 * x1 + A2 * x2, x1 + x2])
+
+
+def _linear_problem(marginals, r):
+    return vp.Problem(Linear(), marginals, TS, dependence=_copula(r))
+
+
+def test_linear_gaussian_variance_and_sensitivity():
+    """`y = a . x`, x normal with covariance Sigma: var = a^T Sigma a; the germs'
+    Sobol indices are x1's full index Var(E[y | x1]) / var and x2's given x1,
+    E[Var(y | x1)] / var (conditional normal formulas)."""
+    s1, s2, r = 0.3, 1.5, -0.45
+    pc = vp.gpc(
+        _linear_problem({"x1": vp.Normal(1.0, s1), "x2": vp.Normal(-2.0, s2)}, r), 2
+    )
+    a = np.array([A1, A2])
+    sigma = np.array([[s1**2, r * s1 * s2], [r * s1 * s2, s2**2]])
+    var = a @ sigma @ a
+    np.testing.assert_allclose(pc.var[:, 0], var, rtol=1e-10)
+    np.testing.assert_allclose(pc.mean[:, 0], A1 * 1.0 + A2 * -2.0, rtol=1e-12)
+    # E[y | x1] = a1 x1 + a2 (mu2 + r s2 / s1 (x1 - mu1)),
+    # Var(y | x1) = a2^2 s2^2 (1 - r^2).
+    first = (A1 + A2 * r * s2 / s1) ** 2 * s1**2 / var
+    given = A2**2 * s2**2 * (1 - r**2) / var
+    sobol = pc.sobol()
+    np.testing.assert_allclose(sobol.first["x1"][:, 0], first, rtol=1e-10)
+    np.testing.assert_allclose(sobol.total["x2"][:, 0], given, rtol=1e-10)
+    np.testing.assert_allclose(first + given, 1.0, rtol=1e-12)
+
+
+def test_lognormal_marginals_sum():
+    """`x1 + x2` for LogNormal marginals under a Gaussian copula: mean and
+    variance in closed form (`cov = exp(m1 + m2 + (s1^2 + s2^2) / 2) (exp(r s1 s2)
+    - 1)`), gpc order 12: the Hermite coefficients of exp(s z) are
+    s^n / sqrt(n!), 0.4^13 / sqrt(13!) = 1e-9 of the first."""
+    m1, s1, m2, s2, r = 0.2, 0.3, -0.5, 0.4, 0.6
+    marginals = {"x1": vp.LogNormal(m1, s1), "x2": vp.LogNormal(m2, s2)}
+    pc = vp.gpc(_linear_problem(marginals, r), 12)
+    mean = np.exp(m1 + s1**2 / 2) + np.exp(m2 + s2**2 / 2)
+    var = (
+        np.expm1(s1**2) * np.exp(2 * m1 + s1**2)
+        + np.expm1(s2**2) * np.exp(2 * m2 + s2**2)
+        + 2 * np.exp(m1 + m2 + (s1**2 + s2**2) / 2) * np.expm1(r * s1 * s2)
+    )
+    np.testing.assert_allclose(pc.mean[:, 1], mean, rtol=1e-8)
+    np.testing.assert_allclose(pc.var[:, 1], var, rtol=1e-8)
+
+
+def test_normal_score_correlation_of_monte_carlo_samples():
+    """10^5 Monte Carlo inputs: the correlation of their normal scores
+    `Phi^-1(F_i(X_i))` (scipy's cdf) within 0.01 of the target."""
+    marginals = {"x1": vp.Weibull(1.5, 2.0), "x2": vp.Triangular(0.0, 0.2, 1.0)}
+    refs = [st.weibull_min(1.5, scale=2.0), st.triang(0.2, 0.0, 1.0)]
+    problem = _linear_problem(marginals, -0.6)
+    u = vp.sample_unit(jax.random.key(11), 100_000, 2, "random")
+    x = [np.asarray(c) for c in problem.from_unit_columns(u)]
+    scores = [st.norm.ppf(ref.cdf(c)) for c, ref in zip(x, refs, strict=True)]
+    assert abs(np.corrcoef(scores)[0, 1] - (-0.6)) < 0.01
+
+
+def test_std_gradient_against_central_differences():
+    """d std / d r of gpc through the copula (y = a . x with Gamma and uniform
+    marginals), against central differences of the same gpc."""
+    marginals = {"x1": vp.Gamma(3.0, 0.5), "x2": vp.Uniform(-1.0, 2.0)}
+
+    def std(r):
+        return vp.gpc(_linear_problem(marginals, r), 4).std[-1, 0]
+
+    r, h = 0.35, 1e-5
+    got = jax.grad(std)(r)
+    want = (std(r + h) - std(r - h)) / (2 * h)
+    # h^2 times the third derivative, and rounding (1e-16 / 1e-5).
+    np.testing.assert_allclose(got, want, rtol=1e-5)

@@ -473,3 +473,30 @@ def test_grid_density_family_and_gpc():
 def test_grid_density_bad_input(x, density, match):
     with pytest.raises(ValueError, match=match):
         vp.GridDensity(x, density)
+
+
+def test_empirical_of_many_samples_of_a_known_law():
+    """10^5 samples of Gamma(3, 0.5), binned onto 4096 points: the law's mean
+    within sampling error of the Gamma's, its variance the samples' plus `h^2`
+    (binning adds at most a quarter bin width squared); gpc order 6 of
+    exp(-k t) against the Gamma's closed form `(1 + theta t)^-k` smoothed by
+    the kernel (a Gaussian kernel of std `h` multiplies `E exp(-c k t)` by
+    `exp(c^2 h^2 t^2 / 2)`, 0.2% at c = t = 1): the mean within 1e-3, the
+    variance within 1e-2 (sampling error)."""
+    data = np.random.default_rng(5).gamma(3.0, 0.5, 100_000)
+    n = data.shape[0]
+    law = vp.Empirical(data)
+    h = float(law.bandwidth)
+    assert abs(float(law.mean) - 1.5) < 5 * np.sqrt(0.75 / n)
+    delta = (data.max() - data.min()) / 4095
+    assert abs(float(law.var) - h**2 - data.var()) <= delta**2 / 4 + 1e-12
+    # The sample variance's standard error: sqrt((mu4 - sigma^4) / n), with the
+    # Gamma's mu4 = (3 + 6 / shape) sigma^4.
+    assert abs(data.var() - 0.75) < 5 * 0.75 * np.sqrt(4 / n)
+    pc = vp.gpc(vp.Problem(Decay(), {"k": law}, TS, TIGHT), 6)
+    for i, t in enumerate(TS[1:], start=1):
+        t = float(t)
+        mean = (1 + 0.5 * t) ** -3 * np.exp(h**2 * t**2 / 2)
+        second = (1 + t) ** -3 * np.exp(2 * h**2 * t**2)
+        np.testing.assert_allclose(pc.mean[i, 0], mean, rtol=1e-3)
+        np.testing.assert_allclose(pc.var[i, 0], second - mean**2, rtol=1e-2)

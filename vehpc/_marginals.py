@@ -84,10 +84,19 @@ def _at_scores(law, s):
     return law.standard_from_score(s)
 
 
-@functools.cache
-def _recurrence(law_type, params: tuple[float, ...]):
-    """The monic recurrence `(a, b)` of `law_type(*params)`'s standard law."""
-    law = law_type(*params)
+_FAMILIES: dict = {}  # (law type, family parameters) -> recurrence
+
+
+def _recurrence(law: "_AbstractNumericalFamily") -> tuple[np.ndarray, np.ndarray]:
+    """The monic recurrence `(a, b)` of `law`'s standard law, built once per
+    type and family parameters."""
+    key = (type(law).__name__, law._family_params())
+    if key not in _FAMILIES:
+        _FAMILIES[key] = _build(law._standard_law())
+    return _FAMILIES[key]
+
+
+def _build(law) -> tuple[np.ndarray, np.ndarray]:
     s, w = _score_rule(law.score_breaks())
     xi = np.asarray(_at_scores(law, jnp.asarray(s)), np.float64)
     # A quantile beyond float64 (a tail probability below its range) weighs
@@ -100,12 +109,17 @@ class _AbstractNumericalFamily(AbstractDistribution):
     """A law whose orthonormal family is built by the Stieltjes procedure from
     its standard quantile (see the module's docstring)."""
 
-    def _family_params(self) -> tuple[float, ...]:
-        """The constructor's arguments, concrete (they fix the family)."""
+    def _family_params(self) -> tuple:
+        """The constructor's arguments that fix the family (concrete) and a
+        standard law's others."""
         raise NotImplementedError
 
+    def _standard_law(self) -> "_AbstractNumericalFamily":
+        """A concrete law of the same standard law (the others may be traced)."""
+        return type(self)(*self._family_params())
+
     def polynomials(self) -> AbstractPolynomials:
-        a, b = _recurrence(type(self), self._family_params())
+        a, b = _recurrence(self)
         return Tabulated(jnp.asarray(a), jnp.asarray(b))
 
     def score_breaks(self) -> tuple[float, ...]:
@@ -513,6 +527,8 @@ class LogUniform(_AbstractNumericalFamily, AbstractOnInterval):
 # Kernel sums run over the data in blocks of this many points, so that a call
 # on many points holds `points x _BLOCK` values at a time, not `points x data`.
 _BLOCK = 256
+# More samples than this are binned linearly onto as many points.
+_BINS = 4096
 _MIN_SAMPLES = 10
 _NEWTON = 4  # Newton steps of the inverse CDF from its interpolated start
 
@@ -531,13 +547,31 @@ def _kernel_sum(x, data, weights, fn):
     return total
 
 
+def _binned(x: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """The samples as points and weights: themselves, or beyond `_BINS` of them
+    linearly binned onto `_BINS` equally spaced points (each sample's weight
+    shared by its two nearest points, which keeps the mean)."""
+    n = x.shape[0]
+    if n <= _BINS:
+        return x, np.full(n, 1 / n)
+    grid = np.linspace(x.min(), x.max(), _BINS)
+    r = (x - grid[0]) / (grid[1] - grid[0])
+    k = np.minimum(r.astype(int), _BINS - 2)
+    frac = r - k
+    weights = np.bincount(k, 1 - frac, _BINS) + np.bincount(k + 1, frac, _BINS)
+    return grid, weights / n
+
+
 class Empirical(_AbstractNumericalFamily):
     """A law from measured samples: their Gaussian kernel density estimate.
 
     **Arguments:**
 
     - `samples`: at least 10 finite values, not all equal (concrete: the law
-      is fixed by them).
+      is fixed by them). More than 4096 are binned linearly onto 4096 equally
+      spaced points first (the mean kept, the variance raised by at most a
+      quarter of a bin width squared), so that a kernel sum costs at most 4096
+      terms.
     - `bandwidth`: the kernels' standard deviation `h`; `None` (default) takes
       Silverman's rule, `0.9 min(std, IQR / 1.34) n**(-1/5)`.
 
@@ -581,15 +615,21 @@ class Empirical(_AbstractNumericalFamily):
             scale = min(spread, iqr / 1.34) if iqr > 0 else spread
             bandwidth = 0.9 * scale * x.shape[0] ** -0.2
         self.bandwidth = positive("Empirical", "bandwidth", bandwidth)
-        self.count = x.shape[0]
-        pad = -x.shape[0] % _BLOCK
-        self.data = jnp.asarray(np.pad(x, (0, pad), mode="edge"))
-        weights = np.full(x.shape[0], 1 / x.shape[0])
+        points, weights = _binned(x)
+        self.count = points.shape[0]
+        pad = -points.shape[0] % _BLOCK
+        self.data = jnp.asarray(np.pad(points, (0, pad), mode="edge"))
         self.weights = jnp.asarray(np.pad(weights, (0, pad)))
 
     def _family_params(self):
-        data = tuple(np.asarray(self.data)[: self.count].tolist())
-        return (data, float(self.bandwidth))
+        n = self.count
+        data, weights = (
+            tuple(np.asarray(v)[:n].tolist()) for v in (self.data, self.weights)
+        )
+        return (data, weights, float(self.bandwidth))
+
+    def _standard_law(self):
+        return self
 
     @property
     def _sample_mean(self):
@@ -634,19 +674,22 @@ class Empirical(_AbstractNumericalFamily):
         the nearer tail: a start interpolated in a table of that tail's
         log-probability (beyond the table, the extreme kernel's tail), then
         Newton steps on it; the derivative is that of the last step, `1 / pdf`."""
-        h, n = self.bandwidth, self.count
-        real = self.data[:n]
+        h = self.bandwidth
+        real = self.data[: self.count]
         grid = jnp.linspace(jnp.min(real) - 8 * h, jnp.max(real) + 8 * h, 1024)
         lower = u <= 0.5
         tail = jnp.where(lower, u, v)
         log_f, log_s = jnp.log(self.cdf(grid)), jnp.log(self._survival(grid))
         from_low = jnp.interp(jnp.log(u), log_f, grid)
         from_high = jnp.interp(-jnp.log(v), -log_s, grid)
-        ndtri = jsp.ndtri(jnp.clip(n * tail, 0.0, 0.5))
-        from_low = jnp.where(jnp.log(u) < log_f[0], jnp.min(real) + h * ndtri, from_low)
-        from_high = jnp.where(
-            jnp.log(v) < log_s[-1], jnp.max(real) - h * ndtri, from_high
-        )
+        # Beyond the table the extreme point's kernel holds nearly all the tail.
+        first, last = jnp.min(real), jnp.max(real)
+        w_first = jnp.sum(jnp.where(self.data == first, self.weights, 0.0))
+        w_last = jnp.sum(jnp.where(self.data == last, self.weights, 0.0))
+        w_tail = jnp.where(lower, w_first, w_last)
+        ndtri = jsp.ndtri(jnp.clip(tail / w_tail, 0.0, 0.5))
+        from_low = jnp.where(jnp.log(u) < log_f[0], first + h * ndtri, from_low)
+        from_high = jnp.where(jnp.log(v) < log_s[-1], last - h * ndtri, from_high)
         x = jax.lax.stop_gradient(jnp.where(lower, from_low, from_high))
         for k in range(_NEWTON):
             if k < _NEWTON - 1:
