@@ -144,7 +144,7 @@ def test_family_is_orthonormal_under_the_law(name):
     gram = _quad(ref, lambda x: np.outer(p(x), p(x)))
     # quad's relative 1e-13 times the products' size, and the recurrence's
     # rounding through six steps.
-    np.testing.assert_allclose(gram, np.eye(7), atol=1e-9)
+    np.testing.assert_allclose(gram, np.eye(7), atol=1e-10)
 
 
 def test_gauss_rule_integrates_moments(name):
@@ -362,7 +362,7 @@ def test_empirical_family_is_orthonormal():
         ]
         for a, b in [(-15.0, -1.0), (-1.0, 1.0), (1.0, 3.0), (3.0, 5.0), (5.0, 15.0)]
     ]
-    np.testing.assert_allclose(sum(pieces), np.eye(7), atol=1e-9)
+    np.testing.assert_allclose(sum(pieces), np.eye(7), atol=1e-10)
 
 
 def test_gpc_of_decay_with_an_empirical_law():
