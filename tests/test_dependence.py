@@ -253,3 +253,79 @@ def test_std_gradient_against_central_differences():
     want = (std(r + h) - std(r - h)) / (2 * h)
     # h^2 times the third derivative, and rounding (1e-16 / 1e-5).
     np.testing.assert_allclose(got, want, rtol=1e-5)
+
+
+# --- chains of conditional laws (Rosenblatt) ----------------------------------
+
+
+def _chained_normals(r):
+    """(y0, k) jointly normal as above, given as k and then y0 given k."""
+    slope, spread = r * SY / SK, SY * np.sqrt(1 - r**2)
+    uncertain = {
+        "k": vp.Normal(MK, SK),
+        "y0": vp.Conditional(lambda k: vp.Normal(MY + slope * (k - MK), spread)),
+    }
+    return vp.Problem(Decay(), uncertain, TS, TIGHT)
+
+
+@pytest.mark.parametrize("r", [-0.6, 0.8])
+def test_gpc_of_a_chain_of_normals(r):
+    """The same joint normal as `test_gpc_of_correlated_normals`, by a
+    conditional law: the same closed forms, the same tolerances; a fixed-
+    partition megpc too."""
+    problem = _chained_normals(r)
+    assert problem.dependence.location_scale
+    pc = vp.gpc(problem, 8)
+    me = vp.megpc(problem, 6, elements=2)
+    for i, t in enumerate(np.asarray(TS)[1:], start=1):
+        mean, var = _normal_moments(r, t)
+        np.testing.assert_allclose(pc.mean[i, 0], mean, rtol=1e-7)
+        np.testing.assert_allclose(pc.var[i, 0], var, rtol=1e-5)
+        np.testing.assert_allclose(me.mean[i, 0], mean, rtol=1e-6)
+        np.testing.assert_allclose(me.var[i, 0], var, rtol=2e-5)
+
+
+def test_monte_carlo_samples_a_chain():
+    """10^5 inputs of the chain: y0's mean and std, and its correlation with k,
+    within 5 standard errors of the joint normal's."""
+    r, n = 0.8, 100_000
+    u = vp.sample_unit(jax.random.key(4), n, 2, "random")
+    k, y0 = (np.asarray(c) for c in _chained_normals(r).from_unit_columns(u))
+    assert abs(y0.mean() - MY) < 5 * SY / np.sqrt(n)
+    assert abs(y0.std() - SY) < 5 * SY / np.sqrt(2 * n)
+    # The sample correlation's standard error: (1 - r^2) / sqrt(n).
+    assert abs(np.corrcoef(k, y0)[0, 1] - r) < 5 * (1 - r**2) / np.sqrt(n)
+
+
+def test_a_chain_whose_family_changes():
+    """y0 given k ~ Gamma(1 + k, 1): its family (Laguerre(k)) moves with k, so
+    gpc refuses the chain; Monte Carlo samples it (E y0 = 1 + E k)."""
+    uncertain = {
+        "k": vp.Uniform(0.2, 0.8),
+        "y0": vp.Conditional(lambda k: vp.Gamma(1.0 + k, 1.0)),
+    }
+    problem = vp.Problem(Decay(), uncertain, TS)
+    assert not problem.dependence.location_scale
+    with pytest.raises(ValueError, match="family changes with the inputs"):
+        vp.gpc(problem, 3)
+    n = 20_000
+    u = vp.sample_unit(jax.random.key(9), n, 2, "lhs")
+    y0 = np.asarray(problem.from_unit_columns(u)[1])
+    # Var y0 = E[1 + k] + Var k = 1.5 + 0.03.
+    assert abs(y0.mean() - 1.5) < 5 * np.sqrt(1.53 / n)
+
+
+def test_bad_chains():
+    normal = vp.Normal(0.5, 0.1)
+    later = {"k": vp.Conditional(lambda y0: vp.Normal(y0, 0.1)), "y0": normal}
+    with pytest.raises(ValueError, match=r"conditional on \['y0'\], which are not"):
+        vp.Problem(Decay(), later, TS)
+    chain = {"k": normal, "y0": vp.Conditional(lambda k: vp.Normal(k, 0.1))}
+    with pytest.raises(ValueError, match="`dependence` must then be None"):
+        vp.Problem(Decay(), chain, TS, dependence=_copula(0.2))
+    with pytest.raises(TypeError, match="must return a vehpc distribution"):
+        vp.Problem(Decay(), {"k": normal, "y0": vp.Conditional(lambda k: k)}, TS)
+    with pytest.raises(ValueError, match="named parameters"):
+        vp.Conditional(lambda *args: vp.Normal(0.0, 1.0))
+    with pytest.raises(ValueError, match="adaptive megpc needs independent"):
+        vp.megpc(vp.Problem(Decay(), chain, TS), 2, vp.AdaptiveSplitting())

@@ -16,7 +16,10 @@ from ._collocation import (
     Regression as Regression,
     TensorGauss as TensorGauss,
 )
-from ._dependence import GaussianCopula as GaussianCopula
+from ._dependence import (
+    Conditional as Conditional,
+    GaussianCopula as GaussianCopula,
+)
 from ._design import with_design as with_design
 from ._distributions import (
     AbstractDistribution as AbstractDistribution,

@@ -1,4 +1,5 @@
-"""Dependent inputs: the Gaussian copula (Nataf transform).
+"""Dependent inputs: the Gaussian copula (Nataf transform) and chains of
+conditional laws (Rosenblatt transform, `Conditional`).
 
 The methods work in independent standard variables (the germs). With a
 `GaussianCopula` the germs are independent standard normals `z`, and the inputs
@@ -18,7 +19,11 @@ indices of the germs are of the inputs in their order, each given the ones
 before it.
 """
 
+import inspect
+from collections.abc import Callable
+
 import equinox as eqx
+import jax
 import jax.numpy as jnp
 import numpy as np
 from jaxtyping import Array, ArrayLike, Float
@@ -81,3 +86,78 @@ def _check(r: np.ndarray) -> None:
             f"`correlation` must be positive definite; its smallest eigenvalue is "
             f"{smallest:.3g}"
         )
+
+
+class Conditional(eqx.Module):
+    """An input whose law depends on inputs listed before it in `uncertain`
+    (the chain of conditionals of the Rosenblatt transform).
+
+    **Arguments:**
+
+    - `law_of`: a function of the earlier inputs it depends on, named by its
+      parameters, returning a vehpc distribution, e.g.
+      `vp.Conditional(lambda m: vp.Normal(0.45 + 1e-4 * (m - 1500.0), 0.02))`
+      for a CG height `h` given the mass `m`. It is called once per sample or
+      node (vmapped, with traced scalars), so it must be written with
+      `jax.numpy`.
+
+    Monte Carlo samples the chain exactly (each input's inverse CDF at the
+    earlier inputs' values). gPC and MEgPC on a fixed partition expand in the
+    standard variable of each conditional law, `X = loc(parents) + scale(parents)
+    * xi` (paper eq 9 at the parents' values), which is exact when the
+    conditional law's standard law and family do not depend on the parents
+    (location and scale do: `Normal`, `Uniform`, `LogNormal`'s `mu`,
+    `Weibull`'s or `Gamma`'s `scale`); `Problem` checks this at the parents'
+    means and one standard deviation either side, and gpc refuses a chain
+    where it fails.
+    """
+
+    law_of: Callable = eqx.field(static=True)
+    given: tuple[str, ...] = eqx.field(static=True)
+
+    def __init__(self, law_of: Callable):
+        if not callable(law_of):
+            raise TypeError(f"`law_of` must be callable, got {type(law_of).__name__}")
+        parameters = list(inspect.signature(law_of).parameters.values())
+        named = (
+            inspect.Parameter.POSITIONAL_OR_KEYWORD,
+            inspect.Parameter.KEYWORD_ONLY,
+        )
+        if not parameters or any(p.kind not in named for p in parameters):
+            raise ValueError(
+                "`law_of` must take the earlier inputs it depends on as named "
+                "parameters (no *args or **kwargs), at least one"
+            )
+        self.law_of = law_of
+        self.given = tuple(p.name for p in parameters)
+
+    def law(self, values: dict):
+        """The conditional law at the earlier inputs' `values` (name -> array)."""
+        return self.law_of(**{name: values[name] for name in self.given})
+
+
+class Chain(eqx.Module):
+    """The dependence of a `Problem` whose `uncertain` holds `Conditional`s: per
+    input, its `Conditional` or `None`, and whether every conditional law's
+    family is fixed (`location_scale`, which gpc and MEgPC need)."""
+
+    conditionals: tuple
+    names: tuple[str, ...] = eqx.field(static=True)
+    location_scale: bool = eqx.field(static=True)
+
+    def columns(self, laws, method: str, x: Float[Array, "n d"]) -> tuple:
+        """Each input in order, by `method` (`"from_standard"` or `"icdf"`) of its
+        law at the earlier inputs' values (`laws`: the unconditional ones),
+        vmapped over the rows of `x` (the laws take scalar parameters)."""
+
+        def row(x_row):
+            values: dict = {}
+            for i, (name, law, conditional) in enumerate(
+                zip(self.names, laws, self.conditionals, strict=True)
+            ):
+                law = law if conditional is None else conditional.law(values)
+                values[name] = getattr(law, method)(x_row[i])
+            return tuple(values[name] for name in self.names)
+
+        flat = x.reshape(-1, x.shape[-1])
+        return tuple(c.reshape(x.shape[:-1]) for c in jax.vmap(row)(flat))

@@ -12,7 +12,7 @@ import jax.scipy.special as jsp
 import numpy as np
 from jaxtyping import Array, ArrayLike, Float
 
-from ._dependence import GaussianCopula
+from ._dependence import Chain, Conditional, GaussianCopula
 from ._distributions import AbstractDistribution, Normal
 from ._misc import check_field, check_scalar_field, check_value, is_traced, on_device
 from ._model import AbstractHostModel, AbstractModel
@@ -195,6 +195,8 @@ def physical_columns(
     column: each law's inverse CDF, through the copula's scores if dependent."""
     if dependence is None:
         return tuple(d.icdf(u[..., i]) for i, d in enumerate(distributions))
+    if isinstance(dependence, Chain):
+        return dependence.columns(distributions, "icdf", u)
     return _from_scores(distributions, dependence.scores(jsp.ndtri(u)))
 
 
@@ -208,6 +210,45 @@ def _from_scores(distributions, w: Float[Array, "n dim"]):
 @eqx.filter_jit
 def _from_germs(distributions, dependence: GaussianCopula, z: Float[Array, "n dim"]):
     return _from_scores(distributions, dependence.scores(z))
+
+
+@eqx.filter_jit
+def _chained(distributions, chain: Chain, xi: Float[Array, "n dim"]):
+    return chain.columns(distributions, "from_standard", xi)
+
+
+def _family_key(law) -> tuple:
+    family = law.polynomials()
+    leaves = jax.tree.leaves(family)
+    return (type(law).__name__, type(family).__name__) + tuple(
+        tuple(np.asarray(v, float).ravel().round(12).tolist()) for v in leaves
+    )
+
+
+def _chain(names, entries) -> tuple[tuple, Chain]:
+    """The laws of a chain of `Conditional`s at the earlier inputs' means (the
+    germs), and the `Chain`, with whether each conditional law keeps its
+    family at the parents' means and one standard deviation either side."""
+    means, shifted = {}, ({}, {})
+    laws, fixed = [], True
+    for name, entry in zip(names, entries, strict=True):
+        if isinstance(entry, Conditional):
+            law = entry.law(means)
+            if not isinstance(law, AbstractDistribution):
+                raise TypeError(
+                    f"the vehpc.Conditional of {name!r} must return a vehpc "
+                    f"distribution, got {type(law).__name__}"
+                )
+            others = [entry.law(values) for values in shifted]
+            fixed = fixed and all(_family_key(o) == _family_key(law) for o in others)
+        else:
+            law, others = entry, [entry, entry]
+        laws.append(law)
+        means[name] = float(law.mean)
+        for sign, values, other in zip((-1, 1), shifted, others, strict=True):
+            values[name] = float(other.mean) + sign * float(other.std)
+    conditionals = tuple(e if isinstance(e, Conditional) else None for e in entries)
+    return tuple(laws), Chain(conditionals, tuple(names), fixed)
 
 
 @eqx.filter_jit
@@ -232,8 +273,9 @@ class Problem(eqx.Module):
       host (the `integrator` is then unused).
     - `uncertain`: a mapping from field names of `model` (dotted paths for nested
       fields, e.g. `"road.height"`) to `AbstractDistribution`s, independent
-      unless `dependence` says otherwise. Its order fixes the order of the
-      random dimensions.
+      unless `dependence` says otherwise, or to `vehpc.Conditional` laws of
+      inputs listed before them (a chain of conditionals: the Rosenblatt
+      transform). Its order fixes the order of the random dimensions.
     - `ts`: strictly increasing output times; the solve starts at `ts[0]`.
     - `integrator`: an `Integrator` (Tsit5, rtol 1e-6, atol 1e-9, stacked layout).
     - `dependence`: `None` (default), independent inputs; or a
@@ -252,7 +294,7 @@ class Problem(eqx.Module):
     distributions: tuple[AbstractDistribution, ...]
     ts: Float[Array, " times"]
     integrator: Integrator
-    dependence: GaussianCopula | None
+    dependence: GaussianCopula | Chain | None
     names: tuple[str, ...] = eqx.field(static=True)
 
     def __init__(
@@ -278,13 +320,21 @@ class Problem(eqx.Module):
         if len(set(names)) != len(names):
             twice = sorted({n for n in names if names.count(n) > 1})
             raise ValueError(f"`uncertain` names {twice} more than once")
-        for name, dist in uncertain.items():
+        for k, (name, dist) in enumerate(uncertain.items()):
             _check_field(model, name)
-            if not isinstance(dist, AbstractDistribution):
+            if isinstance(dist, Conditional):
+                later = [g for g in dist.given if g not in names[:k]]
+                if later:
+                    raise ValueError(
+                        f"uncertain[{name!r}] is conditional on {later}, which are "
+                        f"not inputs listed before it ({names[:k]})"
+                    )
+            elif not isinstance(dist, AbstractDistribution):
                 raise TypeError(
                     f"uncertain[{name!r}] must be a vehpc distribution (a "
                     f"vehpc.AbstractDistribution such as vehpc.Uniform or "
-                    f"vehpc.LogNormal), got {type(dist).__name__}"
+                    f"vehpc.LogNormal) or a vehpc.Conditional, got "
+                    f"{type(dist).__name__}"
                 )
         if integrator is None:
             integrator = Integrator()
@@ -299,9 +349,16 @@ class Problem(eqx.Module):
         self.model = model
         self.names = tuple(uncertain.keys())
         self.distributions = tuple(uncertain.values())
+        if any(isinstance(d, Conditional) for d in self.distributions):
+            if dependence is not None:
+                raise ValueError(
+                    "`uncertain` holds vehpc.Conditional laws, which give the "
+                    "dependence already; `dependence` must then be None"
+                )
+            self.distributions, dependence = _chain(self.names, self.distributions)
         self.ts = _check_ts(ts)
         self.integrator = integrator
-        if dependence is not None:
+        if dependence is not None and not isinstance(dependence, Chain):
             if not isinstance(dependence, GaussianCopula):
                 raise TypeError(
                     f"`dependence` must be a vehpc.GaussianCopula or None, got "
@@ -315,8 +372,15 @@ class Problem(eqx.Module):
         self.dependence = dependence
 
     @property
-    def uncertain(self) -> dict[str, AbstractDistribution]:
-        return dict(zip(self.names, self.distributions, strict=True))
+    def uncertain(self) -> dict:
+        """The inputs as given: name -> law, or its `Conditional`."""
+        laws = self.distributions
+        if isinstance(self.dependence, Chain):
+            laws = [
+                law if c is None else c
+                for law, c in zip(laws, self.dependence.conditionals, strict=True)
+            ]
+        return dict(zip(self.names, laws, strict=True))
 
     @property
     def dim(self) -> int:
@@ -327,6 +391,15 @@ class Problem(eqx.Module):
     def germs(self) -> tuple[AbstractDistribution, ...]:
         """The laws of the independent variables the methods work in: the inputs'
         own laws, or standard normals under a `GaussianCopula`."""
+        if isinstance(self.dependence, Chain):
+            if not self.dependence.location_scale:
+                raise ValueError(
+                    "a vehpc.Conditional law's family changes with the inputs it "
+                    "is conditional on, so gpc and megpc have no fixed basis for "
+                    "it; use monte_carlo, or a conditional law whose parents move "
+                    "only its location and scale"
+                )
+            return self.distributions
         if self.dependence is None:
             return self.distributions
         return (_standard_normal(),) * self.dim
@@ -346,6 +419,8 @@ class Problem(eqx.Module):
         for it through every step)."""
         if self.dependence is None:
             return per_column("from_standard", self.distributions, on_device(xi))
+        if isinstance(self.dependence, Chain):
+            return _chained(self.distributions, self.dependence, on_device(xi))
         return _from_germs(self.distributions, self.dependence, on_device(xi))
 
     def from_unit_columns(
