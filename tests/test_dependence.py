@@ -161,9 +161,6 @@ def test_bad_dependence():
         vp.Problem(Decay(), uncertain, TS, dependence=three)
     with pytest.raises(TypeError, match="must be a vehpc.GaussianCopula"):
         vp.Problem(Decay(), uncertain, TS, dependence=np.eye(2))
-    problem = vp.Problem(Decay(), uncertain, TS, dependence=_copula(0.3))
-    with pytest.raises(ValueError, match="adaptive megpc needs independent inputs"):
-        vp.megpc(problem, 3, vp.AdaptiveSplitting())
 
 
 A1, A2 = 2.0, -0.7
@@ -308,7 +305,8 @@ def test_a_chain_whose_family_changes():
     assert not problem.dependence.location_scale
     with pytest.raises(ValueError, match="family changes with the inputs"):
         vp.gpc(problem, 3)
-    n = 20_000
+    # Each sample's Gamma quantile is solved for its own shape: few samples.
+    n = 1000
     u = vp.sample_unit(jax.random.key(9), n, 2, "lhs")
     y0 = np.asarray(problem.from_unit_columns(u)[1])
     # Var y0 = E[1 + k] + Var k = 1.5 + 0.03.
@@ -327,5 +325,27 @@ def test_bad_chains():
         vp.Problem(Decay(), {"k": normal, "y0": vp.Conditional(lambda k: k)}, TS)
     with pytest.raises(ValueError, match="named parameters"):
         vp.Conditional(lambda *args: vp.Normal(0.0, 1.0))
-    with pytest.raises(ValueError, match="adaptive megpc needs independent"):
-        vp.megpc(vp.Problem(Decay(), chain, TS), 2, vp.AdaptiveSplitting())
+
+
+@pytest.mark.parametrize("chained", [False, True], ids=["copula", "chain"])
+def test_adaptive_megpc_of_dependent_inputs(chained):
+    """Adaptive MEgPC P=3 splits the germs' unit cube with the compiled loop
+    mapping germs to inputs through the copula or the chain: against the closed
+    forms at t = 2, far closer than gPC P=3 (measured: copula 53 elements,
+    variance 1.7e-7 against gPC's 3.3e-3; chain 18 elements, 1.1e-5 against
+    5.5e-3)."""
+    r = 0.5
+    base = _chained_normals(r) if chained else _normal_problem(r)
+    ts = jnp.linspace(0.0, 2.0, 21)
+    problem = vp.Problem(
+        base.model,
+        base.uncertain,
+        ts,
+        TIGHT,
+        dependence=None if chained else base.dependence,
+    )
+    me = vp.megpc(problem, 3, vp.AdaptiveSplitting(1e-4, check_every=1))
+    mean, var = _normal_moments(r, 2.0)
+    assert len(me.elements) > 10
+    np.testing.assert_allclose(me.mean[-1, 0], mean, rtol=1e-6)
+    np.testing.assert_allclose(me.var[-1, 0], var, rtol=1e-4 if chained else 1e-6)

@@ -1,5 +1,5 @@
 """Dependent inputs: the Gaussian copula (Nataf transform) and chains of
-conditional laws (Rosenblatt transform, `Conditional`).
+conditional laws (Rosenblatt 1952 transform, `Conditional`).
 
 The methods work in independent standard variables (the germs). With a
 `GaussianCopula` the germs are independent standard normals `z`, and the inputs
@@ -102,7 +102,7 @@ class Conditional(eqx.Module):
       `jax.numpy`.
 
     Monte Carlo samples the chain exactly (each input's inverse CDF at the
-    earlier inputs' values). gPC and MEgPC on a fixed partition expand in the
+    earlier inputs' values). gPC and MEgPC expand in the
     standard variable of each conditional law, `X = loc(parents) + scale(parents)
     * xi` (paper eq 9 at the parents' values), which is exact when the
     conditional law's standard law and family do not depend on the parents

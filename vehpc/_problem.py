@@ -207,14 +207,19 @@ def _from_scores(distributions, w: Float[Array, "n dim"]):
     )
 
 
-@eqx.filter_jit
-def _from_germs(distributions, dependence: GaussianCopula, z: Float[Array, "n dim"]):
-    return _from_scores(distributions, dependence.scores(z))
+def germ_columns(
+    distributions, dependence, xi: Float[Array, "n dim"]
+) -> tuple[Float[Array, " n"], ...]:
+    """The inputs at standard points `xi` of the germs, one array per column:
+    eq 9 per column, the Nataf map of a copula, or a chain's conditionals."""
+    if dependence is None:
+        return tuple(d.from_standard(xi[..., i]) for i, d in enumerate(distributions))
+    if isinstance(dependence, Chain):
+        return dependence.columns(distributions, "from_standard", xi)
+    return _from_scores(distributions, dependence.scores(xi))
 
 
-@eqx.filter_jit
-def _chained(distributions, chain: Chain, xi: Float[Array, "n dim"]):
-    return chain.columns(distributions, "from_standard", xi)
+_germ_columns = eqx.filter_jit(germ_columns)
 
 
 def _family_key(law) -> tuple:
@@ -281,9 +286,9 @@ class Problem(eqx.Module):
     - `dependence`: `None` (default), independent inputs; or a
       `vehpc.GaussianCopula` of the inputs' normal scores (keyword only). The
       methods then work in independent standard normal germs mapped to the
-      inputs by the Nataf transform (`vehpc._dependence`): `monte_carlo` and
-      `gpc` (Hermite chaos in the germs) and `megpc` on a fixed partition of
-      the germs' unit cube; adaptive `megpc` needs independent inputs.
+      inputs by the Nataf transform (`vehpc._dependence`): `monte_carlo`,
+      `gpc` (Hermite chaos in the germs) and `megpc` (elements of the germs'
+      unit cube).
 
     A `Problem` is a pytree: `eqx.tree_at(lambda q: q.model.c, problem, 550.0)`
     gives a new problem, and `jax.grad` reaches the model's fields and the
@@ -419,9 +424,7 @@ class Problem(eqx.Module):
         for it through every step)."""
         if self.dependence is None:
             return per_column("from_standard", self.distributions, on_device(xi))
-        if isinstance(self.dependence, Chain):
-            return _chained(self.distributions, self.dependence, on_device(xi))
-        return _from_germs(self.distributions, self.dependence, on_device(xi))
+        return _germ_columns(self.distributions, self.dependence, on_device(xi))
 
     def from_unit_columns(
         self, u: Float[ArrayLike, "n dim"]

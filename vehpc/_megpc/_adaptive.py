@@ -54,7 +54,7 @@ from .._ensemble import (
 from .._misc import on_device
 from .._model import state_shape
 from .._multiindex import total_degree
-from .._problem import Problem, affine
+from .._problem import Problem, affine, germ_columns
 from .._progress import NoProgressMeter
 from ._device_split import Slots, Tables, divide as device_divide, rows_of, tables
 from ._element import children
@@ -179,8 +179,9 @@ class _Call(NamedTuple):
     times padded by a window (`ts_pad`), where to stop (traced: a call may end
     at any window), the traced flags and thresholds, eq 9's `loc` and `scale`
     of the laws, whether the children's past is restricted from their parents'
-    (`project`), the multi-indices, and the tables of the splits made on the
-    device (else `None`)."""
+    (`project`), the multi-indices, the tables of the splits made on the
+    device (else `None`), and with dependent inputs the laws and dependence
+    that map the germs to them (else `None`: eq 9's `loc` and `scale`)."""
 
     model: object
     names: tuple
@@ -199,6 +200,7 @@ class _Call(NamedTuple):
     project: Bool[Array, ""]
     index: np.ndarray
     tables: Tables | None
+    inputs: tuple | None
 
     @property
     def n_times(self) -> int:
@@ -274,9 +276,12 @@ class _Carry(NamedTuple):
 
 def _columns(call: _Call, slots: Slots):
     """The members' physical parameters: every law is an affine image of its
-    standard one (paper eq 9)."""
+    standard one (paper eq 9), or, with dependent inputs, the problem's map
+    from its germs (`call.inputs`)."""
     dim = slots.xi.shape[-1]
     xi = slots.xi.reshape(-1, dim)
+    if call.inputs is not None:
+        return germ_columns(*call.inputs, xi)
     return tuple(call.loc[i] + call.scale[i] * xi[:, i] for i in range(dim))
 
 
@@ -510,12 +515,13 @@ def _advance(fixed, history, y, dt):
     (model, names, integrator), order, noise, width, slots, ts_pad = fixed[:6]
     i0, stop, check_first, checking, from_initial, inline = fixed[6][:6]
     split, loc, scale, project = fixed[6][6:]
-    device = fixed[7]
+    device, inputs = fixed[7:]
     n_cap, n_nodes, dim = slots.xi.shape
     index = total_degree(dim, order)
     call = _Call(
         model, names, integrator, order, noise, width, ts_pad, stop,
         checking, check_first, inline, split, loc, scale, project, index, device,
+        inputs,
     )  # fmt: skip
     start = initial_states(model, names, _columns(call, slots))
     y = jnp.where(from_initial, start.reshape(y.shape), y)
@@ -590,7 +596,12 @@ class _Loop:
         self.progress = not isinstance(meter, NoProgressMeter)
         self.dt = None  # the members' next first steps, after each call
         self.chunk = 1  # windows per call of the adaptive pass with a meter
-        self.builder = LocalBuilder(problem.distributions, order, rule)
+        self.builder = LocalBuilder(problem.germs, order, rule)
+        # Dependent inputs enter the loop through the problem's map from its
+        # germs (a compilation of their own); independent ones by eq 9 alone.
+        self.inputs = None
+        if problem.dependence is not None:
+            self.inputs = (problem.distributions, problem.dependence)
         self.tables, self.rows = None, None  # the device split's (`prepare`)
         # Traced, so that other thresholds reuse the compiled loop.
         self.criterion = _Criterion(
@@ -652,6 +663,7 @@ class _Loop:
             tuple(np.asarray(v) for v in scalars)
             + (self.criterion_now(), self.loc, self.scale, self.project),
             self.tables,
+            self.inputs,
         )
         if dt is None:
             dt = on_device(np.zeros(y.shape[0] * y.shape[1], self.ts.dtype))

@@ -147,12 +147,6 @@ def megpc(
                 "it once, then differentiate megpc(problem, order, "
                 "elements=result.elements) on that fixed partition"
             )
-        if problem.dependence is not None:
-            raise ValueError(
-                "adaptive megpc needs independent inputs (its compiled window loop "
-                "maps each germ to its input by eq 9 alone); with `dependence`, use "
-                "a fixed partition (splitting=None), gpc or monte_carlo"
-            )
         if isinstance(problem.model, AbstractHostModel):
             raise TypeError(
                 "adaptive megpc restarts elements from their states, which a host "
