@@ -92,10 +92,10 @@ def test_density_and_cdf_match_scipy(name):
 def test_icdf_matches_scipy(name):
     _, ref = CASES[name]
     v = _values(name)
-    # Closed forms of ndtri, log1p and powers: 1e-9 covers ndtri's rounding
+    # Closed forms of ndtri, log1p and powers: 1e-10 covers ndtri's rounding
     # amplified by the truncated normal's 1 / mass; atol, eq 9's rounding
     # (loc + scale * xi) where a quantile next to 0 is loc's cancellation.
-    np.testing.assert_allclose(v["icdf"], ref.ppf(U), rtol=1e-9, atol=1e-14)
+    np.testing.assert_allclose(v["icdf"], ref.ppf(U), rtol=1e-10, atol=1e-14)
     # d icdf / du = 1 / pdf(icdf(u)).
     expected = 1.0 / ref.pdf(ref.ppf(U[3:-2]))
     np.testing.assert_allclose(v["d_u"][3:-2], expected, rtol=1e-8)
