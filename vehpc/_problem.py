@@ -189,10 +189,11 @@ def _standard_normal() -> Normal:
 
 
 def physical_columns(
-    distributions, dependence: GaussianCopula | None, u: Float[Array, "n dim"]
+    distributions, dependence: GaussianCopula | Chain | None, u: Float[Array, "n dim"]
 ) -> tuple[Float[Array, " n"], ...]:
     """The inputs at points `u` of the independent unit cube, one array per
-    column: each law's inverse CDF, through the copula's scores if dependent."""
+    column: each law's inverse CDF, through the copula's normal scores or at the
+    chain's earlier inputs if dependent."""
     if dependence is None:
         return tuple(d.icdf(u[..., i]) for i, d in enumerate(distributions))
     if isinstance(dependence, Chain):
@@ -395,7 +396,9 @@ class Problem(eqx.Module):
     @property
     def germs(self) -> tuple[AbstractDistribution, ...]:
         """The laws of the independent variables the methods work in: the inputs'
-        own laws, or standard normals under a `GaussianCopula`."""
+        own laws, standard normals under a `GaussianCopula`, or for a chain of
+        `Conditional`s their laws at the earlier inputs' means (the standard
+        law and family, which the parents do not change)."""
         if isinstance(self.dependence, Chain):
             if not self.dependence.location_scale:
                 raise ValueError(
