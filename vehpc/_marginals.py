@@ -34,6 +34,7 @@ points, the mode, the ratio `high / low`) must be concrete in `gpc` and
 which only samples the law, differentiates with respect to all of them.
 """
 
+import abc
 import functools
 
 import equinox as eqx
@@ -109,10 +110,10 @@ class _AbstractNumericalFamily(AbstractDistribution):
     """A law whose orthonormal family is built by the Stieltjes procedure from
     its standard quantile (see the module's docstring)."""
 
+    @abc.abstractmethod
     def _family_params(self) -> tuple:
         """The constructor's arguments that fix the family (concrete) and a
         standard law's others."""
-        raise NotImplementedError
 
     def _standard_law(self) -> "_AbstractNumericalFamily":
         """A concrete law of the same standard law (the others may be traced)."""
