@@ -178,3 +178,32 @@ def test_quarter_car_std_against_reference(quarter_car, order, nodes, t_max, tol
     assert err.max() < tol
     err_mean = np.abs(np.asarray(pc.mean[:, 0]) - mean[:, 0])[keep]
     assert err_mean.max() < tol * scale
+
+
+def test_leave_one_out_error_against_refits():
+    """`GPCResult.loo` from the hat matrix against refitting without each point
+    (numpy least squares), and the small-sample correction's factor; 0 where
+    the order holds the model exactly; refused for ECM."""
+    from helpers import Polynomial
+
+    uncertain = {"a": vp.Uniform(-1.0, 1.0), "b": vp.Uniform(0.0, 2.0)}
+    problem = vp.Problem(Polynomial(), uncertain, jnp.asarray([0.0, 1.0]))
+    rule = vp.Regression(oversampling=3.0)
+    pc = vp.gpc(problem, 2, rule, key=jax.random.key(2))
+    psi = np.asarray(pc.basis(pc.nodes))
+    y = np.asarray(pc.evaluations)[:, 0, 0]
+    n, p = psi.shape
+    left_out = []
+    for i in range(n):
+        keep = np.arange(n) != i
+        c, *_ = np.linalg.lstsq(psi[keep], y[keep], rcond=None)
+        left_out.append(y[i] - psi[i] @ c)
+    plain = np.mean(np.square(left_out)) / np.var(y)
+    np.testing.assert_allclose(pc.loo(corrected=False)[:, 0], plain, rtol=1e-9)
+    factor = n / (n - p) * (1 + np.trace(np.linalg.inv(psi.T @ psi / n)) / n)
+    np.testing.assert_allclose(pc.loo()[:, 0], plain * factor, rtol=1e-9)
+    assert plain > 1e-3  # order 2 misses the cubic
+    exact = vp.gpc(problem, 3, rule, key=jax.random.key(2))
+    assert float(jnp.max(exact.loo())) < 1e-20
+    with pytest.raises(ValueError, match="needs a least-squares fit"):
+        vp.gpc(problem, 2).loo()

@@ -3,11 +3,12 @@
 import equinox as eqx
 import jax
 import jax.numpy as jnp
+import jax.scipy.linalg
 import numpy as np
 from jaxtyping import Array, ArrayLike, Float, PRNGKeyArray
 
 from ._basis import PolynomialBasis
-from ._collocation import AbstractCollocation, Design, collocation_of
+from ._collocation import AbstractCollocation, Design, Regression, collocation_of
 from ._ensemble import solve_at_nodes
 from ._misc import on_device
 from ._problem import Problem
@@ -82,6 +83,32 @@ class GPCResult(eqx.Module):
             total[name] = jnp.where(positive, jnp.sum(sq[anyi], axis=0) / denom, 0.0)
         return SobolIndices(first, total)
 
+    def loo(self, corrected: bool = True) -> Float[Array, "times states"]:
+        """The leave-one-out error of a least-squares fit (`Regression`), per
+        time and state: the mean squared leave-one-out residual over the
+        evaluations' variance (both means over the `n` points).
+
+        Each point's residual had it been left out is `r_i / (1 - h_ii)`, with
+        `h` the fit's hat matrix (Allen 1971), so no refit is needed. With
+        `corrected` (default) the error is multiplied by the small-sample
+        factor `n / (n - P) (1 + tr(C^-1) / n)`, `C = Psi^T Psi / n` (Chapelle
+        et al. 2002, as in Blatman & Sudret 2011), which keeps it from
+        understating the error when `n` is close to the `P` terms. A state
+        whose evaluations are deterministic (std below 1e-10 of their RMS) gets
+        0.
+
+        **Raises:** `ValueError` for other rules: ECM interpolates its nodes and
+        tensor Gauss projects by quadrature, so neither leaves a residual.
+        """
+        if not isinstance(self.rule, Regression):
+            raise ValueError(
+                "the leave-one-out error needs a least-squares fit "
+                f"(nodes=vehpc.Regression()); this expansion used {self.rule!r}"
+            )
+        return _loo(
+            self.basis(self.nodes), self.evaluations, self.coefficients, corrected
+        )
+
     def __call__(
         self, xi: Float[ArrayLike, "*batch dim"]
     ) -> Float[Array, "*batch times states"]:
@@ -133,6 +160,25 @@ def gpc_design(
     with jax.ensure_compile_time_eval():
         basis = PolynomialBasis(problem.polynomials(), order)
         return basis, rule.design(basis, problem.standard_icdf, key)
+
+
+@eqx.filter_jit
+def _loo(psi, ys, coefficients, corrected: bool):
+    """`GPCResult.loo` from the design matrix `psi` `(n, P)` at the nodes."""
+    n, p = psi.shape
+    q, r = jnp.linalg.qr(psi)
+    leverage = jnp.sum(q**2, axis=1)
+    fitted = jnp.tensordot(psi, coefficients, axes=1)
+    loo = (ys - fitted) / (1 - leverage)[:, None, None]
+    mean = jnp.mean(ys, axis=0, keepdims=True)
+    var = jnp.mean((ys - mean) ** 2, axis=0)
+    positive = var > DETERMINISTIC**2 * jnp.mean(ys**2, axis=0)
+    error = jnp.mean(loo**2, axis=0) / jnp.where(positive, var, 1.0)
+    if corrected:
+        # tr(C^-1) / n with C = psi^T psi / n = R^T R / n: |R^-1|_F^2.
+        r_inv = jax.scipy.linalg.solve_triangular(r, jnp.eye(p), lower=False)
+        error = error * n / (n - p) * (1 + jnp.sum(r_inv**2))
+    return jnp.where(positive, error, 0.0)
 
 
 @eqx.filter_jit
