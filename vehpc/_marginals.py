@@ -286,8 +286,8 @@ class TruncatedNormal(_AbstractNumericalFamily):
 
     mu: Array
     sigma: Array
-    alpha: Array
-    beta: Array
+    low: Array
+    high: Array
 
     def __init__(
         self, mean: float, std: float, low: float = -np.inf, high: float = np.inf
@@ -298,9 +298,7 @@ class TruncatedNormal(_AbstractNumericalFamily):
             "TruncatedNormal `mean` must be finite",
         )
         self.sigma = positive("TruncatedNormal", "std", std)
-        low_, high_ = scalar("low", low), scalar("high", high)
-        self.alpha = (low_ - self.mu) / self.sigma
-        self.beta = (high_ - self.mu) / self.sigma
+        self.low, self.high = low_, high_ = scalar("low", low), scalar("high", high)
         if any(is_traced(v) for v in (low_, high_, self.mu, self.sigma)):
             return
         if not (np.isfinite(float(low_)) or np.isfinite(float(high_))):
@@ -320,6 +318,16 @@ class TruncatedNormal(_AbstractNumericalFamily):
                 "Normal(mean, std), which float64 cannot represent; move the "
                 "bounds towards the mean"
             )
+
+    @property
+    def alpha(self) -> Array:
+        """The lower bound in the standard variable, `(low - mean) / std`."""
+        return (self.low - self.mu) / self.sigma
+
+    @property
+    def beta(self) -> Array:
+        """The upper bound in the standard variable, `(high - mean) / std`."""
+        return (self.high - self.mu) / self.sigma
 
     def _family_params(self):
         a = concrete_shape("TruncatedNormal", "low", self.alpha)
