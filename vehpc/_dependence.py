@@ -102,14 +102,14 @@ class Conditional(eqx.Module):
       `jax.numpy`.
 
     Monte Carlo samples the chain exactly (each input's inverse CDF at the
-    earlier inputs' values). gPC and MEgPC expand in the
-    standard variable of each conditional law, `X = loc(parents) + scale(parents)
-    * xi` (paper eq 9 at the parents' values), which is exact when the
-    conditional law's standard law and family do not depend on the parents
-    (location and scale do: `Normal`, `Uniform`, `LogNormal`'s `mu`,
-    `Weibull`'s or `Gamma`'s `scale`); `Problem` checks this at the parents'
-    means and one standard deviation either side, and gpc refuses a chain
-    where it fails.
+    earlier inputs' values). gPC and MEgPC expand in the standard variable of
+    each conditional law, `X = loc(parents) + scale(parents) * xi` (paper eq 9
+    at the parents' values), which is exact when the conditional law's
+    standard law and family do not depend on the parents (its location and
+    scale may: `Normal`, `Uniform`, `LogNormal`'s `mu`, `Weibull`'s or
+    `Gamma`'s `scale`). `Problem` checks this at the parents' means and one
+    standard deviation either side, and gpc and megpc refuse a chain where it
+    fails.
     """
 
     law_of: Callable = eqx.field(static=True)
