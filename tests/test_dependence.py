@@ -349,3 +349,29 @@ def test_adaptive_megpc_of_dependent_inputs(chained):
     assert len(me.elements) > 10
     np.testing.assert_allclose(me.mean[-1, 0], mean, rtol=1e-6)
     np.testing.assert_allclose(me.var[-1, 0], var, rtol=1e-4 if chained else 1e-6)
+
+
+def test_exceedance_probability_from_the_surrogate():
+    """`P(a . x > limit)` for correlated normal inputs by 10^6 samples of the gpc
+    surrogate (exact here: the output is linear), against `1 - Phi((limit - m)
+    / s)`, within 5 of the reported standard errors; no sample beyond 12 s
+    gives p = 0 with an infinite coefficient of variation."""
+    s1, s2, r = 0.3, 1.5, -0.45
+    marginals = {"x1": vp.Normal(1.0, s1), "x2": vp.Normal(-2.0, s2)}
+    pc = vp.gpc(_linear_problem(marginals, r), 1)
+    m = A1 * 1.0 + A2 * -2.0
+    s = np.sqrt(A1**2 * s1**2 + A2**2 * s2**2 + 2 * A1 * A2 * r * s1 * s2)
+    for limit in [m + 0.5 * s, m + 2.5 * s]:
+        out = pc.exceedance(limit, key=jax.random.key(8), state=0)
+        p = st.norm.sf((limit - m) / s)
+        assert out.n == 1_000_000
+        np.testing.assert_allclose(
+            out.cov, np.sqrt((1 - out.probability) / (out.n * out.probability))
+        )
+        assert np.all(
+            np.abs(np.asarray(out.probability) - p) < 5 * p * np.asarray(out.cov)
+        )
+    none = pc.exceedance(m + 12 * s, key=jax.random.key(8), n=10_000)
+    assert np.all(np.asarray(none.probability) == 0) and np.all(np.isinf(none.cov))
+    with pytest.raises(ValueError, match="`state` must be an int in"):
+        pc.exceedance(0.0, key=jax.random.key(0), state=2)

@@ -31,6 +31,7 @@ from ._distributions import (
 )
 from ._ensemble import SolveError as SolveError, solve_ensemble as solve_ensemble
 from ._gpc import (
+    Exceedance as Exceedance,
     GPCResult as GPCResult,
     SobolIndices as SobolIndices,
     gpc as gpc,

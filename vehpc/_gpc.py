@@ -10,7 +10,7 @@ from jaxtyping import Array, ArrayLike, Float, PRNGKeyArray
 from ._basis import PolynomialBasis
 from ._collocation import AbstractCollocation, Design, Regression, collocation_of
 from ._ensemble import solve_at_nodes
-from ._misc import on_device
+from ._misc import check_int, on_device
 from ._problem import Problem
 from ._sampling import AbstractSampler, check_key, sampler_of
 from ._statistics import DETERMINISTIC, safe_sqrt
@@ -121,6 +121,36 @@ class GPCResult(eqx.Module):
             )
         return jnp.tensordot(self.basis(xi), self.coefficients, axes=1)
 
+    def exceedance(
+        self,
+        limit: float,
+        *,
+        key: PRNGKeyArray,
+        state: int = 0,
+        n: int = 1_000_000,
+        sampler: AbstractSampler | str = "random",
+    ) -> "Exceedance":
+        """`P(y_state(t) > limit)` at every output time, by sampling the
+        surrogate at `n` points of the inputs' law (10^6 by default, evaluated
+        in chunks: no `n x times` array is held). The estimate is the
+        surrogate's: its own error (e.g. `loo()`) adds to the sampling error
+        `cov` reports; for events rarer than about `10 / n`, `cov` is large.
+        """
+        check_key(key)
+        n = check_int("n", n, 1)
+        n_states = self.coefficients.shape[2]
+        if not isinstance(state, (int, np.integer)) or not 0 <= state < n_states:
+            raise ValueError(
+                f"`state` must be an int in [0, {n_states}), got {state!r}"
+            )
+        u = sampler_of(sampler)(key, n, self.basis.dim)
+        chunk = min(n, 8192)
+        count = _exceeding(self, u, jnp.asarray(limit, float), int(state), chunk)
+        p = count / n
+        safe = jnp.where(count > 0, p, 1.0)
+        cov = jnp.where(count > 0, jnp.sqrt((1 - p) / (n * safe)), jnp.inf)
+        return Exceedance(p, cov, n)
+
     def sample(
         self, key: PRNGKeyArray, n: int, sampler: AbstractSampler | str = "random"
     ) -> Float[Array, "n times states"]:
@@ -141,6 +171,45 @@ class GPCResult(eqx.Module):
             axis=-1,
         )
         return self(xi)
+
+
+class Exceedance(eqx.Module):
+    """`P(y > limit)` at every output time, estimated from surrogate samples:
+    `probability` `(times,)`, its Monte Carlo coefficient of variation `cov`
+    (`sqrt((1 - p) / (n p))`, infinite where no sample exceeded) and the
+    number of samples `n`."""
+
+    probability: Float[Array, " times"]
+    cov: Float[Array, " times"]
+    n: int = eqx.field(static=True)
+
+
+@eqx.filter_jit
+def _exceeding(result: "GPCResult", u, limit, state: int, chunk: int):
+    """How many of the surrogate's values at the points `u` exceed `limit`, per
+    time, in chunks of `chunk` points (each chunk holds `chunk x times`)."""
+    coefficients = result.coefficients[:, :, state]
+    n, dim = u.shape
+    pad = -n % chunk
+    u = jnp.concatenate([u, jnp.full((pad, dim), 0.5, u.dtype)])
+    valid = (jnp.arange(n + pad) < n).reshape(-1, chunk)
+
+    def count(total, block):
+        u_block, ok = block
+        xi = jnp.stack(
+            [
+                d.standard_icdf(u_block[:, i])
+                for i, d in enumerate(result.distributions)
+            ],
+            axis=-1,
+        )
+        y = result.basis(xi) @ coefficients
+        hits = jnp.sum((y > limit) & ok[:, None], axis=0, dtype=total.dtype)
+        return total + hits, None
+
+    zero = jnp.zeros(coefficients.shape[1], jnp.int32)
+    total, _ = jax.lax.scan(count, zero, (u.reshape(-1, chunk, dim), valid))
+    return total
 
 
 def gpc_design(
