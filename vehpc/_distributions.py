@@ -649,7 +649,22 @@ class Normal(AbstractDistribution):
         return jsp.ndtr(real_array(xi))
 
 
-class Gamma(AbstractDistribution):
+class AbstractScaled(AbstractDistribution):
+    """A law on `(0, inf)` that is its standard one times `theta` (eq 9 with
+    `loc = 0`, `scale = theta`)."""
+
+    theta: eqx.AbstractVar[Array]
+
+    @property
+    def loc(self) -> Array:
+        return jnp.zeros(())
+
+    @property
+    def scale(self) -> Array:
+        return self.theta
+
+
+class Gamma(AbstractScaled):
     """Gamma with `shape` k and `scale` theta (mean k theta); Laguerre chaos."""
 
     shape: Array
@@ -661,14 +676,6 @@ class Gamma(AbstractDistribution):
 
     def polynomials(self) -> AbstractPolynomials:
         return Laguerre(alpha=concrete_shape("Gamma", "shape", self.shape) - 1.0)
-
-    @property
-    def loc(self) -> Array:
-        return jnp.zeros(())
-
-    @property
-    def scale(self) -> Array:
-        return self.theta
 
     # Moments in closed form: a traced shape (Monte Carlo under jax.grad) has
     # no polynomial family.

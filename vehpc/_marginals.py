@@ -47,6 +47,7 @@ from jaxtyping import Array, Float
 from ._distributions import (
     AbstractDistribution,
     AbstractOnInterval,
+    AbstractScaled,
     concrete_shape,
     interval,
     positive,
@@ -128,7 +129,7 @@ class _AbstractNumericalFamily(AbstractDistribution):
         return ()
 
 
-class Exponential(AbstractDistribution):
+class Exponential(AbstractScaled):
     """Exponential with mean `scale` (rate `1 / scale`); Laguerre chaos."""
 
     theta: Array
@@ -138,14 +139,6 @@ class Exponential(AbstractDistribution):
 
     def polynomials(self) -> AbstractPolynomials:
         return Laguerre(alpha=0.0)
-
-    @property
-    def loc(self) -> Array:
-        return jnp.zeros(())
-
-    @property
-    def scale(self) -> Array:
-        return self.theta
 
     @property
     def mean(self) -> Array:
@@ -216,7 +209,7 @@ class LogNormal(_AbstractNumericalFamily):
         return jnp.where(xi > 0, jsp.ndtr(jnp.log(safe) / self.sigma), 0.0)
 
 
-class Weibull(_AbstractNumericalFamily):
+class Weibull(_AbstractNumericalFamily, AbstractScaled):
     """Weibull with `shape` k and `scale` lambda, `F(x) = 1 - exp(-(x/lambda)^k)`;
     polynomials built numerically (`shape = 1` is `Exponential(scale)`)."""
 
@@ -233,14 +226,6 @@ class Weibull(_AbstractNumericalFamily):
 
     def _family_params(self):
         return (concrete_shape("Weibull", "shape", self.shape), 1.0)
-
-    @property
-    def loc(self) -> Array:
-        return jnp.zeros(())
-
-    @property
-    def scale(self) -> Array:
-        return self.theta
 
     @property
     def mean(self) -> Array:
