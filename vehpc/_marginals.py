@@ -129,6 +129,29 @@ class _AbstractNumericalFamily(AbstractDistribution):
         return ()
 
 
+class _AbstractFromPhysical(_AbstractNumericalFamily):
+    """A law written by its physical pdf, cdf and inverse CDF (the ones that
+    keep their digits for it); the standard variable's follow by eq 9."""
+
+    @abc.abstractmethod
+    def pdf(self, x): ...
+
+    @abc.abstractmethod
+    def cdf(self, x): ...
+
+    @abc.abstractmethod
+    def icdf(self, u): ...
+
+    def standard_icdf(self, u):
+        return self.to_standard(self.icdf(u))
+
+    def standard_pdf(self, xi):
+        return self.pdf(self.from_standard(xi)) * self.scale
+
+    def standard_cdf(self, xi):
+        return self.cdf(self.from_standard(xi))
+
+
 class Exponential(AbstractScaled):
     """Exponential with mean `scale` (rate `1 / scale`); Laguerre chaos."""
 
@@ -460,7 +483,7 @@ class Triangular(_AbstractNumericalFamily, AbstractOnInterval):
         return jnp.where(xi <= c, left, right)
 
 
-class LogUniform(_AbstractNumericalFamily, AbstractOnInterval):
+class LogUniform(_AbstractFromPhysical, AbstractOnInterval):
     """`X = exp(U)`, `U ~ Uniform(log low, log high)`, `0 < low < high`: uniform
     on a log scale; polynomials built numerically."""
 
@@ -502,20 +525,11 @@ class LogUniform(_AbstractNumericalFamily, AbstractOnInterval):
         safe = jnp.where(inside, x, self.low)
         return jnp.where(inside, 1 / (safe * self.log_ratio), 0.0)
 
-    def standard_icdf(self, u):
-        return self.to_standard(self.icdf(u))
-
     def standard_from_score(self, s):
         # Each end from its own tail probability.
         near_low = self.low * jnp.exp(jsp.ndtr(s) * self.log_ratio)
         near_high = self.high * jnp.exp(-jsp.ndtr(-s) * self.log_ratio)
         return self.to_standard(jnp.where(s > 0, near_high, near_low))
-
-    def standard_pdf(self, xi):
-        return self.pdf(self.from_standard(xi)) * self.scale
-
-    def standard_cdf(self, xi):
-        return self.cdf(self.from_standard(xi))
 
 
 # Kernel sums run over the data in blocks of this many points, so that a call
@@ -556,7 +570,7 @@ def _binned(x: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     return grid, weights / n
 
 
-class Empirical(_AbstractNumericalFamily):
+class Empirical(_AbstractFromPhysical):
     """A law from measured samples: their Gaussian kernel density estimate.
 
     **Arguments:**
@@ -698,20 +712,11 @@ class Empirical(_AbstractNumericalFamily):
         u = real_array(u)
         return self._quantile(u, 1 - u)
 
-    def standard_icdf(self, u):
-        return self.to_standard(self.icdf(u))
-
     def standard_from_score(self, s):
         return self.to_standard(self._quantile(jsp.ndtr(s), jsp.ndtr(-s)))
 
-    def standard_pdf(self, xi):
-        return self.pdf(self.from_standard(xi)) * self.scale
 
-    def standard_cdf(self, xi):
-        return self.cdf(self.from_standard(xi))
-
-
-class GridDensity(_AbstractNumericalFamily, AbstractOnInterval):
+class GridDensity(_AbstractFromPhysical, AbstractOnInterval):
     """A law given by its density at the points of a grid, linear between them
     and zero outside (normalised to probability 1); polynomials built
     numerically.
@@ -816,12 +821,3 @@ class GridDensity(_AbstractNumericalFamily, AbstractOnInterval):
         safe = jnp.where(denominator > 0, denominator, 1.0)
         t = jnp.where(denominator > 0, 2 * r / safe, 0.0)
         return x0 + jnp.clip(t, 0.0, dx)
-
-    def standard_icdf(self, u):
-        return self.to_standard(self.icdf(u))
-
-    def standard_pdf(self, xi):
-        return self.pdf(self.from_standard(xi)) * self.scale
-
-    def standard_cdf(self, xi):
-        return self.cdf(self.from_standard(xi))
