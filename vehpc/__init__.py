@@ -7,7 +7,7 @@ jitted diffrax ensemble solve, differentiable end to end.
 
 import importlib.metadata
 
-from . import models as models, physics as physics, terrain as terrain
+from . import models as models, physics as physics, qoi as qoi, terrain as terrain
 from ._basis import PolynomialBasis as PolynomialBasis
 from ._collocation import (
     ECM as ECM,
@@ -77,6 +77,15 @@ from ._progress import (
     NoProgressMeter as NoProgressMeter,
     TextProgressMeter as TextProgressMeter,
     TqdmProgressMeter as TqdmProgressMeter,
+)
+from ._reliability import (
+    Event as Event,
+    FailureProbability as FailureProbability,
+    FORMResult as FORMResult,
+    form as form,
+    importance_sampling as importance_sampling,
+    monte_carlo_probability as monte_carlo_probability,
+    subset_simulation as subset_simulation,
 )
 from ._sampling import (
     SAMPLERS as SAMPLERS,

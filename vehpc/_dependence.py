@@ -146,9 +146,10 @@ class Chain(eqx.Module):
     location_scale: bool = eqx.field(static=True)
 
     def columns(self, laws, method: str, x: Float[Array, "n d"]) -> tuple:
-        """Each input in order, by `method` (`"from_standard"` or `"icdf"`) of its
-        law at the earlier inputs' values (`laws`: the unconditional ones),
-        vmapped over the rows of `x` (the laws take scalar parameters)."""
+        """Each input in order, by `method` (`"from_standard"`, `"icdf"` or
+        `"from_score"`) of its law at the earlier inputs' values (`laws`: the
+        unconditional ones), vmapped over the rows of `x` (the laws take scalar
+        parameters)."""
 
         def row(x_row):
             values: dict = {}

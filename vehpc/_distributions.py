@@ -522,6 +522,11 @@ class AbstractDistribution(eqx.Module):
         """Map standard points to physical values (paper eq 9)."""
         return self.loc + self.scale * real_array(xi)
 
+    def from_score(self, s: Float[ArrayLike, "*shape"]) -> Float[Array, "*shape"]:
+        """The physical value at normal score `s`, `X = F_X^-1(Phi(s))`: the
+        map from the standard normal space of reliability methods."""
+        return self.from_standard(self.standard_from_score(s))
+
     def to_standard(self, x: Float[ArrayLike, "*shape"]) -> Float[Array, "*shape"]:
         """Map physical values to standard points (inverse of eq 9)."""
         return (real_array(x) - self.loc) / self.scale

@@ -202,10 +202,21 @@ def physical_columns(
 
 
 def _from_scores(distributions, w: Float[Array, "n dim"]):
-    return tuple(
-        d.from_standard(d.standard_from_score(w[..., i]))
-        for i, d in enumerate(distributions)
-    )
+    return tuple(d.from_score(w[..., i]) for i, d in enumerate(distributions))
+
+
+def normal_columns(
+    distributions, dependence: GaussianCopula | Chain | None, z: Float[Array, "n dim"]
+) -> tuple[Float[Array, " n"], ...]:
+    """The inputs at points `z` of the independent standard normal space, one
+    array per column: each law at normal score `z_i` (the Rosenblatt / Nataf
+    transform when dependent). Unlike `physical_columns(..., Phi(z))` it keeps
+    the tails where `Phi(z)` rounds to 1."""
+    if dependence is None:
+        return _from_scores(distributions, z)
+    if isinstance(dependence, Chain):
+        return dependence.columns(distributions, "from_score", z)
+    return _from_scores(distributions, dependence.scores(z))
 
 
 def germ_columns(

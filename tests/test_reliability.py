@@ -1,0 +1,173 @@
+"""Failure probabilities against closed forms and an independent Monte Carlo."""
+
+import math
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+from helpers import Decay
+from scipy.stats import norm
+
+import vehpc as vp
+from vehpc import qoi
+
+STANDARD = {"a": vp.Normal(0.0, 1.0), "b": vp.Normal(0.0, 1.0)}
+
+
+def _linear(beta):
+    """q = (a + b) / sqrt 2 > beta: P = Phi(-beta), the design point beta (1, 1)
+    / sqrt 2."""
+    return vp.Event(lambda x: (x["a"] + x["b"]) / math.sqrt(2.0), STANDARD, beta)
+
+
+@pytest.mark.parametrize("beta", [3.0, 4.0])
+def test_form_is_exact_on_a_linear_limit_state(beta):
+    result = vp.form(_linear(beta))
+    assert result.converged
+    assert abs(float(result.beta) - beta) < 1e-8
+    np.testing.assert_allclose(result.design_point, [beta / 2**0.5] * 2, atol=1e-8)
+    np.testing.assert_allclose(result.alpha, [2**-0.5] * 2, atol=1e-12)
+    assert float(result.probability) == pytest.approx(norm.sf(beta), rel=1e-10)
+    assert float(result.inputs["a"]) == pytest.approx(beta / 2**0.5, abs=1e-8)
+
+
+def test_form_through_the_copula():
+    # Correlated standard normals: a + b ~ N(0, 2 + 2 rho), so P(a + b > c) =
+    # Phi(-c / sqrt(2 + 2 rho)); the boundary stays a hyperplane in u.
+    rho, c = 0.6, 4.0
+    copula = vp.GaussianCopula([[1.0, rho], [rho, 1.0]])
+    event = vp.Event(lambda x: x["a"] + x["b"], STANDARD, c, dependence=copula)
+    result = vp.form(event)
+    assert float(result.beta) == pytest.approx(c / math.sqrt(2 + 2 * rho), abs=1e-8)
+
+
+def test_form_through_the_ode_solve():
+    # y(2) = y0 exp(-2 k), k ~ N(1, 0.2), y0 ~ LogNormal(0, 0.1): ln y(2) is
+    # normal, so {y(2) > limit} is a half-space of u and FORM is exact up to
+    # the solver's tolerance.
+    problem = vp.Problem(
+        Decay(),
+        {"k": vp.Normal(1.0, 0.2), "y0": vp.LogNormal(0.0, 0.1)},
+        jnp.linspace(0.0, 2.0, 21),
+        vp.Integrator(rtol=1e-10, atol=1e-12),
+    )
+    limit = 0.3
+    beta = (math.log(limit) + 2.0) / math.sqrt(0.1**2 + 0.4**2)
+    event = vp.Event(problem, qoi.Value(0, 2.0), limit)
+    result = vp.form(event, tol=1e-7)
+    assert float(result.beta) == pytest.approx(beta, abs=1e-7)
+    # The design point's inputs make y(2) = limit.
+    k, y0 = float(result.inputs["k"]), float(result.inputs["y0"])
+    assert y0 * math.exp(-2 * k) == pytest.approx(limit, rel=1e-7)
+    # Importance sampling around it: unbiased, a c.o.v. well below sampling's.
+    checked = vp.importance_sampling(event, result, key=jax.random.key(3), n=2000)
+    assert checked.cov < 0.05
+    assert abs(checked.probability / norm.sf(beta) - 1) < 3 * checked.cov
+
+
+@pytest.mark.parametrize("beta", [3.0, 4.0])
+def test_subset_simulation_within_its_reported_cov(beta):
+    """Forty independent runs: their spread matches the reported c.o.v. (a
+    lower bound by construction, Au & Beck 2001), two thirds of them lie
+    within one reported c.o.v. of Phi(-beta), and their mean within three of
+    its standard errors (subset simulation's bias is O(1/n))."""
+    event = _linear(beta)
+    runs = [
+        vp.subset_simulation(event, key=jax.random.key(k), n=1000) for k in range(40)
+    ]
+    p = np.array([r.probability for r in runs])
+    cov = np.array([r.cov for r in runs])
+    exact = norm.sf(beta)
+    spread = p.std(ddof=1) / exact
+    assert 0.7 < spread / np.median(cov) < 1.6
+    assert np.mean(np.abs(p / exact - 1) <= cov) >= 0.5
+    assert abs(p.mean() / exact - 1) < 3 * spread / math.sqrt(len(p)) + 0.01
+    levels = math.ceil(-math.log10(exact))  # p0 = 0.1 a level
+    assert {len(r.thresholds) for r in runs} <= {levels - 1, levels}
+    assert all(r.evaluations == 1000 + 900 * len(r.thresholds) for r in runs)
+
+
+@pytest.mark.parametrize("beta", [3.0, 4.0])
+def test_importance_sampling_at_the_design_point(beta):
+    event = _linear(beta)
+    result = vp.importance_sampling(
+        event, vp.form(event), key=jax.random.key(1), n=10_000
+    )
+    assert result.cov < 0.03
+    assert abs(result.probability / norm.sf(beta) - 1) < 3 * result.cov
+
+
+def test_monte_carlo_probability():
+    result = vp.monte_carlo_probability(_linear(2.0), key=jax.random.key(0), n=50_000)
+    assert result.cov == pytest.approx(
+        math.sqrt((1 - result.probability) / (50_000 * result.probability))
+    )
+    assert abs(result.probability / norm.sf(2.0) - 1) < 3 * result.cov
+
+
+def _four_branch(x):
+    """The four-branch series system (Waarts 2000) with k = 7."""
+    a, b = x["a"], x["b"]
+    s, d = (a + b) / math.sqrt(2.0), a - b
+    g = jnp.minimum(
+        jnp.minimum(3 + 0.1 * d**2 - s, 3 + 0.1 * d**2 + s),
+        jnp.minimum(d + 7 / math.sqrt(2.0), -d + 7 / math.sqrt(2.0)),
+    )
+    return -g  # failure is g <= 0, i.e. q = -g > 0
+
+
+def test_four_branch_series_system():
+    event = vp.Event(_four_branch, STANDARD, 0.0)
+    # The reference: 4 x 10^6 direct samples in numpy.
+    rng = np.random.default_rng(7)
+    u = rng.standard_normal((4_000_000, 2))
+    fails = np.asarray(_four_branch({"a": u[:, 0], "b": u[:, 1]})) > 0
+    reference = fails.mean()
+    reference_cov = math.sqrt((1 - reference) / (fails.size * reference))
+    sus = vp.subset_simulation(event, key=jax.random.key(5), n=2000)
+    tolerance = 3 * math.hypot(sus.cov, reference_cov)
+    assert abs(sus.probability / reference - 1) < tolerance
+    # FORM finds one branch's design point, (3, 3) / sqrt 2 with beta = 3
+    # (branch 1 is at least 3 - s, with equality on the diagonal): it misses
+    # the other three branches, so Phi(-3) understates the probability.
+    result = vp.form(event, start=[0.1, 0.2])
+    assert float(result.beta) == pytest.approx(3.0, abs=1e-8)
+    assert float(result.probability) < 0.7 * reference
+
+
+def test_form_at_a_vanishing_gradient_and_unconverged():
+    event = vp.Event(_four_branch, STANDARD, 0.0)
+    # At the origin branches 1 and 2 tie with opposite gradients.
+    with pytest.raises(FloatingPointError, match="gradient vanishes"):
+        vp.form(event)
+    curved = vp.Event(lambda x: x["a"] + 0.3 * x["b"] ** 2, STANDARD, 3.0)
+    with pytest.raises(RuntimeError, match="did not converge in 1 iterations"):
+        vp.form(curved, max_iterations=1)
+
+
+def test_bad_arguments_are_named():
+    event = _linear(3.0)
+    key = jax.random.key(0)
+    with pytest.raises(ValueError, match="`p0`"):
+        vp.subset_simulation(event, key=key, p0=0.3)
+    with pytest.raises(ValueError, match="multiple of 1 / p0 = 10"):
+        vp.subset_simulation(event, key=key, n=1005)
+    with pytest.raises(ValueError, match="`rho`"):
+        vp.subset_simulation(event, key=key, rho=1.0)
+    with pytest.raises(RuntimeError, match="did not reach the failure domain in 1"):
+        vp.subset_simulation(_linear(4.0), key=key, max_levels=1)
+    with pytest.raises(ValueError, match=r"`center` must have shape \(2,\)"):
+        vp.importance_sampling(event, [0.0], key=key)
+    with pytest.raises(TypeError, match="`event` must be a vehpc.Event"):
+        vp.form(lambda u: u)
+    with pytest.raises(ValueError, match="`limit` must be a scalar"):
+        vp.Event(lambda x: x["a"], STANDARD, jnp.ones(2))
+    with pytest.raises(TypeError, match=r"uncertain\['a'\] must be a vehpc"):
+        vp.Event(lambda x: x["a"], {"a": 1.0}, 0.0)
+    wrong = vp.Event(lambda x: jnp.stack([x["a"], x["b"]]), STANDARD, 0.0)
+    with pytest.raises(ValueError, match="must return shape"):
+        vp.monte_carlo_probability(wrong, key=key, n=10)
+    nan = vp.Event(lambda x: jnp.where(x["a"] > 1.0, jnp.nan, x["a"]), STANDARD, 0.0)
+    with pytest.raises(FloatingPointError, match="not finite at .* inputs"):
+        vp.monte_carlo_probability(nan, key=key, n=100)

@@ -1,0 +1,333 @@
+"""Scalar quantities of interest of a trajectory (the value at a time, a peak,
+an RMS, the time above a threshold, a first passage), composable by arithmetic.
+
+Each is a function of the output times `ts` and one member's trajectory `ys`
+`(times, states)`; between output times a trajectory is read as piecewise
+linear, so the quantities are those of the saved outputs (choose `ts` fine
+enough for a peak or a crossing). `vehpc.Event` evaluates them inside the
+compiled ensemble solve.
+"""
+
+import abc
+import operator
+from collections.abc import Callable
+
+import equinox as eqx
+import jax
+import jax.numpy as jnp
+import numpy as np
+from jaxtyping import Array, ArrayLike, Float
+
+from ._misc import check_int
+
+
+class AbstractQoI(eqx.Module):
+    """A scalar of one trajectory: `qoi(ts, ys)` with `ts` `(times,)` and `ys`
+    `(times, states)`. QoIs combine with `+ - * /`, with numbers or each other
+    (`Peak(0) - Peak(2)`), and `abs()`."""
+
+    @abc.abstractmethod
+    def __call__(
+        self, ts: Float[Array, " times"], ys: Float[Array, "times states"]
+    ) -> Float[Array, ""]:
+        """The quantity of the trajectory `ys` saved at `ts`."""
+
+    def check(self, ts: np.ndarray, n_states: int) -> None:
+        """Raise `ValueError` if the QoI does not fit output times `ts` and
+        `n_states` states (called with concrete values before compiling)."""
+
+    def __add__(self, other):
+        return _Combined("+", self, _qoi(other))
+
+    def __radd__(self, other):
+        return _Combined("+", _qoi(other), self)
+
+    def __sub__(self, other):
+        return _Combined("-", self, _qoi(other))
+
+    def __rsub__(self, other):
+        return _Combined("-", _qoi(other), self)
+
+    def __mul__(self, other):
+        return _Combined("*", self, _qoi(other))
+
+    def __rmul__(self, other):
+        return _Combined("*", _qoi(other), self)
+
+    def __truediv__(self, other):
+        return _Combined("/", self, _qoi(other))
+
+    def __rtruediv__(self, other):
+        return _Combined("/", _qoi(other), self)
+
+    def __neg__(self):
+        return _Combined("*", _Constant(-1.0), self)
+
+    def __abs__(self):
+        return Function(jnp.abs, self)
+
+
+def _qoi(x) -> AbstractQoI:
+    if isinstance(x, AbstractQoI):
+        return x
+    if isinstance(x, (int, float, np.integer, np.floating)) and not isinstance(x, bool):
+        return _Constant(float(x))
+    raise TypeError(
+        f"a QoI combines with numbers or other QoIs, got {type(x).__name__}"
+    )
+
+
+_OPERATORS = {
+    "+": operator.add,
+    "-": operator.sub,
+    "*": operator.mul,
+    "/": operator.truediv,
+}
+
+
+class _Constant(AbstractQoI):
+    value: float = eqx.field(static=True)
+
+    def __call__(self, ts, ys):
+        return jnp.asarray(self.value, ys.dtype)
+
+
+class _Combined(AbstractQoI):
+    op: str = eqx.field(static=True)
+    left: AbstractQoI
+    right: AbstractQoI
+
+    def __call__(self, ts, ys):
+        return _OPERATORS[self.op](self.left(ts, ys), self.right(ts, ys))
+
+    def check(self, ts, n_states):
+        self.left.check(ts, n_states)
+        self.right.check(ts, n_states)
+
+
+class Function(AbstractQoI):
+    """`fn(*(q(ts, ys) for q in qois))`: a JAX function of other QoIs' values,
+    or with no `qois`, `fn(ts, ys)` of the trajectory itself (a scalar)."""
+
+    fn: Callable = eqx.field(static=True)
+    qois: tuple[AbstractQoI, ...]
+
+    def __init__(self, fn: Callable, *qois: AbstractQoI):
+        if not callable(fn):
+            raise TypeError(f"`fn` must be callable, got {type(fn).__name__}")
+        self.fn = fn
+        self.qois = tuple(_qoi(q) for q in qois)
+
+    def __call__(self, ts, ys):
+        if not self.qois:
+            return jnp.asarray(self.fn(ts, ys))
+        return jnp.asarray(self.fn(*(q(ts, ys) for q in self.qois)))
+
+    def check(self, ts, n_states):
+        for q in self.qois:
+            q.check(ts, n_states)
+
+
+def _check_state(state, n_states: int) -> None:
+    if state >= n_states:
+        raise ValueError(f"`state` must be below the {n_states} states, got {state}")
+
+
+def _check_time(name: str, t, ts: np.ndarray) -> None:
+    if t is not None and not ts[0] <= t <= ts[-1]:
+        raise ValueError(
+            f"`{name}` must lie within the output times [{ts[0]:g}, {ts[-1]:g}], "
+            f"got {t:g}"
+        )
+
+
+def _time(name: str, t) -> float | None:
+    if t is None:
+        return None
+    if isinstance(t, bool) or not isinstance(t, (int, float, np.integer, np.floating)):
+        raise TypeError(f"`{name}` must be a number or None, got {t!r}")
+    return float(t)
+
+
+class _AbstractWindowed(AbstractQoI):
+    """A QoI of one state over the output times in `[start, stop]`."""
+
+    state: eqx.AbstractVar[int]
+    start: eqx.AbstractVar[float | None]
+    stop: eqx.AbstractVar[float | None]
+
+    def _init_window(self, state, start, stop):
+        self.state = check_int("state", state, 0)
+        self.start = _time("start", start)
+        self.stop = _time("stop", stop)
+        if self.start is not None and self.stop is not None:
+            if self.stop <= self.start:
+                raise ValueError(
+                    f"`stop` must be after `start`, got [{self.start}, {self.stop}]"
+                )
+
+    def _inside(self, ts):
+        inside = jnp.ones(ts.shape, bool)
+        if self.start is not None:
+            inside = inside & (ts >= self.start)
+        if self.stop is not None:
+            inside = inside & (ts <= self.stop)
+        return inside
+
+    def check(self, ts, n_states):
+        _check_state(self.state, n_states)
+        _check_time("start", self.start, ts)
+        _check_time("stop", self.stop, ts)
+        inside = np.ones(ts.shape, bool)
+        if self.start is not None:
+            inside &= ts >= self.start
+        if self.stop is not None:
+            inside &= ts <= self.stop
+        if inside.sum() < 2:
+            raise ValueError(
+                f"the window [{self.start}, {self.stop}] holds {inside.sum()} "
+                "output time(s); it needs at least 2"
+            )
+
+
+class Value(AbstractQoI):
+    """The state `state` at time `time`, linearly interpolated between the
+    output times."""
+
+    state: int = eqx.field(static=True)
+    time: float = eqx.field(static=True)
+
+    def __init__(self, state: int, time: float):
+        self.state = check_int("state", state, 0)
+        t = _time("time", time)
+        if t is None:
+            raise TypeError("`time` must be a number, got None")
+        self.time = t
+
+    def __call__(self, ts, ys):
+        return jnp.interp(jnp.asarray(self.time, ts.dtype), ts, ys[:, self.state])
+
+    def check(self, ts, n_states):
+        _check_state(self.state, n_states)
+        _check_time("time", self.time, ts)
+
+
+class Peak(_AbstractWindowed):
+    """The largest value of state `state` (of its magnitude with `absolute`)
+    over the output times in `[start, stop]` (the whole run by default)."""
+
+    state: int = eqx.field(static=True)
+    start: float | None = eqx.field(static=True)
+    stop: float | None = eqx.field(static=True)
+    absolute: bool = eqx.field(static=True)
+
+    def __init__(
+        self,
+        state: int,
+        start: float | None = None,
+        stop: float | None = None,
+        *,
+        absolute: bool = False,
+    ):
+        self._init_window(state, start, stop)
+        self.absolute = bool(absolute)
+
+    def __call__(self, ts, ys):
+        y = ys[:, self.state]
+        if self.absolute:
+            y = jnp.abs(y)
+        return jnp.max(jnp.where(self._inside(ts), y, -jnp.inf))
+
+
+class RMS(_AbstractWindowed):
+    """The root mean square of state `state` over `[start, stop]` (the whole
+    run by default): `sqrt(integral y^2 dt / length)` by the trapezoidal rule
+    on the output times inside the window."""
+
+    state: int = eqx.field(static=True)
+    start: float | None = eqx.field(static=True)
+    stop: float | None = eqx.field(static=True)
+
+    def __init__(self, state: int, start: float | None = None, stop=None):
+        self._init_window(state, start, stop)
+
+    def __call__(self, ts, ys):
+        inside = self._inside(ts)
+        both = inside[1:] & inside[:-1]
+        y2 = ys[:, self.state] ** 2
+        dt = jnp.where(both, jnp.diff(ts), 0.0)
+        area = jnp.sum(0.5 * (y2[1:] + y2[:-1]) * dt)
+        return jnp.sqrt(area / jnp.sum(dt))
+
+
+class TimeAbove(_AbstractWindowed):
+    """The time state `state` spends above `threshold` within `[start, stop]`,
+    its piecewise linear interpolant's crossings solved exactly."""
+
+    state: int = eqx.field(static=True)
+    threshold: Float[Array, ""]
+    start: float | None = eqx.field(static=True)
+    stop: float | None = eqx.field(static=True)
+
+    def __init__(self, state: int, threshold: float, start=None, stop=None):
+        self._init_window(state, start, stop)
+        self.threshold = jnp.asarray(threshold, float)
+
+    def __call__(self, ts, ys):
+        inside = self._inside(ts)
+        both = inside[1:] & inside[:-1]
+        a = ys[:-1, self.state] - self.threshold
+        b = ys[1:, self.state] - self.threshold
+        mixed = (a > 0) != (b > 0)
+        gap = jnp.where(mixed, jnp.abs(a - b), 1.0)
+        share = jnp.where(mixed, jnp.maximum(a, b) / gap, jnp.where(a > 0, 1.0, 0.0))
+        return jnp.sum(jnp.where(both, share * jnp.diff(ts), 0.0))
+
+
+class FirstPassage(AbstractQoI):
+    """The first time state `state` exceeds `threshold` (the linear
+    interpolant's crossing), `ts[0]` if it starts above, and `ts[-1]` if it
+    never does (the passage time censored at the end of the run)."""
+
+    state: int = eqx.field(static=True)
+    threshold: Float[Array, ""]
+
+    def __init__(self, state: int, threshold: float):
+        self.state = check_int("state", state, 0)
+        self.threshold = jnp.asarray(threshold, float)
+
+    def __call__(self, ts, ys):
+        y = ys[:, self.state] - self.threshold
+        above = y > 0
+        # The first crossing interval [k, k + 1]: y_k <= 0 < y_(k+1).
+        up = ~above[:-1] & above[1:]
+        k = jnp.argmax(up)
+        a, b = y[k], y[k + 1]
+        crossing = ts[k] + (ts[k + 1] - ts[k]) * (-a) / jnp.where(up[k], b - a, 1.0)
+        passed = jnp.where(jnp.any(up), crossing, ts[-1])
+        return jnp.where(above[0], ts[0], passed)
+
+    def check(self, ts, n_states):
+        _check_state(self.state, n_states)
+
+
+def qoi_of(qoi) -> AbstractQoI:
+    """`qoi` as an `AbstractQoI`, or a `TypeError` saying what was expected."""
+    if isinstance(qoi, AbstractQoI):
+        return qoi
+    raise TypeError(
+        "`qoi` must be a vehpc.qoi quantity (e.g. vehpc.qoi.Peak(0), or "
+        f"vehpc.qoi.Function(fn) of the trajectory), got {type(qoi).__name__}"
+    )
+
+
+def evaluate(
+    qoi: AbstractQoI, ts: Float[ArrayLike, " times"], ys: Float[ArrayLike, "..."]
+) -> Float[Array, "..."]:
+    """`qoi` of one trajectory `(times, states)` or a batch `(*batch, times,
+    states)`."""
+    ts, ys = jnp.asarray(ts), jnp.asarray(ys)
+    fn = qoi
+    for _ in range(ys.ndim - 2):
+        fn = jax.vmap(fn, in_axes=(None, 0))
+    return fn(ts, ys)
