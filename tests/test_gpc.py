@@ -1,5 +1,6 @@
 """gPC against closed-form moments and a quadrature reference over scipy solves."""
 
+import equinox as eqx
 import jax
 import jax.numpy as jnp
 import numpy as np
@@ -97,6 +98,10 @@ def test_decay_two_inputs_moments_and_sobol():
     np.testing.assert_allclose(s.total["y0"][:, 0], 1 - v_k / var, atol=1e-5)
     np.testing.assert_allclose(s.total["k"][:, 0], 1 - v_y0 / var, atol=1e-5)
     assert abs(float(s.first["k"][0, 0])) < 1e-12  # at t = 0, y = y0 alone
+    # In two dimensions the interaction is what the first orders leave.
+    np.testing.assert_allclose(
+        s.second["y0", "k"][:, 0], 1 - (v_y0 + v_k) / var, atol=1e-5
+    )
     # Surrogate against direct solutions at points off the collocation nodes.
     xi = jnp.asarray([[0.3, -0.7], [-0.95, 0.9], [0.0, 0.5]])
     x = np.asarray(problem.from_standard(xi))
@@ -104,6 +109,100 @@ def test_decay_two_inputs_moments_and_sobol():
     # Interpolation error grows toward the corners of the square (~1e-5 at
     # (-0.95, 0.9), t = 2), well below the 1e-4 asserted.
     np.testing.assert_allclose(pc(xi)[:, :, 0], exact, rtol=1e-4)
+
+
+class _Constant(vp.AbstractModel):
+    """A constant state `f(a, b, c)` of the model's fields."""
+
+    f: object = eqx.field(static=True)
+    a: float | jax.Array = 0.0
+    b: float | jax.Array = 0.0
+    c: float | jax.Array = 0.0
+
+    def vector_field(self, t, y):
+        return jnp.zeros_like(y)
+
+    def initial_state(self):
+        args = (jnp.asarray(v, float) for v in (self.a, self.b, self.c))
+        return jnp.stack([self.f(*args)])
+
+
+def _ishigami(a, b, c):
+    return jnp.sin(a) + 7 * jnp.sin(b) ** 2 + 0.1 * c**4 * jnp.sin(a)
+
+
+def test_second_order_sobol_of_ishigami():
+    """Ishigami (1990): V = 7^2/8 + 0.1 pi^4/5 + 0.01 pi^8/18 + 1/2, the only
+    interaction V13 = 0.01 pi^8 (1/18 - 1/50), S13 = 0.2437. The expansion of
+    sin on [-pi, pi] converges spectrally: at order 10 the indices are within
+    ~1e-5 (tensor Gauss, 11^3 nodes)."""
+    law = vp.Uniform(-np.pi, np.pi)
+    model = _Constant(_ishigami)
+    problem = vp.Problem(model, {"a": law, "b": law, "c": law}, jnp.linspace(0, 1, 2))
+    s = vp.gpc(problem, 10, "gauss").sobol()
+    v = 49 / 8 + 0.1 * np.pi**4 / 5 + 0.01 * np.pi**8 / 18 + 0.5
+    s13 = 0.01 * np.pi**8 * (1 / 18 - 1 / 50) / v
+    assert s13 == pytest.approx(0.2437, abs=1e-4)
+    assert float(s.second["a", "c"][0, 0]) == pytest.approx(s13, abs=1e-4)
+    assert abs(float(s.second["a", "b"][0, 0])) < 1e-10
+    assert abs(float(s.second["b", "c"][0, 0])) < 1e-10
+    assert float(s.first["a"][0, 0]) == pytest.approx(
+        0.5 * (1 + 0.1 * np.pi**4 / 5) ** 2 / v, abs=1e-4
+    )
+    assert float(s.first["b"][0, 0]) == pytest.approx(49 / 8 / v, abs=1e-4)
+
+
+def test_skewness_and_kurtosis_of_exp_of_a_normal():
+    """y = exp(x), x ~ N(0, 0.5): skewness (e^s2 + 2) sqrt(e^s2 - 1), kurtosis
+    e^4s2 + 2 e^3s2 + 3 e^2s2 - 3; the Hermite coefficients s^k / sqrt(k!) fall
+    below 1e-13 of the variance by order 14."""
+    model = _Constant(lambda a, b, c: jnp.exp(a))
+    problem = vp.Problem(model, {"a": vp.Normal(0.0, 0.5)}, jnp.linspace(0, 1, 2))
+    pc = vp.gpc(problem, 14, "gauss")
+    e = np.exp(0.25)
+    skew = (e + 2) * np.sqrt(e - 1)
+    kurt = e**4 + 2 * e**3 + 3 * e**2 - 3
+    assert float(pc.skewness()[0, 0]) == pytest.approx(skew, rel=1e-10)
+    assert float(pc.kurtosis()[0, 0]) == pytest.approx(kurt, rel=1e-10)
+
+
+def test_skewness_and_kurtosis_in_two_dimensions():
+    """A cubic in a uniform and a Gamma input is its own order-3 expansion:
+    its moments against numpy's Gauss-Legendre / Gauss-Laguerre quadrature of
+    the function itself."""
+    model = _Constant(lambda a, b, c: 1 + 2 * a + 3 * a * b + b**3 / 4)
+    laws = {"a": vp.Uniform(-1.0, 2.0), "b": vp.Gamma(2.0, 0.5)}
+    problem = vp.Problem(model, laws, jnp.linspace(0, 1, 2))
+    pc = vp.gpc(problem, 3, "gauss")
+    xa, wa = np.polynomial.legendre.leggauss(12)
+    xa, wa = 0.5 + 1.5 * xa, wa / 2
+    # Gamma(2, 0.5): density t e^-t / Gamma(2) in t = b / 0.5.
+    xb, wb = sps.roots_genlaguerre(12, 1.0)
+    xb, wb = 0.5 * xb, wb / sps.gamma(2.0)
+    a, b = np.meshgrid(xa, xb, indexing="ij")
+    w = np.outer(wa, wb)
+    y = 1 + 2 * a + 3 * a * b + b**3 / 4
+    mean = np.sum(w * y)
+    m2, m3, m4 = (np.sum(w * (y - mean) ** k) for k in (2, 3, 4))
+    assert float(pc.skewness()[0, 0]) == pytest.approx(m3 / m2**1.5, rel=1e-10)
+    assert float(pc.kurtosis()[0, 0]) == pytest.approx(m4 / m2**2, rel=1e-10)
+    # A deterministic output (here the constant at t = 0 of a fixed state)
+    # reports 0, not NaN.
+    flat = vp.Problem(
+        _Constant(lambda a, b, c: 1.0 + 0 * a), laws, jnp.linspace(0, 1, 2)
+    )
+    assert float(vp.gpc(flat, 2, "gauss").skewness()[0, 0]) == 0.0
+
+
+def test_exact_moments_refuse_a_grid_too_large():
+    law = vp.Uniform(-1.0, 1.0)
+    problem = vp.Problem(Decay(), {"k": law, "y0": law}, TS)
+    pc = vp.gpc(problem, 2)
+    big = eqx.tree_at(
+        lambda r: r.basis, pc, vp.PolynomialBasis([law.polynomials()] * 8, 4)
+    )
+    with pytest.raises(ValueError, match=r"need 9\^8 quadrature points"):
+        big.kurtosis()
 
 
 def test_ecm_interpolates_its_nodes():

@@ -8,7 +8,13 @@ import numpy as np
 from jaxtyping import Array, ArrayLike, Float, PRNGKeyArray
 
 from ._basis import PolynomialBasis
-from ._collocation import AbstractCollocation, Design, Regression, collocation_of
+from ._collocation import (
+    AbstractCollocation,
+    Design,
+    Regression,
+    collocation_of,
+    rule_of,
+)
 from ._ensemble import solve_at_nodes
 from ._misc import check_int, on_device
 from ._problem import Problem
@@ -17,16 +23,21 @@ from ._statistics import DETERMINISTIC, safe_sqrt
 
 
 class SobolIndices(eqx.Module):
-    """First-order and total Sobol indices, each a dict `name -> (times, states)`.
+    """First-order, second-order and total Sobol indices: `first` and `total`
+    dicts `name -> (times, states)`, `second` a dict `(name_i, name_j) ->
+    (times, states)` over the pairs `i < j` in the inputs' order.
 
     Computed from the coefficients (Sudret 2008): the share of the variance of
-    the terms that depend on `name` only (first order) or at all (total). Where
-    the output is deterministic (its std below 1e-10 of its RMS value, e.g. a
-    fixed initial state) the indices are reported as 0.
+    the terms that depend on `name` only (first order), on exactly the pair
+    (second order, the interaction beyond the two first-order shares) or on
+    `name` at all (total). Where the output is deterministic (its std below
+    1e-10 of its RMS value, e.g. a fixed initial state) the indices are
+    reported as 0.
     """
 
     first: dict[str, Float[Array, "times states"]]
     total: dict[str, Float[Array, "times states"]]
+    second: dict[tuple[str, str], Float[Array, "times states"]]
 
 
 class GPCResult(eqx.Module):
@@ -74,14 +85,36 @@ class GPCResult(eqx.Module):
         # Below this the output is deterministic up to rounding in the projection.
         positive = var > DETERMINISTIC**2 * jnp.sum(sq, axis=0)
         denom = jnp.where(positive, var, 1.0)
-        first, total = {}, {}
+
+        def share(terms):
+            return jnp.where(positive, jnp.sum(sq[terms], axis=0) / denom, 0.0)
+
+        active = index > 0
+        count = active.sum(axis=1)
+        first, total, second = {}, {}, {}
         for i, name in enumerate(self.names):
-            others = np.delete(index, i, axis=1)
-            only = (index[:, i] > 0) & np.all(others == 0, axis=1)
-            anyi = index[:, i] > 0
-            first[name] = jnp.where(positive, jnp.sum(sq[only], axis=0) / denom, 0.0)
-            total[name] = jnp.where(positive, jnp.sum(sq[anyi], axis=0) / denom, 0.0)
-        return SobolIndices(first, total)
+            first[name] = share(active[:, i] & (count == 1))
+            total[name] = share(active[:, i])
+            for j in range(i + 1, len(self.names)):
+                pair = active[:, i] & active[:, j] & (count == 2)
+                second[name, self.names[j]] = share(pair)
+        return SobolIndices(first, total, second)
+
+    def skewness(self) -> Float[Array, "times states"]:
+        """The surrogate's skewness `E[(y - mean)^3] / std^3`, exact: by tensor
+        Gauss quadrature of the germs' measure with `2p + 1` points a dimension
+        (exact for the degree-`3p` integrand). 0 where the output is
+        deterministic.
+
+        **Raises:** `ValueError` when that grid, `(2p + 1)^dim` points, exceeds
+        2^20 (use `sample`)."""
+        return _standardised(self, 3)
+
+    def kurtosis(self) -> Float[Array, "times states"]:
+        """The surrogate's kurtosis `E[(y - mean)^4] / std^4` (3 for a normal
+        output, not the excess), exact as `skewness` is; 0 where the output is
+        deterministic."""
+        return _standardised(self, 4)
 
     def loo(self, corrected: bool = True) -> Float[Array, "times states"]:
         """The leave-one-out error of a least-squares fit (`Regression`), per
@@ -171,6 +204,50 @@ class GPCResult(eqx.Module):
             axis=-1,
         )
         return self(xi)
+
+
+# The largest tensor grid `skewness` and `kurtosis` integrate on.
+_MAX_MOMENT_POINTS = 2**20
+
+
+def _standardised(result: "GPCResult", power: int) -> Float[Array, "times states"]:
+    p, dim = result.basis.order, result.basis.dim
+    per_axis = 2 * p + 1  # exact for degree 4p >= power * p
+    if per_axis**dim > _MAX_MOMENT_POINTS:
+        raise ValueError(
+            f"the exact moments of an order-{p} expansion in {dim} dimensions need "
+            f"{per_axis}^{dim} quadrature points (more than {_MAX_MOMENT_POINTS}); "
+            "estimate them from `sample` instead"
+        )
+    rules = [rule_of(f, per_axis - 1) for f in result.basis.families]
+    grids = np.meshgrid(*[r.roots for r in rules], indexing="ij")
+    points = np.stack([g.ravel() for g in grids], axis=-1)
+    weights = np.prod(
+        np.meshgrid(*[r.weights for r in rules], indexing="ij"), axis=0
+    ).ravel()
+    return _central(result, on_device(points), on_device(weights), power)
+
+
+@eqx.filter_jit
+def _central(result: "GPCResult", points, weights, power: int):
+    """`E[(y - mean)^power] / std^power` by the weighted sum over `points`, in
+    chunks of 4096 points (each chunk holds `4096 x times x states`)."""
+    mean, var, _ = _moments(result.coefficients)
+    chunk = min(points.shape[0], 4096)
+    pad = -points.shape[0] % chunk
+    points = jnp.concatenate([points, jnp.zeros((pad, points.shape[1]), points.dtype)])
+    weights = jnp.concatenate([weights, jnp.zeros(pad, weights.dtype)])
+
+    def add(total, block):
+        xi, w = block
+        y = jnp.tensordot(result.basis(xi), result.coefficients, axes=1) - mean[None]
+        return total + jnp.tensordot(w, y**power, axes=1), None
+
+    blocks = (points.reshape(-1, chunk, points.shape[1]), weights.reshape(-1, chunk))
+    moment, _ = jax.lax.scan(add, jnp.zeros_like(mean), blocks)
+    positive = var > DETERMINISTIC**2 * jnp.sum(result.coefficients**2, axis=0)
+    scale = jnp.where(positive, var, 1.0) ** (power / 2)
+    return jnp.where(positive, moment / scale, 0.0)
 
 
 class Exceedance(eqx.Module):
