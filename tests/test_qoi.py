@@ -5,6 +5,7 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 from helpers import Decay
+from scipy.stats import norm
 
 import vehpc as vp
 from vehpc import qoi
@@ -86,7 +87,7 @@ def test_gradient_of_time_above_in_the_threshold():
 
 def test_bad_quantities_are_refused_before_compiling():
     problem = vp.Problem(Decay(), {"k": vp.Normal(1.0, 0.1)}, jnp.linspace(0, 2, 5))
-    with pytest.raises(ValueError, match="`state` must be below the 1 states"):
+    with pytest.raises(ValueError, match="`output` must be below the 1 states"):
         vp.Event(problem, qoi.Peak(1), 0.5)
     with pytest.raises(ValueError, match=r"`time` must lie within the output times"):
         vp.Event(problem, qoi.Value(0, 3.0), 0.5)
@@ -94,7 +95,61 @@ def test_bad_quantities_are_refused_before_compiling():
         vp.Event(problem, qoi.RMS(0, start=0.1, stop=0.6), 0.5)
     with pytest.raises(ValueError, match="`stop` must be after `start`"):
         qoi.Peak(0, start=1.0, stop=0.5)
-    with pytest.raises(TypeError, match="`state` must be an integer"):
+    with pytest.raises(TypeError, match="`output` must be a state index"):
         qoi.Peak(0.5)
     with pytest.raises(TypeError, match="`qoi` must be a vehpc.qoi quantity"):
         vp.Event(problem, lambda ts, ys: ys[-1, 0], 0.5)
+
+
+def test_load_transfer_ratio_at_steady_state():
+    """In a steady turn on flat ground the suspension carries the sprung mass's
+    roll moment `ms h (a_y + g phi)` (eq 44 with the rates zero and eq 43's
+    lateral force `m a_y`), so LTR = 2 ms h (a_y / g + phi) / (m yw) with a_y
+    = V psi'. An understeering car's tyres (40 kN/rad, CG 1.2 m behind the
+    front axle, 1.4 m ahead of the rear) settle within seconds (slowest mode
+    -4.5 /s); Table 5's defaults oversteer past their critical speed."""
+    model = vp.models.RollYawVehicle(
+        terrain=vp.terrain.FlatTerrain(),
+        steering=vp.models.ConstantSteer(0.02),
+        Cf=40e3,
+        Cr=40e3,
+        lf=1.2,
+        lr=1.4,
+    )
+    tight = vp.Integrator(rtol=1e-10, atol=1e-12)
+    ts = jnp.linspace(0, 20, 21)
+    problem = vp.Problem(model, {"kf": vp.Uniform(29e3, 31e3)}, ts, tight)
+    ys = vp.solve_ensemble(problem, jnp.array([[30e3]]))[0]
+    t, y = problem.ts[-1], ys[-1]
+    rates = model.vector_field(t, y)[jnp.array([0, 2, 3, 4])]
+    np.testing.assert_allclose(rates, 0.0, atol=1e-10)
+    a_y = model.V * y[2]
+    expected = 2 * model.ms * model.h * (a_y / model.g + y[3]) / (model.m * model.yw)
+    ltr = model.load_transfer_ratio(t, y)
+    assert float(ltr) == pytest.approx(float(expected), rel=1e-8)
+    assert float(ltr) > 0  # a left turn (delta > 0) loads the right wheels
+
+
+def test_model_outputs_use_each_members_fields():
+    """The peak tyre force with `ku` uncertain: each member's own `ku` enters
+    the output (the QoI sees the member's model)."""
+    model = vp.models.QuarterCar()
+    problem = vp.Problem(
+        model, {"ku": vp.Uniform(1800.0, 2200.0)}, jnp.linspace(0.0, 2.0, 201)
+    )
+    ku = np.array([1850.0, 2000.0, 2150.0])
+    peak = qoi.Peak(vp.models.QuarterCar.tyre_force)
+    event = vp.Event(problem, peak, 1000.0)
+    # The standard normal points whose inputs are `ku`.
+    u = norm.ppf((ku - 1800.0) / 400.0)[:, None]
+    ys = np.asarray(vp.solve_ensemble(problem, jnp.asarray(ku[:, None])))
+    road = np.asarray(jax.vmap(model.road)(problem.ts))
+    expected = np.max(ku[:, None] * (road - ys[:, :, 2]), axis=1)
+    np.testing.assert_allclose(
+        event.limit_state(jnp.asarray(u)), 1000.0 - expected, rtol=1e-9
+    )
+    travel = qoi.Peak(vp.models.QuarterCar.suspension_travel, absolute=True)
+    value = qoi.evaluate(travel, problem.ts, ys[1], model)
+    assert float(value) == pytest.approx(np.max(np.abs(ys[1, :, 0] - ys[1, :, 2])))
+    with pytest.raises(ValueError, match="needs the member's model"):
+        peak(problem.ts, jnp.asarray(ys[0]))

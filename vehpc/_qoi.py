@@ -1,10 +1,10 @@
 """Scalar quantities of interest of a trajectory (the value at a time, a peak,
 an RMS, the time above a threshold, a first passage), composable by arithmetic.
 
-Each is a function of the output times `ts` and one member's trajectory `ys`
-`(times, states)`; between output times a trajectory is read as piecewise
-linear, so the quantities are those of the saved outputs (choose `ts` fine
-enough for a peak or a crossing). `vehpc.Event` evaluates them inside the
+Each is a function of the output times `ts`, one member's trajectory `ys`
+`(times, states)` and its model; between output times a trajectory is read as
+piecewise linear, so the quantities are those of the saved outputs (choose
+`ts` fine enough for a peak or a crossing). `vehpc.Event` evaluates them inside the
 compiled ensemble solve.
 """
 
@@ -19,18 +19,28 @@ import numpy as np
 from jaxtyping import Array, ArrayLike, Float
 
 from ._misc import check_int
+from ._model import AbstractModel
 
 
 class AbstractQoI(eqx.Module):
-    """A scalar of one trajectory: `qoi(ts, ys)` with `ts` `(times,)` and `ys`
-    `(times, states)`. QoIs combine with `+ - * /`, with numbers or each other
-    (`Peak(0) - Peak(2)`), and `abs()`."""
+    """A scalar of one trajectory: `qoi(ts, ys, model)` with `ts` `(times,)`,
+    `ys` `(times, states)` and the member's model (for outputs computed from
+    its fields). QoIs combine with `+ - * /`, with numbers or each other
+    (`Peak(0) - Peak(2)`), and `abs()`.
+
+    The series a QoI reads, its `output`, is a state index or a model output
+    `output(model, t, y) -> scalar`, such as
+    `vehpc.models.RollYawVehicle.load_transfer_ratio`."""
 
     @abc.abstractmethod
     def __call__(
-        self, ts: Float[Array, " times"], ys: Float[Array, "times states"]
+        self,
+        ts: Float[Array, " times"],
+        ys: Float[Array, "times states"],
+        model: AbstractModel | None = None,
     ) -> Float[Array, ""]:
-        """The quantity of the trajectory `ys` saved at `ts`."""
+        """The quantity of the trajectory `ys` saved at `ts` of the member
+        `model` (needed by model outputs)."""
 
     def check(self, ts: np.ndarray, n_states: int) -> None:
         """Raise `ValueError` if the QoI does not fit output times `ts` and
@@ -88,7 +98,7 @@ _OPERATORS = {
 class _Constant(AbstractQoI):
     value: float = eqx.field(static=True)
 
-    def __call__(self, ts, ys):
+    def __call__(self, ts, ys, model=None):
         return jnp.asarray(self.value, ys.dtype)
 
 
@@ -97,8 +107,8 @@ class _Combined(AbstractQoI):
     left: AbstractQoI
     right: AbstractQoI
 
-    def __call__(self, ts, ys):
-        return _OPERATORS[self.op](self.left(ts, ys), self.right(ts, ys))
+    def __call__(self, ts, ys, model=None):
+        return _OPERATORS[self.op](self.left(ts, ys, model), self.right(ts, ys, model))
 
     def check(self, ts, n_states):
         self.left.check(ts, n_states)
@@ -106,8 +116,9 @@ class _Combined(AbstractQoI):
 
 
 class Function(AbstractQoI):
-    """`fn(*(q(ts, ys) for q in qois))`: a JAX function of other QoIs' values,
-    or with no `qois`, `fn(ts, ys)` of the trajectory itself (a scalar)."""
+    """`fn(*(q(ts, ys, model) for q in qois))`: a JAX function of other QoIs'
+    values, or with no `qois`, `fn(ts, ys)` of the trajectory itself (a
+    scalar)."""
 
     fn: Callable = eqx.field(static=True)
     qois: tuple[AbstractQoI, ...]
@@ -118,19 +129,44 @@ class Function(AbstractQoI):
         self.fn = fn
         self.qois = tuple(_qoi(q) for q in qois)
 
-    def __call__(self, ts, ys):
+    def __call__(self, ts, ys, model=None):
         if not self.qois:
             return jnp.asarray(self.fn(ts, ys))
-        return jnp.asarray(self.fn(*(q(ts, ys) for q in self.qois)))
+        return jnp.asarray(self.fn(*(q(ts, ys, model) for q in self.qois)))
 
     def check(self, ts, n_states):
         for q in self.qois:
             q.check(ts, n_states)
 
 
-def _check_state(state, n_states: int) -> None:
-    if state >= n_states:
-        raise ValueError(f"`state` must be below the {n_states} states, got {state}")
+def _output(output) -> int | Callable:
+    if callable(output):
+        return output
+    try:
+        return check_int("output", output, 0)
+    except TypeError:
+        raise TypeError(
+            "`output` must be a state index (int) or a model output "
+            f"`fn(model, t, y)`, got {output!r}"
+        ) from None
+
+
+def _check_output(output, n_states: int) -> None:
+    if not callable(output) and output >= n_states:
+        raise ValueError(f"`output` must be below the {n_states} states, got {output}")
+
+
+def _series(output, ts, ys, model) -> Float[Array, " times"]:
+    """The state `output`, or the model output `output(model, t, y)`, at every
+    output time."""
+    if not callable(output):
+        return ys[:, output]
+    if model is None:
+        raise ValueError(
+            f"the model output {getattr(output, '__qualname__', output)} needs "
+            "the member's model: call the QoI as qoi(ts, ys, model)"
+        )
+    return jax.vmap(lambda t, y: output(model, t, y))(ts, ys)
 
 
 def _check_time(name: str, t, ts: np.ndarray) -> None:
@@ -150,14 +186,14 @@ def _time(name: str, t) -> float | None:
 
 
 class _AbstractWindowed(AbstractQoI):
-    """A QoI of one state over the output times in `[start, stop]`."""
+    """A QoI of one output over the output times in `[start, stop]`."""
 
-    state: eqx.AbstractVar[int]
+    output: eqx.AbstractVar[int | Callable]
     start: eqx.AbstractVar[float | None]
     stop: eqx.AbstractVar[float | None]
 
-    def _init_window(self, state, start, stop):
-        self.state = check_int("state", state, 0)
+    def _init_window(self, output, start, stop):
+        self.output = _output(output)
         self.start = _time("start", start)
         self.stop = _time("stop", stop)
         if self.start is not None and self.stop is not None:
@@ -175,7 +211,7 @@ class _AbstractWindowed(AbstractQoI):
         return inside
 
     def check(self, ts, n_states):
-        _check_state(self.state, n_states)
+        _check_output(self.output, n_states)
         _check_time("start", self.start, ts)
         _check_time("stop", self.stop, ts)
         inside = np.ones(ts.shape, bool)
@@ -191,93 +227,95 @@ class _AbstractWindowed(AbstractQoI):
 
 
 class Value(AbstractQoI):
-    """The state `state` at time `time`, linearly interpolated between the
-    output times."""
+    """The output `output` (a state index or a model output) at time `time`,
+    linearly interpolated between the output times."""
 
-    state: int = eqx.field(static=True)
+    output: int | Callable = eqx.field(static=True)
     time: float = eqx.field(static=True)
 
-    def __init__(self, state: int, time: float):
-        self.state = check_int("state", state, 0)
+    def __init__(self, output: int | Callable, time: float):
+        self.output = _output(output)
         t = _time("time", time)
         if t is None:
             raise TypeError("`time` must be a number, got None")
         self.time = t
 
-    def __call__(self, ts, ys):
-        return jnp.interp(jnp.asarray(self.time, ts.dtype), ts, ys[:, self.state])
+    def __call__(self, ts, ys, model=None):
+        y = _series(self.output, ts, ys, model)
+        return jnp.interp(jnp.asarray(self.time, ts.dtype), ts, y)
 
     def check(self, ts, n_states):
-        _check_state(self.state, n_states)
+        _check_output(self.output, n_states)
         _check_time("time", self.time, ts)
 
 
 class Peak(_AbstractWindowed):
-    """The largest value of state `state` (of its magnitude with `absolute`)
-    over the output times in `[start, stop]` (the whole run by default)."""
+    """The largest value of the output (a state index or a model output; of
+    its magnitude with `absolute`) over the output times in `[start, stop]`
+    (the whole run by default)."""
 
-    state: int = eqx.field(static=True)
+    output: int | Callable = eqx.field(static=True)
     start: float | None = eqx.field(static=True)
     stop: float | None = eqx.field(static=True)
     absolute: bool = eqx.field(static=True)
 
     def __init__(
         self,
-        state: int,
+        output: int | Callable,
         start: float | None = None,
         stop: float | None = None,
         *,
         absolute: bool = False,
     ):
-        self._init_window(state, start, stop)
+        self._init_window(output, start, stop)
         self.absolute = bool(absolute)
 
-    def __call__(self, ts, ys):
-        y = ys[:, self.state]
+    def __call__(self, ts, ys, model=None):
+        y = _series(self.output, ts, ys, model)
         if self.absolute:
             y = jnp.abs(y)
         return jnp.max(jnp.where(self._inside(ts), y, -jnp.inf))
 
 
 class RMS(_AbstractWindowed):
-    """The root mean square of state `state` over `[start, stop]` (the whole
-    run by default): `sqrt(integral y^2 dt / length)` by the trapezoidal rule
-    on the output times inside the window."""
+    """The root mean square of the output over `[start, stop]` (the whole run
+    by default): `sqrt(integral y^2 dt / length)` by the trapezoidal rule on
+    the output times inside the window."""
 
-    state: int = eqx.field(static=True)
+    output: int | Callable = eqx.field(static=True)
     start: float | None = eqx.field(static=True)
     stop: float | None = eqx.field(static=True)
 
-    def __init__(self, state: int, start: float | None = None, stop=None):
-        self._init_window(state, start, stop)
+    def __init__(self, output: int | Callable, start: float | None = None, stop=None):
+        self._init_window(output, start, stop)
 
-    def __call__(self, ts, ys):
+    def __call__(self, ts, ys, model=None):
         inside = self._inside(ts)
         both = inside[1:] & inside[:-1]
-        y2 = ys[:, self.state] ** 2
+        y2 = _series(self.output, ts, ys, model) ** 2
         dt = jnp.where(both, jnp.diff(ts), 0.0)
         area = jnp.sum(0.5 * (y2[1:] + y2[:-1]) * dt)
         return jnp.sqrt(area / jnp.sum(dt))
 
 
 class TimeAbove(_AbstractWindowed):
-    """The time state `state` spends above `threshold` within `[start, stop]`,
+    """The time the output spends above `threshold` within `[start, stop]`,
     its piecewise linear interpolant's crossings solved exactly."""
 
-    state: int = eqx.field(static=True)
+    output: int | Callable = eqx.field(static=True)
     threshold: Float[Array, ""]
     start: float | None = eqx.field(static=True)
     stop: float | None = eqx.field(static=True)
 
-    def __init__(self, state: int, threshold: float, start=None, stop=None):
-        self._init_window(state, start, stop)
+    def __init__(self, output: int | Callable, threshold: float, start=None, stop=None):
+        self._init_window(output, start, stop)
         self.threshold = jnp.asarray(threshold, float)
 
-    def __call__(self, ts, ys):
+    def __call__(self, ts, ys, model=None):
         inside = self._inside(ts)
         both = inside[1:] & inside[:-1]
-        a = ys[:-1, self.state] - self.threshold
-        b = ys[1:, self.state] - self.threshold
+        y = _series(self.output, ts, ys, model) - self.threshold
+        a, b = y[:-1], y[1:]
         mixed = (a > 0) != (b > 0)
         gap = jnp.where(mixed, jnp.abs(a - b), 1.0)
         share = jnp.where(mixed, jnp.maximum(a, b) / gap, jnp.where(a > 0, 1.0, 0.0))
@@ -285,19 +323,19 @@ class TimeAbove(_AbstractWindowed):
 
 
 class FirstPassage(AbstractQoI):
-    """The first time state `state` exceeds `threshold` (the linear
-    interpolant's crossing), `ts[0]` if it starts above, and `ts[-1]` if it
-    never does (the passage time censored at the end of the run)."""
+    """The first time the output exceeds `threshold` (the linear interpolant's
+    crossing), `ts[0]` if it starts above, and `ts[-1]` if it never does (the
+    passage time censored at the end of the run)."""
 
-    state: int = eqx.field(static=True)
+    output: int | Callable = eqx.field(static=True)
     threshold: Float[Array, ""]
 
-    def __init__(self, state: int, threshold: float):
-        self.state = check_int("state", state, 0)
+    def __init__(self, output: int | Callable, threshold: float):
+        self.output = _output(output)
         self.threshold = jnp.asarray(threshold, float)
 
-    def __call__(self, ts, ys):
-        y = ys[:, self.state] - self.threshold
+    def __call__(self, ts, ys, model=None):
+        y = _series(self.output, ts, ys, model) - self.threshold
         above = y > 0
         # The first crossing interval [k, k + 1]: y_k <= 0 < y_(k+1).
         up = ~above[:-1] & above[1:]
@@ -308,7 +346,7 @@ class FirstPassage(AbstractQoI):
         return jnp.where(above[0], ts[0], passed)
 
     def check(self, ts, n_states):
-        _check_state(self.state, n_states)
+        _check_output(self.output, n_states)
 
 
 def qoi_of(qoi) -> AbstractQoI:
@@ -322,12 +360,15 @@ def qoi_of(qoi) -> AbstractQoI:
 
 
 def evaluate(
-    qoi: AbstractQoI, ts: Float[ArrayLike, " times"], ys: Float[ArrayLike, "..."]
+    qoi: AbstractQoI,
+    ts: Float[ArrayLike, " times"],
+    ys: Float[ArrayLike, "..."],
+    model: AbstractModel | None = None,
 ) -> Float[Array, "..."]:
     """`qoi` of one trajectory `(times, states)` or a batch `(*batch, times,
-    states)`."""
+    states)` of the one `model`."""
     ts, ys = jnp.asarray(ts), jnp.asarray(ys)
     fn = qoi
     for _ in range(ys.ndim - 2):
-        fn = jax.vmap(fn, in_axes=(None, 0))
-    return fn(ts, ys)
+        fn = jax.vmap(fn, in_axes=(None, 0, None))
+    return fn(ts, ys, model)

@@ -23,14 +23,20 @@ from ._dependence import GaussianCopula
 from ._distributions import AbstractDistribution
 from ._ensemble import solve_ensemble
 from ._misc import check_int, on_device
+from ._model import state_shape, substitute
 from ._problem import Problem, normal_columns
 from ._qoi import AbstractQoI, qoi_of
 from ._sampling import check_key
 
 
 def _qoi_values(ys: Float[Array, "batch times states"], args):
-    qoi, ts = args
-    return jax.vmap(qoi, in_axes=(None, 0))(ts, ys)
+    """Each member's QoI, of its trajectory and its own model."""
+    qoi, ts, model, names, columns = args
+
+    def one(y, values):
+        return qoi(ts, y, substitute(model, names, values))
+
+    return jax.vmap(one)(ys, columns)
 
 
 class Event(eqx.Module):
@@ -138,15 +144,19 @@ class Event(eqx.Module):
                 self.problem,
                 columns,
                 reduce=_qoi_values,
-                reduce_args=(self.qoi, self.problem.ts),
+                reduce_args=(
+                    self.qoi,
+                    self.problem.ts,
+                    self.problem.model,
+                    self.problem.names,
+                    columns,
+                ),
                 reduce_at_times=False,
             )
         return self.limit - q
 
 
 def _n_states(problem: Problem) -> int:
-    from ._model import state_shape
-
     return int(np.prod(state_shape(problem.model)))
 
 

@@ -62,11 +62,24 @@ class QuarterCar(AbstractModel):
 
     state_names = ("x1", "x1_dot", "x2", "x2_dot")
 
+    def suspension_travel(self, t, y: Float[Array, " 4"]) -> Float[Array, ""]:
+        """`x1 - x2`, the suspension's extension from its static length (m);
+        its magnitude against the bump-stop clearance is the working-space
+        check."""
+        return y[0] - y[2]
+
+    def tyre_force(self, t, y: Float[Array, " 4"]) -> Float[Array, ""]:
+        """`ku (z(t) - x2)`, the tyre's dynamic load (N, positive in
+        compression; the static load is not part of eqs 28-29, whose states are
+        displacements from static equilibrium). A wheel leaves the road where
+        it falls below minus the static load."""
+        return self.ku * (self.road(t) - y[2])
+
     def vector_field(self, t, y):
-        x1, v1, x2, v2 = y[0], y[1], y[2], y[3]
-        spring = self.ks * (x1 - x2) ** 3
+        v1, v2 = y[1], y[3]
+        spring = self.ks * self.suspension_travel(t, y) ** 3
         damper = self.c * (v1 - v2)
-        tyre = self.ku * (self.road(t) - x2)
+        tyre = self.tyre_force(t, y)
         a1 = -(spring + damper) / self.ms
         a2 = (spring + damper + tyre) / self.mu
         return jnp.stack([v1, a1, v2, a2])

@@ -195,20 +195,42 @@ class RollYawVehicle(AbstractModel):
         forces = -self.normal_loads() * lateral
         return phi_f, phi_r, phi_f_dot, phi_r_dot, forces
 
-    def vector_field(self, t, y):
-        beta, psi, r, phi, p = y[0], y[1], y[2], y[3], y[4]
-        m, ms, V, h, g = self.m, self.ms, self.V, self.h, self.g
-        Cf, Cr, lf, lr = self.Cf, self.Cr, self.lf, self.lr
-        delta = self.steering(t)
-        phi_f, phi_r, phi_f_dot, phi_r_dot, forces = self.terrain_inputs(y)
-        T = jnp.sum(forces)
-        T_moment = jnp.sum(forces * jnp.stack([lf, lf, -lr, -lr]))
-        Ms = (
+    def _suspension_moment(self, y, terrain) -> Float[Array, ""]:
+        phi, p = y[3], y[4]
+        phi_f, phi_r, phi_f_dot, phi_r_dot, _ = terrain
+        return (
             -self.kf * (phi - phi_f)
             - self.kr * (phi - phi_r)
             - self.bf * (p - phi_f_dot)
             - self.br * (p - phi_r_dot)
         )
+
+    def suspension_moment(self, t, y: Float[Array, " 7"]) -> Float[Array, ""]:
+        """Eq 39's roll moment `Ms` of the suspension on the body (N m)."""
+        return self._suspension_moment(y, self.terrain_inputs(y))
+
+    def load_transfer_ratio(self, t, y: Float[Array, " 7"]) -> Float[Array, ""]:
+        """The lateral load transfer ratio `LTR = (N_right - N_left) / (m g)`
+        that the suspension's roll moment makes, `-2 Ms / (m g yw)`: the
+        moment `-Ms` on the axles moves `-Ms / yw` of load from the left
+        wheels to the right ones. Positive when the right wheels carry more
+        (the body rolled right, `phi > 0`, in a left turn); `|LTR| = 1` is a
+        wheel lifting off. The unsprung masses and the roll centre's height
+        are left out, as eqs 43-45 leave them out; at steady state on flat
+        ground it equals `2 ms h (a_y / g + phi) / (m yw)`, `a_y = V (beta' +
+        psi')`."""
+        return -2.0 * self.suspension_moment(t, y) / (self.m * self.g * self.yw)
+
+    def vector_field(self, t, y):
+        beta, psi, r, phi, p = y[0], y[1], y[2], y[3], y[4]
+        m, ms, V, h, g = self.m, self.ms, self.V, self.h, self.g
+        Cf, Cr, lf, lr = self.Cf, self.Cr, self.lf, self.lr
+        delta = self.steering(t)
+        terrain = self.terrain_inputs(y)
+        forces = terrain[4]
+        T = jnp.sum(forces)
+        T_moment = jnp.sum(forces * jnp.stack([lf, lf, -lr, -lr]))
+        Ms = self._suspension_moment(y, terrain)
         C = Cf + Cr
         K = Cr * lr - Cf * lf
         D = Cf * lf**2 + Cr * lr**2
