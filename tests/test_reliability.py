@@ -171,3 +171,45 @@ def test_bad_arguments_are_named():
     nan = vp.Event(lambda x: jnp.where(x["a"] > 1.0, jnp.nan, x["a"]), STANDARD, 0.0)
     with pytest.raises(FloatingPointError, match="not finite at .* inputs"):
         vp.monte_carlo_probability(nan, key=key, n=100)
+
+
+def _decay_event(beta):
+    """{y(2) > limit} for y(2) = y0 exp(-2 k), k ~ N(1, 0.2), y0 ~ LogNormal(0,
+    0.1): a half-space of u at distance `beta`."""
+    problem = vp.Problem(
+        Decay(),
+        {"k": vp.Normal(1.0, 0.2), "y0": vp.LogNormal(0.0, 0.1)},
+        jnp.linspace(0.0, 2.0, 21),
+        vp.Integrator(rtol=1e-10, atol=1e-12),
+    )
+    limit = math.exp(-2.0 + beta * math.sqrt(0.1**2 + 0.4**2))
+    return problem, vp.Event(problem, qoi.Value(0, 2.0), limit)
+
+
+def test_probabilities_from_surrogates():
+    """At beta = 3, 2^20 scrambled Sobol points of a gPC (order 6, ECM) or
+    MEgPC (order 3, 4 x 4 elements) surrogate: within 1% of Phi(-3). FORM on
+    the gPC surrogate finds beta within 5e-4 (at order 6 the interpolant's
+    error 3 sigma out, where the design point is, moves the boundary by about
+    1e-4 sigma)."""
+    problem, event = _decay_event(3.0)
+    pc = vp.gpc(problem, 6)
+    on_pc = event.with_surrogate(pc)
+    sampled = vp.monte_carlo_probability(
+        on_pc, key=jax.random.key(0), n=2**20, sampler="sobol"
+    )
+    assert abs(sampled.probability / norm.sf(3.0) - 1) < 0.01
+    assert float(vp.form(on_pc).beta) == pytest.approx(3.0, abs=5e-4)
+    megpc = vp.megpc(problem, 3, elements=(4, 4))
+    on_megpc = event.with_surrogate(megpc)
+    sampled = vp.monte_carlo_probability(
+        on_megpc, key=jax.random.key(0), n=2**20, sampler="sobol"
+    )
+    assert abs(sampled.probability / norm.sf(3.0) - 1) < 0.01
+    with pytest.raises(ValueError, match="expand the event's own problem"):
+        other = vp.Problem(Decay(), {"k": vp.Normal(1.0, 0.2)}, problem.ts)
+        event.with_surrogate(vp.gpc(other, 2))
+    with pytest.raises(ValueError, match="function of the inputs"):
+        _linear(3.0).with_surrogate(pc)
+    with pytest.raises(TypeError, match="GPCResult or vehpc.MEgPCResult"):
+        event.with_surrogate(problem)

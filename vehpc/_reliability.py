@@ -22,11 +22,13 @@ from jaxtyping import Array, Float, PRNGKeyArray
 from ._dependence import GaussianCopula
 from ._distributions import AbstractDistribution
 from ._ensemble import solve_ensemble
+from ._gpc import GPCResult
+from ._megpc import MEgPCResult
 from ._misc import check_int, on_device
 from ._model import state_shape, substitute
 from ._problem import Problem, normal_columns
 from ._qoi import AbstractQoI, qoi_of
-from ._sampling import check_key
+from ._sampling import AbstractSampler, check_key, sampler_of
 
 
 def _qoi_values(ys: Float[Array, "batch times states"], args):
@@ -63,6 +65,7 @@ class Event(eqx.Module):
     distributions: tuple[AbstractDistribution, ...]
     dependence: object
     limit: Float[Array, ""]
+    surrogate: GPCResult | MEgPCResult | None
     names: tuple[str, ...] = eqx.field(static=True)
 
     def __init__(self, model, qoi_or_uncertain, limit, dependence=None):
@@ -117,6 +120,36 @@ class Event(eqx.Module):
         self.limit = jnp.asarray(limit, float)
         if self.limit.shape != ():
             raise ValueError(f"`limit` must be a scalar, got shape {self.limit.shape}")
+        self.surrogate = None
+
+    def with_surrogate(self, result: GPCResult | MEgPCResult) -> "Event":
+        """The same event with the trajectories of `result`, a gPC or MEgPC
+        expansion of this event's problem, in place of the solve: every method
+        then samples or differentiates the surrogate (10^6 evaluations cost
+        about a second where 10^6 solves cost minutes). The estimate is the
+        surrogate's: its error (e.g. `GPCResult.loo`, or a check against the
+        true model at the design point) adds to the method's."""
+        if self.problem is None:
+            raise ValueError(
+                "a surrogate replaces a Problem's trajectories; this event is a "
+                "function of the inputs"
+            )
+        if not isinstance(result, (GPCResult, MEgPCResult)):
+            raise TypeError(
+                "`result` must be a vehpc.GPCResult or vehpc.MEgPCResult, got "
+                f"{type(result).__name__}"
+            )
+        if result.names != self.names or not np.array_equal(
+            np.asarray(result.ts), np.asarray(self.problem.ts)
+        ):
+            raise ValueError(
+                f"`result` expands inputs {result.names} at {len(result.ts)} "
+                f"output times; the event's problem has {self.names} at "
+                f"{len(self.problem.ts)}: expand the event's own problem"
+            )
+        return eqx.tree_at(
+            lambda e: e.surrogate, self, result, is_leaf=lambda x: x is None
+        )
 
     @property
     def dim(self) -> int:
@@ -139,6 +172,11 @@ class Event(eqx.Module):
                     f"the event's function must return shape {u.shape[:1]} for "
                     f"{u.shape[0]} points, got {q.shape}"
                 )
+        elif self.surrogate is not None:
+            ys = _surrogate_trajectories(self.surrogate, u)
+            q = _qoi_values(
+                ys, (self.qoi, self.problem.ts, self.problem.model, self.names, columns)
+            )
         else:
             q = solve_ensemble(
                 self.problem,
@@ -154,6 +192,21 @@ class Event(eqx.Module):
                 reduce_at_times=False,
             )
         return self.limit - q
+
+
+def _surrogate_trajectories(result, z: Float[Array, "n dim"]):
+    """The surrogate's trajectories at standard normal points `z`: the germs'
+    standard points for gPC, their unit cube for MEgPC's elements."""
+    if isinstance(result, GPCResult):
+        xi = jnp.stack(
+            [
+                d.standard_from_score(z[:, i])
+                for i, d in enumerate(result.distributions)
+            ],
+            axis=-1,
+        )
+        return result(xi)
+    return result(jsp.ndtr(z))
 
 
 def _n_states(problem: Problem) -> int:
@@ -376,15 +429,25 @@ def importance_sampling(
 
 
 def monte_carlo_probability(
-    event: Event, *, key: PRNGKeyArray, n: int = 100_000, chunk: int = 4096
+    event: Event,
+    *,
+    key: PRNGKeyArray,
+    n: int = 100_000,
+    sampler: AbstractSampler | str = "random",
+    chunk: int = 4096,
 ) -> FailureProbability:
-    """`P(g <= 0)` by direct Monte Carlo on the true model, with its c.o.v.
-    `sqrt((1 - p) / (n p))` (infinite when no sample failed)."""
+    """`P(g <= 0)` by direct sampling of the inputs' law (the true model, or
+    the surrogate of `Event.with_surrogate`), with the c.o.v. of independent
+    sampling `sqrt((1 - p) / (n p))` (infinite when no sample failed; for
+    `"sobol"` or `"lhs"` points the error is usually smaller than it says).
+    `sampler` draws the points in the unit cube (`vehpc.sample_unit`'s
+    choices); they are evaluated in compiled chunks of `chunk`."""
     if not isinstance(event, Event):
         raise TypeError(f"`event` must be a vehpc.Event, got {type(event).__name__}")
     check_key(key)
     n = check_int("n", n, 1)
-    u = np.asarray(jax.random.normal(key, (n, event.dim)))
+    unit = sampler_of(sampler)(key, n, event.dim)
+    u = np.asarray(jsp.ndtri(unit))
     count = int(np.sum(_values(event, u, _chunk(n, chunk)) <= 0))
     p = count / n
     cov = math.sqrt((1 - p) / (n * p)) if count else math.inf

@@ -117,8 +117,9 @@ class MEgPCResult(eqx.Module):
                 f"`u` must have last axis of size {dim} (the random dimensions "
                 f"{self.names}), got shape {u.shape}"
             )
-        low = jnp.asarray(np.stack([e.low for e in self.elements]))
-        high = jnp.asarray(np.stack([e.high for e in self.elements]))
+        # jnp, not np: the bounds are traced when the result is a jit argument.
+        low = jnp.stack([jnp.asarray(e.low, float) for e in self.elements])
+        high = jnp.stack([jnp.asarray(e.high, float) for e in self.elements])
         x = jnp.stack(
             [d.standard_icdf(u[..., i]) for i, d in enumerate(self.distributions)],
             axis=-1,
