@@ -213,3 +213,27 @@ def test_probabilities_from_surrogates():
         _linear(3.0).with_surrogate(pc)
     with pytest.raises(TypeError, match="GPCResult or vehpc.MEgPCResult"):
         event.with_surrogate(problem)
+
+
+def test_expansion_of_a_qoi():
+    """`gpc(..., qoi=)` expands the scalar itself: for the state at the last
+    time its coefficients are those of the trajectories' expansion there, its
+    mean E[y0] E[exp(-2 k)] = exp(0.005) exp(-2 + 0.08) in closed form, and
+    FORM on it finds the event's beta."""
+    problem, event = _decay_event(3.0)
+    pc = vp.gpc(problem, 6, qoi=event.qoi)
+    full = vp.gpc(problem, 6)
+    assert pc.mean.shape == (1, 1) and pc.ts.shape == (1,)
+    np.testing.assert_allclose(
+        pc.coefficients[:, 0, 0], full.coefficients[:, -1, 0], rtol=1e-12, atol=1e-15
+    )
+    # ECM interpolates: the degree-7 terms alias into the mean (~5e-7 here).
+    assert float(pc.mean[0, 0]) == pytest.approx(math.exp(0.005 - 1.92), rel=2e-6)
+    assert set(pc.sobol().first) == {"k", "y0"}
+    on_pc = event.with_surrogate(pc)
+    assert float(vp.form(on_pc).beta) == pytest.approx(3.0, abs=5e-4)
+    other = vp.gpc(problem, 2, qoi=qoi.Peak(0))
+    with pytest.raises(ValueError, match="not the event's"):
+        event.with_surrogate(other)
+    with pytest.raises(ValueError, match="`output` must be below the 1 states"):
+        vp.gpc(problem, 2, qoi=qoi.Peak(3))

@@ -15,9 +15,11 @@ from ._collocation import (
     collocation_of,
     rule_of,
 )
-from ._ensemble import solve_at_nodes
+from ._ensemble import solve_at_nodes, solve_ensemble
 from ._misc import check_int, on_device
+from ._model import state_shape
 from ._problem import Problem
+from ._qoi import AbstractQoI, member_values, qoi_of
 from ._sampling import AbstractSampler, check_key, sampler_of
 from ._statistics import DETERMINISTIC, safe_sqrt
 
@@ -54,6 +56,9 @@ class GPCResult(eqx.Module):
     - `basis`, `names`, `ts`.
 
     Calling the result evaluates the surrogate at standard points.
+
+    The expansion of a scalar QoI (`gpc(..., qoi=...)`, kept in `qoi`) has one
+    time, the run's last, and one state: its statistics are `(1, 1)` arrays.
     """
 
     coefficients: Float[Array, "terms times states"]
@@ -64,6 +69,7 @@ class GPCResult(eqx.Module):
     ts: Float[Array, " times"]
     names: tuple[str, ...] = eqx.field(static=True)
     rule: AbstractCollocation = eqx.field(static=True)
+    qoi: AbstractQoI | None = None
 
     @property
     def mean(self) -> Float[Array, "times states"]:
@@ -342,12 +348,20 @@ def _project(ys: Float[Array, "nodes times states"], projection):
     return ys, jnp.tensordot(projection, ys, axes=1)
 
 
+def _project_qoi(ys: Float[Array, "nodes times states"], args):
+    """Each node's QoI as a `(nodes, 1, 1)` evaluation, and its coefficients."""
+    projection, qoi_args = args
+    values = member_values(ys, qoi_args)[:, None, None]
+    return values, jnp.tensordot(projection, values, axes=1)
+
+
 def gpc(
     problem: Problem,
     order: int,
     nodes: AbstractCollocation | str = "ecm",
     *,
     key: PRNGKeyArray | None = None,
+    qoi: AbstractQoI | None = None,
 ) -> GPCResult:
     """Generalised polynomial chaos of `problem`'s trajectories by collocation.
 
@@ -362,26 +376,47 @@ def gpc(
       shorthand `"ecm"` (default), `"gauss"` or `"regression"` of the
       default-configured rule.
     - `key`: a `jax.random` key, for `Regression` only (its points).
+    - `qoi`: optional `vehpc.qoi` quantity: expand this scalar of each
+      trajectory instead (computed in the solve, no trajectories kept); the
+      result then has one time (the last) and one state.
 
     **Returns:** a `GPCResult`.
 
     The basis per dimension is the Askey family of its distribution (Table 1).
     All nodes go through one `solve_ensemble` call.
     """
+    if qoi is not None:
+        qoi = qoi_of(qoi)
+        qoi.check(np.asarray(problem.ts), int(np.prod(state_shape(problem.model))))
     basis, des = gpc_design(problem, order, nodes, key=key)
     rule = collocation_of(nodes)
     xi = on_device(des.nodes)
     labels = [f"collocation node {k}" for k in range(xi.shape[0])]
-    ys, coefficients = solve_at_nodes(
-        problem, xi, _project, des.projection, labels=labels
-    )
+    if qoi is None:
+        ys, coefficients = solve_at_nodes(
+            problem, xi, _project, des.projection, labels=labels
+        )
+        ts = problem.ts
+    else:
+        columns = problem.from_standard_columns(xi)
+        qoi_args = (qoi, problem.ts, problem.model, problem.names, columns)
+        ys, coefficients = solve_ensemble(
+            problem,
+            columns,
+            labels=labels,
+            reduce=_project_qoi,
+            reduce_args=(on_device(des.projection), qoi_args),
+            reduce_at_times=False,
+        )
+        ts = problem.ts[-1:]
     return GPCResult(
         coefficients=coefficients,
         basis=basis,
         nodes=xi,
         evaluations=ys,
         distributions=problem.germs,
-        ts=problem.ts,
+        ts=ts,
         names=problem.names,
         rule=rule,
+        qoi=qoi,
     )

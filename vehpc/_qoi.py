@@ -19,7 +19,7 @@ import numpy as np
 from jaxtyping import Array, ArrayLike, Float
 
 from ._misc import check_int
-from ._model import AbstractModel
+from ._model import AbstractModel, substitute
 
 
 class AbstractQoI(eqx.Module):
@@ -347,6 +347,21 @@ class FirstPassage(AbstractQoI):
 
     def check(self, ts, n_states):
         _check_output(self.output, n_states)
+
+
+def member_values(
+    ys: Float[Array, "batch times states"], args
+) -> Float[Array, " batch"]:
+    """Each member's QoI, of its trajectory and its own model: `args` is `(qoi,
+    ts, model, names, columns)`, the members' models being `model` with the
+    fields `names` set from the parameter `columns`. A reduction of
+    `solve_ensemble(..., reduce_at_times=False)`."""
+    qoi, ts, model, names, columns = args
+
+    def one(y, values):
+        return qoi(ts, y, substitute(model, names, values))
+
+    return jax.vmap(one)(ys, columns)
 
 
 def qoi_of(qoi) -> AbstractQoI:

@@ -25,20 +25,10 @@ from ._ensemble import solve_ensemble
 from ._gpc import GPCResult
 from ._megpc import MEgPCResult
 from ._misc import check_int, on_device
-from ._model import state_shape, substitute
+from ._model import state_shape
 from ._problem import Problem, normal_columns
-from ._qoi import AbstractQoI, qoi_of
+from ._qoi import AbstractQoI, member_values, qoi_of
 from ._sampling import AbstractSampler, check_key, sampler_of
-
-
-def _qoi_values(ys: Float[Array, "batch times states"], args):
-    """Each member's QoI, of its trajectory and its own model."""
-    qoi, ts, model, names, columns = args
-
-    def one(y, values):
-        return qoi(ts, y, substitute(model, names, values))
-
-    return jax.vmap(one)(ys, columns)
 
 
 class Event(eqx.Module):
@@ -124,9 +114,11 @@ class Event(eqx.Module):
 
     def with_surrogate(self, result: GPCResult | MEgPCResult) -> "Event":
         """The same event with the trajectories of `result`, a gPC or MEgPC
-        expansion of this event's problem, in place of the solve: every method
-        then samples or differentiates the surrogate (10^6 evaluations cost
-        about a second where 10^6 solves cost minutes). The estimate is the
+        expansion of this event's problem, in place of the solve, or with
+        `result = gpc(problem, ..., qoi=event.qoi)` the expansion of the QoI
+        itself: every method then samples or differentiates the surrogate (an
+        expanded QoI costs a basis evaluation a point: 10^6 in well under a
+        second; trajectories cost one per output time and state). The estimate is the
         surrogate's: its error (e.g. `GPCResult.loo`, or a check against the
         true model at the design point) adds to the method's."""
         if self.problem is None:
@@ -139,13 +131,19 @@ class Event(eqx.Module):
                 "`result` must be a vehpc.GPCResult or vehpc.MEgPCResult, got "
                 f"{type(result).__name__}"
             )
+        expanded = isinstance(result, GPCResult) and result.qoi is not None
+        ts = np.asarray(self.problem.ts)
         if result.names != self.names or not np.array_equal(
-            np.asarray(result.ts), np.asarray(self.problem.ts)
+            np.asarray(result.ts), ts[-1:] if expanded else ts
         ):
             raise ValueError(
                 f"`result` expands inputs {result.names} at {len(result.ts)} "
                 f"output times; the event's problem has {self.names} at "
                 f"{len(self.problem.ts)}: expand the event's own problem"
+            )
+        if expanded and eqx.tree_equal(result.qoi, self.qoi) is not True:
+            raise ValueError(
+                f"`result` expands the QoI {result.qoi}, not the event's {self.qoi}"
             )
         return eqx.tree_at(
             lambda e: e.surrogate, self, result, is_leaf=lambda x: x is None
@@ -172,16 +170,18 @@ class Event(eqx.Module):
                     f"the event's function must return shape {u.shape[:1]} for "
                     f"{u.shape[0]} points, got {q.shape}"
                 )
+        elif isinstance(self.surrogate, GPCResult) and self.surrogate.qoi is not None:
+            q = _surrogate_trajectories(self.surrogate, u)[:, 0, 0]
         elif self.surrogate is not None:
             ys = _surrogate_trajectories(self.surrogate, u)
-            q = _qoi_values(
+            q = member_values(
                 ys, (self.qoi, self.problem.ts, self.problem.model, self.names, columns)
             )
         else:
             q = solve_ensemble(
                 self.problem,
                 columns,
-                reduce=_qoi_values,
+                reduce=member_values,
                 reduce_args=(
                     self.qoi,
                     self.problem.ts,
