@@ -138,6 +138,7 @@ def test_report_is_the_file_it_wrote(tmp_path):
             2000,
             {"lam": 1.5, "steps": 4},
         ),
+        (["reliability", "rollover"], "results/rollover", 1_000_000, {}),
     ],
 )
 def test_cli_dispatch(argv, out, samples, options, tmp_path, monkeypatch, capsys):

@@ -1,7 +1,9 @@
 """The quarter-car reproduction on one case: its report, figures and errors."""
 
+import jax.numpy as jnp
 import pytest
 
+import vehpc as vp
 from vehpc.studies import reproduce_quarter_car
 
 
@@ -83,3 +85,31 @@ def test_reproduce_obstacle_small(tmp_path):
         (s, rule) for s in ("1", "2") for rule in ("ecm", "gauss")
     }
     assert all(float(c) >= 0 and float(c) < float("inf") for r in rows for c in r[3:])
+
+
+@pytest.mark.slow
+def test_rollover_study_small(tmp_path):
+    """Every method's row, and FORM's design point on the event's boundary: the
+    true model there peaks at |LTR| = 1."""
+    pytest.importorskip("matplotlib")
+    from vehpc.studies import rollover_event, rollover_probability
+
+    report = rollover_probability(
+        tmp_path, n_mc=1000, n_subset=200, n_importance=200, n_surrogate=4096, order=2
+    )
+    rows = {r[0]: r for r in _rows(report.markdown, "P(max |LTR| >= 1)")}
+    assert set(rows) == {
+        "FORM",
+        "importance sampling",
+        "subset simulation",
+        "gPC P=2 surrogate",
+        "Monte Carlo",
+    }
+    for row in rows.values():
+        assert 0.0 <= float(row[1]) < 0.05
+    assert len(report.figures) == 2
+    beta = float(report.markdown.split("beta = ", 1)[1].split()[0])
+    event = rollover_event()
+    f = vp.form(event, tol=1e-6)
+    assert float(f.beta) == pytest.approx(beta, abs=1e-4)
+    assert abs(float(event.limit_state(jnp.asarray(f.design_point)[None])[0])) < 1e-5

@@ -1,4 +1,5 @@
-"""The paper's studies and the design study, on top of `vehpc`.
+"""The paper's studies, the design study and the rollover study, on top of
+`vehpc`.
 
 Each study runs its methods, writes `report.md` and PNG figures (with the `plot`
 extra) into an output folder, and returns a `Report`; `vehpc.studies.cli` is the
@@ -26,4 +27,9 @@ from ._report import Report as Report
 from ._roll_yaw import (
     reproduce_roll_yaw as reproduce_roll_yaw,
     roll_yaw_problem as roll_yaw_problem,
+)
+from ._rollover import (
+    rollover_event as rollover_event,
+    rollover_probability as rollover_probability,
+    rollover_problem as rollover_problem,
 )

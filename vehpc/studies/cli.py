@@ -1,5 +1,6 @@
-"""The `vehpc` command line: `vehpc reproduce quarter-car|roll-yaw|obstacle` and
-`vehpc design quarter-car`, each writing `report.md` and figures into `--out`."""
+"""The `vehpc` command line: `vehpc reproduce quarter-car|roll-yaw|obstacle`,
+`vehpc design quarter-car` and `vehpc reliability rollover`, each writing
+`report.md` and figures into `--out`."""
 
 import argparse
 import dataclasses
@@ -13,6 +14,7 @@ from ._obstacle import reproduce_obstacle
 from ._quarter_car import reproduce_quarter_car
 from ._report import Report
 from ._roll_yaw import reproduce_roll_yaw
+from ._rollover import rollover_probability
 
 
 @dataclasses.dataclass(frozen=True)
@@ -34,6 +36,9 @@ STUDIES = {
     ("reproduce", "obstacle"): _Study(reproduce_obstacle, 500, "results/obstacle"),
     ("design", "quarter-car"): _Study(
         design_quarter_car, 2000, "results/design", options=("lam", "steps")
+    ),
+    ("reliability", "rollover"): _Study(
+        rollover_probability, 1_000_000, "results/rollover"
     ),
 }
 
@@ -107,6 +112,15 @@ def _parser() -> argparse.ArgumentParser:
         type=_count(2),
         default=None,
         help="Monte Carlo check samples (2000)",
+    )
+    rel = sub.add_parser("reliability", help="a failure probability study")
+    rel.add_argument("study", choices=_studies("reliability"))
+    rel.add_argument("--out", default=None, help="output folder")
+    rel.add_argument(
+        "--samples",
+        type=_count(2),
+        default=None,
+        help="direct Monte Carlo solves of the reference (1000000)",
     )
     return parser
 
