@@ -237,21 +237,41 @@ def _value_and_gradient(event: Event, u: Float[Array, " dim"]):
     return value, gradient
 
 
-def _values(event: Event, u: np.ndarray, chunk: int) -> np.ndarray:
-    """`g` at the rows of `u`, in compiled chunks of `chunk` rows (the last
-    padded with the origin), checked finite."""
-    n = u.shape[0]
-    pad = -n % chunk
-    rows = np.concatenate([u, np.zeros((pad, u.shape[1]))]) if pad else u
-    out = np.concatenate(
-        [
-            np.asarray(_limit_state(event, on_device(rows[i : i + chunk])))
-            for i in range(0, rows.shape[0], chunk)
-        ]
-    )[:n]
+@eqx.filter_jit
+def _device_values(event: Event, u, chunk: int, unit: bool):
+    """`g` at the rows of `u` (points of the unit cube if `unit`), all chunks
+    in one compiled loop."""
+    z = jsp.ndtri(u) if unit else u
+    n, dim = z.shape
+    pad = jnp.zeros((-n % chunk, dim), z.dtype)
+    blocks = jnp.concatenate([z, pad]).reshape(-1, chunk, dim)
+    return jax.lax.map(event.limit_state, blocks).reshape(-1)[:n]
+
+
+def _values(event: Event, u, chunk: int, unit: bool = False) -> np.ndarray:
+    """`g` at the rows of `u`, standard normal points (or unit-cube points if
+    `unit`), in compiled chunks of `chunk` rows (the last padded with the
+    origin), checked finite. A function or a surrogate runs all chunks in one
+    compiled loop; a model solve goes chunk by chunk from the host (its
+    failed-solve checks and retries are host-side)."""
+    n, dim = u.shape
+    if event.problem is None or event.surrogate is not None:
+        out = np.asarray(_device_values(event, on_device(u), chunk, unit))
+    else:
+        z = np.asarray(jsp.ndtri(u) if unit else u)
+        pad = -n % chunk
+        rows = np.concatenate([z, np.zeros((pad, dim))]) if pad else z
+        out = np.concatenate(
+            [
+                np.asarray(_limit_state(event, on_device(rows[i : i + chunk])))
+                for i in range(0, rows.shape[0], chunk)
+            ]
+        )[:n]
     bad = np.flatnonzero(~np.isfinite(out))
     if bad.size:
-        x = {k: float(v[0]) for k, v in event.inputs(on_device(u[bad[:1]])).items()}
+        first = on_device(np.asarray(u[bad[0] : bad[0] + 1]))
+        first = jsp.ndtri(first) if unit else first
+        x = {k: float(v[0]) for k, v in event.inputs(first).items()}
         raise FloatingPointError(
             f"the limit state is not finite at {bad.size} of {n} points, the "
             f"first at inputs {x}"
@@ -447,8 +467,7 @@ def monte_carlo_probability(
     check_key(key)
     n = check_int("n", n, 1)
     unit = sampler_of(sampler)(key, n, event.dim)
-    u = np.asarray(jsp.ndtri(unit))
-    count = int(np.sum(_values(event, u, _chunk(n, chunk)) <= 0))
+    count = int(np.sum(_values(event, unit, _chunk(n, chunk), unit=True) <= 0))
     p = count / n
     cov = math.sqrt((1 - p) / (n * p)) if count else math.inf
     return FailureProbability(p, cov, n)
