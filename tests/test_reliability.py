@@ -237,3 +237,11 @@ def test_expansion_of_a_qoi():
         event.with_surrogate(other)
     with pytest.raises(ValueError, match="`output` must be below the 1 states"):
         vp.gpc(problem, 2, qoi=qoi.Peak(3))
+
+
+def test_subset_simulation_at_one_in_a_million():
+    """beta = 4.75, P = 1.02e-6: six levels of p0 = 0.1."""
+    result = vp.subset_simulation(_linear(4.75), key=jax.random.key(11), n=2000)
+    assert len(result.thresholds) in (5, 6)  # P is just above 0.1^6
+    assert abs(result.probability / norm.sf(4.75) - 1) < 3 * result.cov
+    assert result.cov < 0.5
