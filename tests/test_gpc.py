@@ -306,3 +306,73 @@ def test_leave_one_out_error_against_refits():
     assert float(jnp.max(exact.loo())) < 1e-20
     with pytest.raises(ValueError, match="needs a least-squares fit"):
         vp.gpc(problem, 2).loo()
+
+
+def _decay_uniform_k():
+    """y = exp(-k t), k ~ U(0.5, 1.5): decreasing in k, so the q-quantile of
+    y(t) is exp(-(1.5 - q) t)."""
+    law = vp.Uniform(0.5, 1.5)
+    return vp.Problem(Decay(), {"k": law}, TS, TIGHT)
+
+
+def test_quantiles_of_gpc_and_megpc():
+    """Against the closed form: the empirical quantile of 10^5 scrambled Sobol
+    points (in one dimension their spacing is 1e-5, the quantile's error about
+    that times the slope, ~1e-5 relative) of expansions whose own error is
+    below 1e-7 (gPC order 8) and 1e-6 (MEgPC order 3 on 4 elements)."""
+    problem = _decay_uniform_k()
+    q = np.array([0.05, 0.5, 0.95])
+    t = np.asarray(TS)
+    exact = np.exp(-(1.5 - q)[:, None] * t[None])
+    key = jax.random.key(0)
+    bands = vp.gpc(problem, 8).quantile(q, key=key)
+    assert bands.shape == (3, len(t), 1)
+    np.testing.assert_allclose(bands[..., 0], exact, rtol=5e-5)
+    bands = vp.megpc(problem, 3, elements=4).quantile(q, key=key)
+    np.testing.assert_allclose(bands[..., 0], exact, rtol=5e-5)
+    with pytest.raises(ValueError, match=r"levels in \[0, 1\]"):
+        vp.gpc(problem, 2).quantile(1.5, key=key)
+
+
+def test_dgsm_and_the_poincare_bound():
+    """y = y0 exp(-k t), y0 ~ U(1, 2), k ~ U(0.5, 1.5): dy/dy0 = exp(-k t) and
+    dy/dk = -t y0 exp(-k t), so nu_y0 = E[exp(-2 k t)] and nu_k = t^2 E[y0^2]
+    E[exp(-2 k t)] in closed form; each bounds its total index through the
+    uniform's Poincare constant (b - a)^2 / pi^2."""
+    problem = vp.Problem(
+        Decay(), {"y0": vp.Uniform(1.0, 2.0), "k": vp.Uniform(0.5, 1.5)}, TS, TIGHT
+    )
+    pc = vp.gpc(problem, order=8, nodes="gauss")
+    t = np.asarray(TS)
+    _, m2 = _decay_moments(("uniform", 0.5, 1.5), t)
+    nu = pc.dgsm()
+    np.testing.assert_allclose(nu["y0"][:, 0], m2, rtol=1e-6)
+    np.testing.assert_allclose(
+        nu["k"][:, 0], t**2 * (7.0 / 3.0) * m2, rtol=1e-6, atol=1e-12
+    )
+    total = pc.sobol().total
+    var = np.asarray(pc.var[:, 0])
+    for name in ("y0", "k"):
+        bound = np.asarray(nu[name][:, 0]) / np.pi**2 / np.where(var > 0, var, 1)
+        assert np.all(np.asarray(total[name][1:, 0]) <= bound[1:] * (1 + 1e-9))
+
+
+def test_sobol_indices_over_a_window():
+    """Aggregated over [1, 2]: each share's variance integrated by the
+    trapezoidal rule over the integrated variance (numpy on the expansion's
+    own per-time partial variances)."""
+    problem = vp.Problem(
+        Decay(), {"y0": vp.Uniform(1.0, 2.0), "k": vp.Uniform(0.5, 1.5)}, TS, TIGHT
+    )
+    pc = vp.gpc(problem, order=5)
+    s, agg = pc.sobol(), pc.sobol(window=(1.0, 2.0))
+    var = np.asarray(pc.var[:, 0])
+    inside = np.asarray(TS) >= 1.0 - 1e-12
+    t = np.asarray(TS)[inside]
+    for name in ("y0", "k"):
+        part = np.asarray(s.first[name][:, 0]) * var
+        expected = np.trapezoid(part[inside], t) / np.trapezoid(var[inside], t)
+        assert agg.first[name].shape == (1, 1)
+        assert float(agg.first[name][0, 0]) == pytest.approx(expected, rel=1e-10)
+    with pytest.raises(ValueError, match="at least two output times"):
+        pc.sobol(window=(1.01, 1.02))

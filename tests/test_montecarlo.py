@@ -166,3 +166,24 @@ def test_histogram_underflow_overflow_and_merge():
         # numpy's last bin is closed; ours is half-open, with the edge in overflow.
         np.testing.assert_array_equal(h.counts[0, s], expected)
     assert np.isnan(float(h.quantile(0.01)[0, 0]))  # in the underflow bin
+
+
+def test_sample_quantiles_from_kept_trajectories():
+    """y = exp(-k t), k ~ U(0.5, 1.5): the q-quantile of y(t) is exp(-(1.5 - q)
+    t). 20000 LHS samples (one per stratum of width 5e-5): the sample quantile
+    is within about 1e-4 of it, relative."""
+    ts = jnp.linspace(0.0, 2.0, 11)
+    problem = vp.Problem(Decay(), {"k": vp.Uniform(0.5, 1.5)}, ts)
+    mc = vp.monte_carlo(
+        problem, 20_000, sampler="lhs", key=jax.random.key(0), keep_trajectories=True
+    )
+    q = np.array([0.05, 0.5, 0.95])
+    bands = mc.quantile(q)
+    np.testing.assert_allclose(
+        bands, np.quantile(np.asarray(mc.trajectories), q, axis=0), rtol=1e-12
+    )
+    exact = np.exp(-(1.5 - q)[:, None] * np.asarray(ts)[None])
+    np.testing.assert_allclose(bands[..., 0], exact, rtol=2e-4)
+    streamed = vp.monte_carlo(problem, 100, key=jax.random.key(0))
+    with pytest.raises(ValueError, match="keep_trajectories=True"):
+        streamed.quantile(0.5)

@@ -21,7 +21,7 @@ from ._model import state_shape
 from ._problem import Problem
 from ._qoi import AbstractQoI, member_values, qoi_of
 from ._sampling import AbstractSampler, check_key, sampler_of
-from ._statistics import DETERMINISTIC, safe_sqrt
+from ._statistics import DETERMINISTIC, check_levels, quantiles_by_time, safe_sqrt
 
 
 class SobolIndices(eqx.Module):
@@ -83,11 +83,19 @@ class GPCResult(eqx.Module):
     def std(self) -> Float[Array, "times states"]:
         return _moments(self.coefficients)[2]
 
-    def sobol(self) -> SobolIndices:
-        """First-order and total Sobol indices at every time and state."""
+    def sobol(self, window: tuple[float, float] | None = None) -> SobolIndices:
+        """First-order, second-order and total Sobol indices at every time and
+        state; with `window = (start, stop)`, the indices of the output over
+        that time window instead (Gamboa et al. 2014's aggregation: each
+        share's variance integrated over the window by the trapezoidal rule on
+        the output times, over the integrated variance), shaped `(1,
+        states)`."""
         index = self.basis.multiindex
-        var = self.var
         sq = self.coefficients**2
+        if window is not None:
+            weights = _window_weights(np.asarray(self.ts), window)
+            sq = jnp.tensordot(sq, on_device(weights), axes=((1,), (0,)))[:, None]
+        var = jnp.sum(sq[1:], axis=0)
         # Below this the output is deterministic up to rounding in the projection.
         positive = var > DETERMINISTIC**2 * jnp.sum(sq, axis=0)
         denom = jnp.where(positive, var, 1.0)
@@ -105,6 +113,48 @@ class GPCResult(eqx.Module):
                 pair = active[:, i] & active[:, j] & (count == 2)
                 second[name, self.names[j]] = share(pair)
         return SobolIndices(first, total, second)
+
+    def dgsm(self) -> dict[str, Float[Array, "times states"]]:
+        """Derivative-based global sensitivity measures of the surrogate,
+        `nu_i = E[(dy / dx_i)^2]` per input, time and state (Sobol &
+        Kucherenko 2009), with `x_i = loc_i + scale_i xi_i` each germ's eq 9
+        map (the inputs themselves when independent, the copula's normal germs
+        otherwise): exact, by tensor Gauss quadrature with `p` points a
+        dimension (the squared derivative has degree `2p - 2`) and `jax.jacfwd`
+        of the basis. They bound the total indices: `S_Ti <= C_i nu_i / Var`,
+        with `C_i` the law's Poincare constant (`(b - a)^2 / pi^2` for a
+        uniform on `[a, b]`, `sigma^2` for a normal).
+
+        **Raises:** `ValueError` beyond 2^20 quadrature points."""
+        points, weights = _tensor_gauss(self, max(self.basis.order, 1))
+        scale = jnp.stack([jnp.asarray(d.scale, float) for d in self.distributions])
+        nu = _dgsm(self, points, weights, scale)
+        return {name: nu[i] for i, name in enumerate(self.names)}
+
+    def quantile(
+        self,
+        q: float | Float[ArrayLike, " levels"],
+        *,
+        key: PRNGKeyArray,
+        n: int = 100_000,
+        sampler: AbstractSampler | str = "sobol",
+    ) -> Float[Array, "levels times states"]:
+        """Quantiles of the surrogate at levels `q` per time and state, from
+        its values at `n` points of the inputs' law (scrambled Sobol points by
+        default), evaluated 8 output times at a time: a 5-95% band is
+        `pc.quantile([0.05, 0.95], key=...)`. The surrogate's own error adds to
+        the sampling error of the empirical quantile."""
+        levels = check_levels(q)
+        check_key(key)
+        n = check_int("n", n, 2)
+        u = sampler_of(sampler)(key, n, self.basis.dim)
+        return quantiles_by_time(self, self._standard(u), on_device(levels), 8)
+
+    def _standard(self, u: Float[Array, "n dim"]) -> Float[Array, "n dim"]:
+        return jnp.stack(
+            [d.standard_icdf(u[:, i]) for i, d in enumerate(self.distributions)],
+            axis=-1,
+        )
 
     def skewness(self) -> Float[Array, "times states"]:
         """The surrogate's skewness `E[(y - mean)^3] / std^3`, exact: by tensor
@@ -204,21 +254,17 @@ class GPCResult(eqx.Module):
         """
         sampler = sampler_of(sampler)
         check_key(key)
-        u = sampler(key, n, self.basis.dim)
-        xi = jnp.stack(
-            [d.standard_icdf(u[:, i]) for i, d in enumerate(self.distributions)],
-            axis=-1,
-        )
-        return self(xi)
+        return self(self._standard(sampler(key, n, self.basis.dim)))
 
 
 # The largest tensor grid `skewness` and `kurtosis` integrate on.
 _MAX_MOMENT_POINTS = 2**20
 
 
-def _standardised(result: "GPCResult", power: int) -> Float[Array, "times states"]:
+def _tensor_gauss(result: "GPCResult", per_axis: int):
+    """The tensor Gauss rule of the germs' measure with `per_axis` points a
+    dimension: points `(per_axis^dim, dim)` and weights, on the device."""
     p, dim = result.basis.order, result.basis.dim
-    per_axis = 2 * p + 1  # exact for degree 4p >= power * p
     if per_axis**dim > _MAX_MOMENT_POINTS:
         raise ValueError(
             f"the exact moments of an order-{p} expansion in {dim} dimensions need "
@@ -231,7 +277,57 @@ def _standardised(result: "GPCResult", power: int) -> Float[Array, "times states
     weights = np.prod(
         np.meshgrid(*[r.weights for r in rules], indexing="ij"), axis=0
     ).ravel()
-    return _central(result, on_device(points), on_device(weights), power)
+    return on_device(points), on_device(weights)
+
+
+def _standardised(result: "GPCResult", power: int) -> Float[Array, "times states"]:
+    # 2p + 1 points a dimension: exact for degree 4p >= power * p.
+    points, weights = _tensor_gauss(result, 2 * result.basis.order + 1)
+    return _central(result, points, weights, power)
+
+
+def _window_weights(ts: np.ndarray, window) -> np.ndarray:
+    """Trapezoidal weights on the output times inside `window = (start,
+    stop)`, or a `ValueError` if it holds fewer than two."""
+    try:
+        start, stop = (float(t) for t in window)
+    except (TypeError, ValueError):
+        raise ValueError(
+            f"`window` must be (start, stop) times, got {window!r}"
+        ) from None
+    inside = (ts >= start) & (ts <= stop)
+    if stop <= start or inside.sum() < 2:
+        raise ValueError(
+            f"`window` {window!r} must hold at least two output times of "
+            f"[{ts[0]:g}, {ts[-1]:g}]"
+        )
+    both = inside[1:] & inside[:-1]
+    dt = np.where(both, np.diff(ts), 0.0)
+    weights = np.zeros_like(ts)
+    weights[1:] += 0.5 * dt
+    weights[:-1] += 0.5 * dt
+    return weights
+
+
+@eqx.filter_jit
+def _dgsm(result: "GPCResult", points, weights, scale):
+    """`E[(dy / dxi_i)^2] / scale_i^2` by the weighted sum over `points`, in
+    chunks of 4096 points: `(dim, times, states)`."""
+    chunk = min(points.shape[0], 4096)
+    pad = -points.shape[0] % chunk
+    points = jnp.concatenate([points, jnp.zeros((pad, points.shape[1]), points.dtype)])
+    weights = jnp.concatenate([weights, jnp.zeros(pad, weights.dtype)])
+    slopes = jax.vmap(jax.jacfwd(result.basis))  # (chunk, terms, dim)
+
+    def add(total, block):
+        xi, w = block
+        dy = jnp.einsum("ptd,tks->pdks", slopes(xi), result.coefficients)
+        return total + jnp.tensordot(w, dy**2, axes=1), None
+
+    shape = (points.shape[1],) + result.coefficients.shape[1:]
+    blocks = (points.reshape(-1, chunk, points.shape[1]), weights.reshape(-1, chunk))
+    total, _ = jax.lax.scan(add, jnp.zeros(shape, weights.dtype), blocks)
+    return total / (scale**2)[:, None, None]
 
 
 @eqx.filter_jit

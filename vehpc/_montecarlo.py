@@ -6,15 +6,15 @@ import equinox as eqx
 import jax
 import jax.numpy as jnp
 import numpy as np
-from jaxtyping import Array, Float, PRNGKeyArray
+from jaxtyping import Array, ArrayLike, Float, PRNGKeyArray
 
 from ._ensemble import SolveError, save_each, solve_ensemble
-from ._misc import check_int, is_traced
+from ._misc import check_int, is_traced, on_device
 from ._model import AbstractModel, state_shape
 from ._problem import Problem, physical_columns
 from ._progress import AbstractProgressMeter, progress_meter_of
 from ._sampling import AbstractSampler, check_key, sampler_of
-from ._statistics import Histogram, Moments, safe_sqrt
+from ._statistics import Histogram, Moments, check_levels, safe_sqrt
 
 
 class MonteCarloResult(eqx.Module):
@@ -50,6 +50,30 @@ class MonteCarloResult(eqx.Module):
     @property
     def sem(self) -> Float[Array, "times states"]:
         return self.std / np.sqrt(self.n)
+
+    def quantile(
+        self, q: float | Float[ArrayLike, " levels"]
+    ) -> Float[Array, "levels times states"]:
+        """The sample quantiles at levels `q` per time and state, exact (linear
+        interpolation between order statistics, numpy's default), from the
+        kept trajectories of all `n` samples.
+
+        **Raises:** `ValueError` when the trajectories were not kept; a streamed
+        histogram gives quantiles at its times to a bin width
+        (`histogram.quantile`)."""
+        levels = check_levels(q)
+        if self.trajectories is None or self.trajectories.shape[0] != self.n:
+            raise ValueError(
+                "exact quantiles need every trajectory: run monte_carlo with "
+                "keep_trajectories=True, or stream a histogram "
+                "(histogram=(times, edges)) and use result.histogram.quantile"
+            )
+        return _quantile(self.trajectories, on_device(levels))
+
+
+@eqx.filter_jit
+def _quantile(trajectories, levels):
+    return jnp.quantile(trajectories, levels, axis=0)
 
 
 def _statistics(t, y: Float[Array, "states batch"], args):

@@ -1,7 +1,10 @@
-"""Shared statistics helpers: a gradient-safe sqrt, mergeable moments."""
+"""Shared statistics helpers: a gradient-safe sqrt, mergeable moments, streamed
+histograms and surrogates' quantiles."""
 
 import equinox as eqx
+import jax
 import jax.numpy as jnp
+import numpy as np
 from jaxtyping import Array, Float
 
 # Below this share of the RMS value a variance counts as zero: the output is
@@ -103,3 +106,35 @@ class Histogram(eqx.Module):
         share = jnp.where(width > 0, (q - c_lo) / jnp.where(width > 0, width, 1), 0.5)
         value = at(edges, j - 1) + share * (at(edges, j) - at(edges, j - 1))
         return jnp.where(inner, value, jnp.nan)
+
+
+def check_levels(q) -> np.ndarray:
+    """Quantile levels `q` as a 1-D float array in [0, 1], or a `ValueError`."""
+    levels = np.atleast_1d(np.asarray(q, float))
+    if levels.ndim != 1 or not np.all((levels >= 0) & (levels <= 1)):
+        raise ValueError(f"`q` must be levels in [0, 1], got {q!r}")
+    return levels
+
+
+@eqx.filter_jit
+def quantiles_by_time(result, points, levels, block: int):
+    """The `levels`-quantiles over `points` of a surrogate `result(points)`
+    `(n, times, states)`, per time and state, `(len(levels), times, states)`:
+    evaluated `block` output times at a time (the result's `coefficients`
+    sliced along their times axis, -2), so no `n x times` array is held."""
+    coefficients = result.coefficients
+    n_times = coefficients.shape[-2]
+    pad = -n_times % block
+    widths = [(0, 0)] * coefficients.ndim
+    widths[-2] = (0, pad)
+    padded = jnp.pad(coefficients, widths)
+
+    def one(start):
+        part = jax.lax.dynamic_slice_in_dim(padded, start, block, axis=-2)
+        values = eqx.tree_at(lambda r: r.coefficients, result, part)(points)
+        return jnp.quantile(values, levels, axis=0)
+
+    starts = jnp.arange(0, n_times + pad, block)
+    out = jax.lax.map(one, starts)  # (blocks, levels, block, states)
+    out = jnp.moveaxis(out, 0, 1).reshape(len(levels), n_times + pad, -1)
+    return out[:, :n_times]

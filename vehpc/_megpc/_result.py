@@ -4,11 +4,13 @@ import equinox as eqx
 import jax
 import jax.numpy as jnp
 import numpy as np
-from jaxtyping import Array, ArrayLike, Float, Int
+from jaxtyping import Array, ArrayLike, Float, Int, PRNGKeyArray
 
 from .._basis import PolynomialBasis
 from .._collocation import AbstractCollocation
-from .._statistics import DETERMINISTIC, safe_sqrt
+from .._misc import check_int, on_device
+from .._sampling import AbstractSampler, check_key, sampler_of
+from .._statistics import DETERMINISTIC, check_levels, quantiles_by_time, safe_sqrt
 from ._element import Element
 from ._local import element_basis
 
@@ -101,6 +103,23 @@ class MEgPCResult(eqx.Module):
         positive = var > DETERMINISTIC**2 * jnp.sum(sq, axis=1)
         denom = jnp.where(positive, var, 1.0)
         return jnp.where(positive, jnp.sum(sq[:, top], axis=1) / denom, 0.0)
+
+    def quantile(
+        self,
+        q: float | Float[ArrayLike, " levels"],
+        *,
+        key: PRNGKeyArray,
+        n: int = 100_000,
+        sampler: AbstractSampler | str = "sobol",
+    ) -> Float[Array, "levels times states"]:
+        """Quantiles of the surrogate at levels `q` per time and state, from its
+        values at `n` points of the unit cube (scrambled Sobol points by
+        default), each in its element, evaluated 4 output times at a time."""
+        levels = check_levels(q)
+        check_key(key)
+        n = check_int("n", n, 2)
+        u = sampler_of(sampler)(key, n, self.basis.dim)
+        return quantiles_by_time(self, u, on_device(levels), 4)
 
     def __call__(
         self, u: Float[ArrayLike, "*batch dim"]
