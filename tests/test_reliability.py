@@ -2,6 +2,7 @@
 
 import math
 
+import equinox as eqx
 import jax
 import jax.numpy as jnp
 import numpy as np
@@ -245,3 +246,35 @@ def test_subset_simulation_at_one_in_a_million():
     assert len(result.thresholds) in (5, 6)  # P is just above 0.1^6
     assert abs(result.probability / norm.sf(4.75) - 1) < 3 * result.cov
     assert result.cov < 0.5
+
+
+def test_gradient_of_beta():
+    """d beta / d theta = (dg / d theta) / |grad_u g| at the design point. The
+    linear case: beta = limit - mu / sqrt 2 for a ~ N(mu, 1). Through the ODE:
+    beta = (ln limit + 2 mu_k - mu_y0) / s, and central differences of FORM
+    run again at the moved limit."""
+
+    def event_at(mu, limit):
+        laws = {"a": vp.Normal(mu, 1.0), "b": vp.Normal(0.0, 1.0)}
+        return vp.Event(lambda x: (x["a"] + x["b"]) / math.sqrt(2.0), laws, limit)
+
+    event = event_at(0.5, 3.0)
+    result = vp.form(event)
+    assert float(vp.reliability_index(event, result)) == float(result.beta)
+    grad = jax.grad(lambda e: vp.reliability_index(e, result))(event)
+    assert float(grad.limit) == pytest.approx(1.0, abs=1e-12)
+    assert float(grad.distributions[0].mu) == pytest.approx(-(2**-0.5), abs=1e-12)
+
+    problem, event = _decay_event(3.0)
+    result = vp.form(event, tol=1e-8)
+    s = math.sqrt(0.1**2 + 0.4**2)
+    limit = float(event.limit)
+    grad = jax.grad(lambda e: vp.reliability_index(e, result))(event)
+    assert float(grad.limit) == pytest.approx(1 / (limit * s), rel=1e-8)
+    assert float(grad.problem.distributions[0].mu) == pytest.approx(2 / s, rel=1e-7)
+    h = 1e-4
+    moved = [
+        float(vp.form(eqx.tree_at(lambda e: e.limit, event, limit + d), tol=1e-10).beta)
+        for d in (h, -h)
+    ]
+    assert float(grad.limit) == pytest.approx((moved[0] - moved[1]) / (2 * h), rel=1e-6)

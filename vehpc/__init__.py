@@ -85,6 +85,7 @@ from ._reliability import (
     form as form,
     importance_sampling as importance_sampling,
     monte_carlo_probability as monte_carlo_probability,
+    reliability_index as reliability_index,
     subset_simulation as subset_simulation,
 )
 from ._sampling import (

@@ -52,8 +52,8 @@ class Event(eqx.Module):
     problem: Problem | None
     qoi: AbstractQoI | None
     function: Callable | None = eqx.field(static=True)
-    distributions: tuple[AbstractDistribution, ...]
-    dependence: object
+    laws: tuple[AbstractDistribution, ...] | None
+    copula: GaussianCopula | None
     limit: Float[Array, ""]
     surrogate: GPCResult | MEgPCResult | None
     names: tuple[str, ...] = eqx.field(static=True)
@@ -69,8 +69,9 @@ class Event(eqx.Module):
             n_states = _n_states(model)
             qoi.check(np.asarray(model.ts), n_states)
             self.problem, self.qoi, self.function = model, qoi, None
-            self.distributions = model.distributions
-            self.dependence = model.dependence
+            # The laws stay the problem's own (one place, so gradients reach
+            # them there).
+            self.laws, self.copula = None, None
             self.names = model.names
         elif callable(model):
             uncertain = qoi_or_uncertain
@@ -97,8 +98,8 @@ class Event(eqx.Module):
                         f"`uncertain` has {len(uncertain)}"
                     )
             self.problem, self.qoi, self.function = None, None, model
-            self.distributions = tuple(uncertain.values())
-            self.dependence = dependence
+            self.laws = tuple(uncertain.values())
+            self.copula = dependence
             self.names = tuple(uncertain)
         else:
             raise TypeError(
@@ -148,6 +149,16 @@ class Event(eqx.Module):
         return eqx.tree_at(
             lambda e: e.surrogate, self, result, is_leaf=lambda x: x is None
         )
+
+    @property
+    def distributions(self) -> tuple[AbstractDistribution, ...]:
+        """The inputs' laws (the problem's, for an event of a problem)."""
+        return self.laws if self.problem is None else self.problem.distributions
+
+    @property
+    def dependence(self):
+        """`None`, a `GaussianCopula` or the problem's chain of conditionals."""
+        return self.copula if self.problem is None else self.problem.dependence
 
     @property
     def dim(self) -> int:
@@ -288,7 +299,8 @@ class FORMResult(eqx.Module):
     - `design_point`: `u*`, the most probable failure point in the standard
       normal space `(dim,)`; `inputs`: the inputs there, name -> value.
     - `alpha`: the unit vector `-grad g / |grad g|` at `u*`; `alpha_i^2` is the
-      share of input `i` in the variance of the linearised limit state.
+      share of input `i` in the variance of the linearised limit state;
+      `gradient`: `grad g` itself.
     - `iterations`, `evaluations` (limit state with its gradient), `converged`.
     """
 
@@ -296,6 +308,7 @@ class FORMResult(eqx.Module):
     probability: Float[Array, ""]
     design_point: Float[Array, " dim"]
     alpha: Float[Array, " dim"]
+    gradient: Float[Array, " dim"]
     inputs: dict[str, Float[Array, ""]]
     iterations: int = eqx.field(static=True)
     evaluations: int = eqx.field(static=True)
@@ -396,11 +409,34 @@ def form(
         on_device(float(jsp.ndtr(-beta))),
         on_device(u),
         on_device(alpha),
+        on_device(grad),
         inputs,
         iterations,
         evaluations,
         converged,
     )
+
+
+def reliability_index(event: Event, result: FORMResult) -> Float[Array, ""]:
+    """FORM's `beta` as a differentiable function of `event` (its problem's
+    fields and laws, its `limit`), at `result`'s design point: the value is
+    `result.beta`; the gradient is the first-order sensitivity `d beta /
+    d theta = (d g / d theta) / |grad_u g|` at `u*` (the design point moves
+    along the boundary, which changes `beta` only to second order). One
+    limit-state evaluation with its gradient; `Phi(-beta)` of it is FORM's
+    differentiable failure probability, for design under a reliability
+    constraint. Run `form` again when the design moves far (the design point
+    is held fixed)."""
+    if not isinstance(event, Event):
+        raise TypeError(f"`event` must be a vehpc.Event, got {type(event).__name__}")
+    if not isinstance(result, FORMResult):
+        raise TypeError(
+            f"`result` must be a vehpc.FORMResult, got {type(result).__name__}"
+        )
+    u = jax.lax.stop_gradient(result.design_point)
+    g = _limit_state(event, u[None])[0]
+    norm = jax.lax.stop_gradient(jnp.linalg.norm(result.gradient))
+    return jax.lax.stop_gradient(result.beta) + (g - jax.lax.stop_gradient(g)) / norm
 
 
 class FailureProbability(eqx.Module):
