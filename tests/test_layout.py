@@ -139,6 +139,7 @@ def test_report_is_the_file_it_wrote(tmp_path):
             {"lam": 1.5, "steps": 4},
         ),
         (["reliability", "rollover"], "results/rollover", 1_000_000, {}),
+        (["design", "rollover"], "results/rollover-design", 200_000, {}),
     ],
 )
 def test_cli_dispatch(argv, out, samples, options, tmp_path, monkeypatch, capsys):

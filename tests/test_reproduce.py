@@ -88,11 +88,12 @@ def test_reproduce_obstacle_small(tmp_path):
 
 
 @pytest.mark.slow
-def test_rollover_study_small(tmp_path):
+def test_rollover_studies_small(tmp_path):
     """Every method's row, and FORM's design point on the event's boundary: the
-    true model there peaks at |LTR| = 1."""
+    true model there peaks at |LTR| = 1. The design study's Newton steps reach
+    the target, and its gradient matches central differences of FORM."""
     pytest.importorskip("matplotlib")
-    from vehpc.studies import rollover_event, rollover_probability
+    from vehpc.studies import rollover_design, rollover_event, rollover_probability
 
     report = rollover_probability(
         tmp_path, n_mc=1000, n_subset=200, n_importance=200, n_surrogate=4096, order=2
@@ -113,3 +114,15 @@ def test_rollover_study_small(tmp_path):
     f = vp.form(event, tol=1e-6)
     assert float(f.beta) == pytest.approx(beta, abs=1e-4)
     assert abs(float(event.limit_state(jnp.asarray(f.design_point)[None])[0])) < 1e-5
+
+    # The design study (in the same test: it reuses the compiled FORM).
+    design = rollover_design(tmp_path / "design", n_mc=2000)
+    checks = {r[0]: r[1] for r in _rows(design.markdown, "Checks at the optimum")}
+    steps = _rows(design.markdown, "Newton steps")
+    # Newton met the target: Phi(-beta) = 1e-3 at the last step.
+    assert float(steps[-1][3]) == pytest.approx(1e-3, rel=1e-4)
+    exact = float(checks["d beta / d k, reliability_index"])
+    central = float(checks["d beta / d k, central difference of FORM (h = 200)"])
+    # FORM converges to 1e-8 in beta: the difference quotient's own error is
+    # ~1e-8 / 200 = 5e-11 against a slope of ~3e-5.
+    assert exact == pytest.approx(central, rel=1e-3)

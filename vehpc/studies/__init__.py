@@ -29,6 +29,8 @@ from ._roll_yaw import (
     roll_yaw_problem as roll_yaw_problem,
 )
 from ._rollover import (
+    rollover_at as rollover_at,
+    rollover_design as rollover_design,
     rollover_event as rollover_event,
     rollover_probability as rollover_probability,
     rollover_problem as rollover_problem,

@@ -20,6 +20,7 @@ import time
 
 import jax
 import jax.numpy as jnp
+import jax.scipy.special as jsp
 import numpy as np
 
 from .. import (
@@ -31,6 +32,7 @@ from .. import (
     gpc,
     importance_sampling,
     monte_carlo_probability,
+    reliability_index,
     solve_ensemble,
     subset_simulation,
 )
@@ -203,3 +205,114 @@ def rollover_probability(
     ]
     figures = draw_figures(_figures, event, f, out)
     return finish_report(out, lines, tables, figures)
+
+
+# The reliability target of the design study, and Table 6's half-width of the
+# roll stiffnesses around their design value.
+TARGET = 1e-3
+HALF_WIDTH = 4e3
+
+
+def rollover_at(k: float) -> Event:
+    """The rollover event with both roll stiffnesses uniform on `[k - 4e3, k +
+    4e3]` N m/rad (Table 6's half-width around the design value `k`)."""
+    problem = rollover_problem()
+    laws = dict(problem.uncertain)
+    for name in ("kf", "kr"):
+        laws[name] = Uniform(k - HALF_WIDTH, k + HALF_WIDTH)
+    return rollover_event(Problem(problem.model, laws, problem.ts))
+
+
+def _beta_and_slope(k: float, start) -> tuple:
+    """FORM at design `k` and `d beta / d k` from `reliability_index` (a shift
+    of both stiffness laws: the gradients of their lower bounds, summed)."""
+    event = rollover_at(k)
+    f = form(event, start=start, tol=1e-8)
+    grad = jax.grad(lambda e: reliability_index(e, f))(event)
+    laws = dict(zip(event.names, grad.problem.distributions, strict=True))
+    return f, float(laws["kf"].low + laws["kr"].low)
+
+
+def rollover_design(
+    out: str | pathlib.Path, n_mc: int = 200_000, *, k0: float = 30e3
+) -> Report:
+    """The reliability-based design of the roll stiffness: the softest design
+    `k` (stiffer roll bars cost ride comfort) with `P(max |LTR| >= 1) <= 1e-3`
+    by FORM, found by Newton's method on `beta(k) = -Phi^-1(1e-3)` with `d
+    beta / d k` from `reliability_index` (one gradient of the limit state per
+    step); the gradient checked against central differences of FORM, and the
+    optimum's probability by `n_mc` direct solves.
+
+    **Returns:** the `Report`; figures: beta over the iterations.
+    """
+    out = start_study(out)
+    log("Reliability-based design of the roll stiffness")
+    beta_target = float(-jsp.ndtri(TARGET))
+    k, start, steps = k0, None, []
+    t0 = time.perf_counter()
+    for _ in range(10):
+        f, slope = _beta_and_slope(k, start)
+        steps.append((k, float(f.beta), float(f.probability), slope, f.evaluations))
+        log(f"  k = {k:.1f}: beta = {float(f.beta):.6f}, d beta / d k = {slope:.4e}")
+        if abs(float(f.beta) - beta_target) < 1e-6:
+            break
+        k += (beta_target - float(f.beta)) / slope
+        start = f.design_point
+    seconds = time.perf_counter() - t0
+    h = 200.0
+    moved = [
+        float(form(rollover_at(k + d), start=start, tol=1e-8).beta) for d in (h, -h)
+    ]
+    central = (moved[0] - moved[1]) / (2 * h)
+    log(f"  Monte Carlo at the optimum ({n_mc} solves) ...")
+    check, mc_seconds = _timed(
+        lambda: monte_carlo_probability(rollover_at(k), key=jax.random.key(7), n=n_mc)
+    )
+    lines = [
+        "# Reliability-based design of the roll stiffness",
+        "",
+        "The rollover study's car (`rollover_probability`) with both roll "
+        "stiffnesses uniform on [k - 4e3, k + 4e3] N m/rad around a design value "
+        f"k: the softest k with P(max |LTR| >= 1) <= {TARGET:g} by FORM (beta >= "
+        f"{beta_target:.4f}). beta grows with k, so the optimum is on the "
+        "constraint, found by Newton's method with d beta / d k from "
+        "`vehpc.reliability_index`.",
+        "",
+    ]
+    table = [
+        "## Newton steps",
+        "",
+        "| step | k [N m/rad] | beta | P_FORM | d beta / d k | evaluations |",
+        "|---|---|---|---|---|---|",
+    ]
+    for i, (ki, b, p, slope, evals) in enumerate(steps):
+        table.append(f"| {i} | {ki:.1f} | {b:.6f} | {p:.4e} | {slope:.5e} | {evals} |")
+    table += [
+        "",
+        "## Checks at the optimum",
+        "",
+        "| check | value |",
+        "|---|---|",
+        f"| k | {k:.1f} N m/rad |",
+        f"| d beta / d k, reliability_index | {steps[-1][3]:.6e} |",
+        f"| d beta / d k, central difference of FORM (h = {h:g}) | {central:.6e} |",
+        f"| P by Monte Carlo ({n_mc} solves) | {check.probability:.4e} "
+        f"(c.o.v. {check.cov:.3f}) |",
+        f"| seconds: Newton with FORM / Monte Carlo | {seconds:.1f} / "
+        f"{mc_seconds:.1f} |",
+    ]
+    tables = "\n".join(table)
+    figures = draw_figures(_design_figure, steps, beta_target, out)
+    return finish_report(out, [*lines, tables, ""], tables, figures)
+
+
+def _design_figure(plt, steps, beta_target, out: pathlib.Path):
+    fig, ax = plt.subplots(figsize=(6, 3.5))
+    ks = [s[0] for s in steps]
+    ax.plot(ks, [s[1] for s in steps], "o-")
+    ax.axhline(beta_target, color="k", ls=":", label="target")
+    ax.set_xlabel("k [N m/rad]")
+    ax.set_ylabel("beta")
+    ax.set_title("Newton steps on beta(k)")
+    ax.legend()
+    return [save_figure(fig, out / "design_steps.png", 120)]

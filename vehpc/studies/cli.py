@@ -1,6 +1,6 @@
 """The `vehpc` command line: `vehpc reproduce quarter-car|roll-yaw|obstacle`,
-`vehpc design quarter-car` and `vehpc reliability rollover`, each writing
-`report.md` and figures into `--out`."""
+`vehpc design quarter-car|rollover` and `vehpc reliability rollover`, each
+writing `report.md` and figures into `--out`."""
 
 import argparse
 import dataclasses
@@ -14,7 +14,7 @@ from ._obstacle import reproduce_obstacle
 from ._quarter_car import reproduce_quarter_car
 from ._report import Report
 from ._roll_yaw import reproduce_roll_yaw
-from ._rollover import rollover_probability
+from ._rollover import rollover_design, rollover_probability
 
 
 @dataclasses.dataclass(frozen=True)
@@ -37,6 +37,7 @@ STUDIES = {
     ("design", "quarter-car"): _Study(
         design_quarter_car, 2000, "results/design", options=("lam", "steps")
     ),
+    ("design", "rollover"): _Study(rollover_design, 200_000, "results/rollover-design"),
     ("reliability", "rollover"): _Study(
         rollover_probability, 1_000_000, "results/rollover"
     ),
@@ -105,13 +106,17 @@ def _parser() -> argparse.ArgumentParser:
     des = sub.add_parser("design", help="a design study under uncertainty")
     des.add_argument("study", choices=_studies("design"))
     des.add_argument("--out", default=None, help="output folder")
-    des.add_argument("--lam", type=_weight, default=3.0, help="weight of Std[J] (3)")
-    des.add_argument("--steps", type=_count(1), default=60, help="Adam steps (60)")
+    des.add_argument(
+        "--lam", type=_weight, default=3.0, help="quarter-car: weight of Std[J] (3)"
+    )
+    des.add_argument(
+        "--steps", type=_count(1), default=60, help="quarter-car: Adam steps (60)"
+    )
     des.add_argument(
         "--samples",
         type=_count(2),
         default=None,
-        help="Monte Carlo check samples (2000)",
+        help="Monte Carlo check samples (quarter-car 2000, rollover 200000)",
     )
     rel = sub.add_parser("reliability", help="a failure probability study")
     rel.add_argument("study", choices=_studies("reliability"))
