@@ -1,5 +1,6 @@
 """Small models and independent references shared by the tests."""
 
+import equinox as eqx
 import jax
 import jax.numpy as jnp
 import numpy as np
@@ -27,6 +28,27 @@ class Decay(vp.AbstractModel):
 
     def initial_state(self):
         return jnp.stack([jnp.asarray(self.y0, dtype=float)])
+
+
+class Constant(vp.AbstractModel):
+    """A constant state `f(a, b, c)` of the model's fields."""
+
+    f: object = eqx.field(static=True)
+    a: float | jax.Array = 0.0
+    b: float | jax.Array = 0.0
+    c: float | jax.Array = 0.0
+
+    def vector_field(self, t, y):
+        return jnp.zeros_like(y)
+
+    def initial_state(self):
+        args = (jnp.asarray(v, float) for v in (self.a, self.b, self.c))
+        return jnp.stack([self.f(*args)])
+
+
+def ishigami(a, b, c):
+    """sin a + 7 sin^2 b + 0.1 c^4 sin a (Ishigami & Homma 1990)."""
+    return jnp.sin(a) + 7 * jnp.sin(b) ** 2 + 0.1 * c**4 * jnp.sin(a)
 
 
 class Polynomial(vp.AbstractModel):
@@ -103,11 +125,13 @@ def kraichnan_orszag_rhs(t, y):
     return [y[0] * y[2], -y[1] * y[2], -(y[0] ** 2) + y[1] ** 2]
 
 
-def quarter_car_reference(road, law, n, ts, rtol=1e-11, atol=1e-13):
+def quarter_car_reference(road, law, n, ts, rtol=1e-11, atol=1e-13, sobol=False):
     """Mean and std of the quarter car over an n x n tensor Gauss rule in (ks,
     ku): Gauss-Legendre for Table 2's uniform laws, Gauss-Hermite for the normal
     ones (sigma_N = sigma_U / 2), all nodes solved by scipy DOP853 as one
-    vectorised system (eqs 28-29 written independently of vehpc)."""
+    vectorised system (eqs 28-29 written independently of vehpc). With
+    `sobol`, also the first-order indices of ks and ku, `Var(E[y | ks]) / Var
+    y` and likewise, by the same rule `(times, states)` each."""
     if law == "uniform":
         x, w = np.polynomial.legendre.leggauss(n)
         w = w / 2.0
@@ -137,5 +161,14 @@ def quarter_car_reference(road, law, n, ts, rtol=1e-11, atol=1e-13):
     assert sol.success, sol.message
     ys = sol.y.reshape(4, ks.size, -1).transpose(1, 2, 0)
     mean = np.einsum("k,kts->ts", weights, ys)
-    std = np.sqrt(np.einsum("k,kts->ts", weights, (ys - mean) ** 2))
-    return mean, std
+    var = np.einsum("k,kts->ts", weights, (ys - mean) ** 2)
+    if not sobol:
+        return mean, np.sqrt(var)
+    grid = ys.reshape(n, n, *ys.shape[1:])  # (ks, ku, times, states)
+    given_ks = np.einsum("b,abts->ats", w, grid)
+    given_ku = np.einsum("a,abts->bts", w, grid)
+    safe = np.where(var > 0, var, 1.0)
+    first = [
+        np.einsum("a,ats->ts", w, (g - mean) ** 2) / safe for g in (given_ks, given_ku)
+    ]
+    return mean, np.sqrt(var), first

@@ -7,7 +7,9 @@ import numpy as np
 import pytest
 import scipy.special as sps
 from helpers import (
+    Constant,
     Decay,
+    ishigami,
     quarter_car_rhs,
     scipy_solve,
     sine_road,
@@ -111,33 +113,13 @@ def test_decay_two_inputs_moments_and_sobol():
     np.testing.assert_allclose(pc(xi)[:, :, 0], exact, rtol=1e-4)
 
 
-class _Constant(vp.AbstractModel):
-    """A constant state `f(a, b, c)` of the model's fields."""
-
-    f: object = eqx.field(static=True)
-    a: float | jax.Array = 0.0
-    b: float | jax.Array = 0.0
-    c: float | jax.Array = 0.0
-
-    def vector_field(self, t, y):
-        return jnp.zeros_like(y)
-
-    def initial_state(self):
-        args = (jnp.asarray(v, float) for v in (self.a, self.b, self.c))
-        return jnp.stack([self.f(*args)])
-
-
-def _ishigami(a, b, c):
-    return jnp.sin(a) + 7 * jnp.sin(b) ** 2 + 0.1 * c**4 * jnp.sin(a)
-
-
-def test_second_order_sobol_of_ishigami():
+def test_second_order_sobol_ofishigami():
     """Ishigami (1990): V = 7^2/8 + 0.1 pi^4/5 + 0.01 pi^8/18 + 1/2, the only
     interaction V13 = 0.01 pi^8 (1/18 - 1/50), S13 = 0.2437. The expansion of
     sin on [-pi, pi] converges spectrally: at order 10 the indices are within
     ~1e-5 (tensor Gauss, 11^3 nodes)."""
     law = vp.Uniform(-np.pi, np.pi)
-    model = _Constant(_ishigami)
+    model = Constant(ishigami)
     problem = vp.Problem(model, {"a": law, "b": law, "c": law}, jnp.linspace(0, 1, 2))
     s = vp.gpc(problem, 10, "gauss").sobol()
     v = 49 / 8 + 0.1 * np.pi**4 / 5 + 0.01 * np.pi**8 / 18 + 0.5
@@ -156,7 +138,7 @@ def test_skewness_and_kurtosis_of_exp_of_a_normal():
     """y = exp(x), x ~ N(0, 0.5): skewness (e^s2 + 2) sqrt(e^s2 - 1), kurtosis
     e^4s2 + 2 e^3s2 + 3 e^2s2 - 3; the Hermite coefficients s^k / sqrt(k!) fall
     below 1e-13 of the variance by order 14."""
-    model = _Constant(lambda a, b, c: jnp.exp(a))
+    model = Constant(lambda a, b, c: jnp.exp(a))
     problem = vp.Problem(model, {"a": vp.Normal(0.0, 0.5)}, jnp.linspace(0, 1, 2))
     pc = vp.gpc(problem, 14, "gauss")
     e = np.exp(0.25)
@@ -170,7 +152,7 @@ def test_skewness_and_kurtosis_in_two_dimensions():
     """A cubic in a uniform and a Gamma input is its own order-3 expansion:
     its moments against numpy's Gauss-Legendre / Gauss-Laguerre quadrature of
     the function itself."""
-    model = _Constant(lambda a, b, c: 1 + 2 * a + 3 * a * b + b**3 / 4)
+    model = Constant(lambda a, b, c: 1 + 2 * a + 3 * a * b + b**3 / 4)
     laws = {"a": vp.Uniform(-1.0, 2.0), "b": vp.Gamma(2.0, 0.5)}
     problem = vp.Problem(model, laws, jnp.linspace(0, 1, 2))
     pc = vp.gpc(problem, 3, "gauss")
@@ -189,7 +171,7 @@ def test_skewness_and_kurtosis_in_two_dimensions():
     # A deterministic output (here the constant at t = 0 of a fixed state)
     # reports 0, not NaN.
     flat = vp.Problem(
-        _Constant(lambda a, b, c: 1.0 + 0 * a), laws, jnp.linspace(0, 1, 2)
+        Constant(lambda a, b, c: 1.0 + 0 * a), laws, jnp.linspace(0, 1, 2)
     )
     assert float(vp.gpc(flat, 2, "gauss").skewness()[0, 0]) == 0.0
 

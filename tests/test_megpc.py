@@ -11,8 +11,10 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 from helpers import (
+    Constant,
     Decay,
     KraichnanOrszag,
+    ishigami,
     quarter_car_reference,
     sine_road,
     step_road,
@@ -647,6 +649,86 @@ def test_quarter_car_adaptive_against_quadrature(road, law, tol):
     assert err < tol
     assert err < pc_err / 100
     assert len(me.elements) > 4
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("law", ["uniform", "normal"])
+def test_quarter_car_megpc_sobol_against_quadrature(law):
+    """First-order and total indices of x1 (step road) from adaptive MEgPC
+    against `Var(E[x1 | ks])` and `Var(E[x1 | ku])` by the scipy tensor Gauss
+    reference (in two inputs, S_T,ks = 1 - S_ku). Where the std is below 1e-3
+    of its peak (the first instants) the indices are ill-conditioned, so the
+    comparison starts after. The cubic spring's ks moves x1 by ~1e-5 of what
+    ku does: S_ks is ~1e-10 and S_ku ~1 - 1e-10, and MEgPC finds both within
+    3e-12 (gPC P = 3: 1e-10), so 1e-9 is asserted."""
+    scipy_road, jax_road = ROADS["step"]
+    _, std, (s_ks, s_ku) = quarter_car_reference(
+        scipy_road, law, 10 if law == "uniform" else 16, QC_TS, sobol=True
+    )
+    problem = vp.Problem(
+        vp.models.QuarterCar(road=jax_road),
+        {
+            "ks": vp.from_sigma_u(400.0, 40.0, law),
+            "ku": vp.from_sigma_u(2000.0, 200.0, law),
+        },
+        jnp.asarray(QC_TS),
+    )
+    s = vp.megpc(problem, 3, vp.AdaptiveSplitting(1e-3, 0.5)).sobol()
+    live = std[:, 0] > 1e-3 * std[:, 0].max()
+    for name, ref in (("ks", s_ks), ("ku", s_ku)):
+        np.testing.assert_allclose(s.first[name][live, 0], ref[live, 0], atol=1e-9)
+    np.testing.assert_allclose(s.total["ks"][live, 0], 1 - s_ku[live, 0], atol=1e-9)
+    np.testing.assert_allclose(
+        s.second["ks", "ku"][live, 0], 1 - s_ks[live, 0] - s_ku[live, 0], atol=1e-9
+    )
+
+
+def test_megpc_sobol_of_decay_in_closed_form():
+    """y = y0 exp(-k t), y0 ~ U(1, 2), k ~ U(0.5, 1.5): Var(E[y | y0]) = Var(y0)
+    m1^2 and Var(E[y | k]) = E[y0]^2 (m2 - m1^2), with m1, m2 the moments of
+    exp(-k t). Order 4 on 3 x 2 elements: each element's truncation error is
+    ~(0.5 t)^5 / 5! / 2^5, 1e-5 of the variance at t = 2."""
+    ts = jnp.linspace(0.0, 2.0, 21)
+    laws = {"y0": vp.Uniform(1.0, 2.0), "k": vp.Uniform(0.5, 1.5)}
+    problem = vp.Problem(Decay(), laws, ts, TIGHT)
+    s = vp.megpc(problem, 4, elements=(3, 2)).sobol()
+    t = np.asarray(ts)[1:]
+    m1 = (np.exp(-0.5 * t) - np.exp(-1.5 * t)) / t
+    m2 = (np.exp(-t) - np.exp(-3 * t)) / (2 * t)
+    v_y0, v_k = m1**2 / 12, 2.25 * (m2 - m1**2)
+    var = (7 / 3) * m2 - (1.5 * m1) ** 2
+    np.testing.assert_allclose(s.first["y0"][1:, 0], v_y0 / var, atol=2e-5)
+    np.testing.assert_allclose(s.first["k"][1:, 0], v_k / var, atol=2e-5)
+    np.testing.assert_allclose(s.total["y0"][1:, 0], 1 - v_k / var, atol=2e-5)
+    np.testing.assert_allclose(
+        s.second["y0", "k"][1:, 0], 1 - (v_y0 + v_k) / var, atol=2e-5
+    )
+
+
+def test_megpc_sobol_of_ishigami():
+    """Three inputs, each halved (8 elements), order 8: the Ishigami function's
+    indices (S1 = 0.3139, S2 = 0.4424, S3 = 0, S13 = 0.2437, S_T1 = S1 + S13,
+    S_T3 = S13) to 1e-3 (sin's expansion on half its period errs by about
+    (pi/2)^9 / 9!, 1e-4; at order 6 S_T3 was 1.1e-3 off)."""
+    law = vp.Uniform(-np.pi, np.pi)
+    problem = vp.Problem(
+        Constant(ishigami), {"a": law, "b": law, "c": law}, jnp.linspace(0.0, 1.0, 2)
+    )
+    s = vp.megpc(problem, 8, elements=2).sobol()
+    v = 49 / 8 + 0.1 * np.pi**4 / 5 + 0.01 * np.pi**8 / 18 + 0.5
+    s1 = 0.5 * (1 + 0.1 * np.pi**4 / 5) ** 2 / v
+    s2 = 49 / 8 / v
+    s13 = 0.01 * np.pi**8 * (1 / 18 - 1 / 50) / v
+    expected = {
+        "first": {"a": s1, "b": s2, "c": 0.0},
+        "total": {"a": s1 + s13, "b": s2, "c": s13},
+    }
+    for kind, values in expected.items():
+        for name, value in values.items():
+            got = float(getattr(s, kind)[name][0, 0])
+            assert got == pytest.approx(value, abs=1e-3), (kind, name)
+    assert float(s.second["a", "c"][0, 0]) == pytest.approx(s13, abs=1e-3)
+    assert abs(float(s.second["a", "b"][0, 0])) < 1e-3
 
 
 def test_adaptive_progress_bar(capsys):

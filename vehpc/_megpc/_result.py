@@ -8,6 +8,7 @@ from jaxtyping import Array, ArrayLike, Float, Int, PRNGKeyArray
 
 from .._basis import PolynomialBasis
 from .._collocation import AbstractCollocation
+from .._gpc import SobolIndices
 from .._misc import check_int, on_device
 from .._sampling import AbstractSampler, check_key, sampler_of
 from .._statistics import DETERMINISTIC, check_levels, quantiles_by_time, safe_sqrt
@@ -103,6 +104,17 @@ class MEgPCResult(eqx.Module):
         positive = var > DETERMINISTIC**2 * jnp.sum(sq, axis=1)
         denom = jnp.where(positive, var, 1.0)
         return jnp.where(positive, jnp.sum(sq[:, top], axis=1) / denom, 0.0)
+
+    def sobol(self) -> SobolIndices:
+        """First-order, second-order and total Sobol indices of the piecewise
+        expansion at every time and state, exact: `Var(E[f | u_A])` integrated
+        cell by cell over the partition's grid in the dimensions `A` with the
+        inputs' conditional Gauss rules (`vehpc._megpc._sobol`). The cost grows
+        with the number of cells: total indices in `d` dimensions integrate
+        over `d - 1` of them (a `ValueError` beyond 2^16 points)."""
+        from ._sobol import sobol
+
+        return sobol(self)
 
     def quantile(
         self,
