@@ -358,3 +358,43 @@ def test_sobol_indices_over_a_window():
         assert float(agg.first[name][0, 0]) == pytest.approx(expected, rel=1e-10)
     with pytest.raises(ValueError, match="at least two output times"):
         pc.sobol(window=(1.01, 1.02))
+
+
+def test_truncated_bases():
+    """An additive function is its own max_interaction = 1 expansion: tensor
+    Gauss projects each term on its own, so the truncated fit has the full
+    one's coefficients on the terms it keeps and the same moments (the dropped
+    interaction terms are zero to rounding). On Ishigami a hyperbolic set (q =
+    0.75: 144 terms where the total degree has 286) keeps S2 and S13 within
+    1e-3 (measured 1.0e-4 and 1.5e-4: the interaction c^4 sin a needs terms
+    like a^9 c^4, whose q-norm, 16, the set drops)."""
+    law = vp.Uniform(-1.0, 1.0)
+    additive = Constant(lambda a, b, c: jnp.sin(2 * a) + b**2 + jnp.exp(c))
+    problem = vp.Problem(
+        additive, {"a": law, "b": law, "c": law}, jnp.linspace(0, 1, 2)
+    )
+    full = vp.gpc(problem, 8, "gauss")
+    sparse = vp.gpc(problem, vp.Hyperbolic(8, max_interaction=1), "gauss")
+    assert sparse.coefficients.shape[0] == 1 + 3 * 8
+    kept = [
+        full.basis.multiindex.tolist().index(row)
+        for row in sparse.basis.multiindex.tolist()
+    ]
+    np.testing.assert_allclose(
+        sparse.coefficients, full.coefficients[np.asarray(kept)], atol=1e-14
+    )
+    np.testing.assert_allclose(sparse.var, full.var, rtol=1e-12)
+
+    law = vp.Uniform(-np.pi, np.pi)
+    problem = vp.Problem(
+        Constant(ishigami), {"a": law, "b": law, "c": law}, jnp.linspace(0, 1, 2)
+    )
+    truncation = vp.Hyperbolic(10, 0.75)
+    pc = vp.gpc(problem, truncation, "gauss")
+    assert pc.coefficients.shape[0] == truncation.n_terms(3) == 144
+    v = 49 / 8 + 0.1 * np.pi**4 / 5 + 0.01 * np.pi**8 / 18 + 0.5
+    s13 = 0.01 * np.pi**8 * (1 / 18 - 1 / 50) / v
+    assert float(pc.sobol().second["a", "c"][0, 0]) == pytest.approx(s13, abs=1e-3)
+    assert float(pc.sobol().first["b"][0, 0]) == pytest.approx(49 / 8 / v, abs=1e-3)
+    with pytest.raises(TypeError, match="integer total degree or a truncation"):
+        vp.gpc(problem, 2.5)

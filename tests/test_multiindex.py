@@ -4,6 +4,7 @@ import numpy as np
 import pytest
 import scipy.special as sp
 
+import vehpc as vp
 from vehpc._multiindex import n_terms, total_degree
 
 DIMS = [1, 2, 3, 4, 5]
@@ -97,3 +98,52 @@ def test_numpy_integers_accepted():
 def test_bad_input(func, dim, order, error, match):
     with pytest.raises(error, match=match):
         func(dim, order)
+
+
+@pytest.mark.parametrize(
+    "dim, order, q, r",
+    [
+        (2, 4, 0.5, None),
+        (3, 5, 0.75, None),
+        (4, 4, 1.0, 2),
+        (5, 3, 0.6, 1),
+        (6, 4, 0.4, 3),
+    ],
+)
+def test_hyperbolic_against_brute_force(dim, order, q, r):
+    """Every alpha in {0..order}^dim with (sum alpha_i^q)^(1/q) <= order and at
+    most r nonzero entries, in total_degree's order."""
+    brute = [
+        a
+        for a in itertools.product(range(order + 1), repeat=dim)
+        if sum(x**q for x in a) ** (1 / q) <= order + 1e-9
+        and (r is None or sum(x > 0 for x in a) <= r)
+    ]
+    rows = vp.Hyperbolic(order, q, r).indices(dim)
+    assert sorted(map(tuple, rows.tolist())) == sorted(brute)
+    full = [tuple(a) for a in total_degree(dim, order).tolist()]
+    positions = [full.index(tuple(a)) for a in rows.tolist()]
+    assert positions == sorted(positions) and positions[0] == 0
+
+
+def test_truncation_counts():
+    assert vp.Hyperbolic(5, 1.0).n_terms(10) == n_terms(10, 5) == 3003
+    assert vp.Hyperbolic(5, 0.5).n_terms(10) == 96
+    assert vp.Hyperbolic(4, max_interaction=1).n_terms(7) == 1 + 7 * 4
+    np.testing.assert_array_equal(vp.TotalDegree(3).indices(4), total_degree(4, 3))
+
+
+@pytest.mark.parametrize(
+    "make, error, match",
+    [
+        (lambda: vp.Hyperbolic(3, 0.0), ValueError, r"`q` must be in \(0, 1\]"),
+        (lambda: vp.Hyperbolic(3, 1.5), ValueError, r"`q` must be in \(0, 1\]"),
+        (lambda: vp.Hyperbolic(3, "a"), TypeError, "`q` must be a number"),
+        (lambda: vp.Hyperbolic(3, 0.5, 0), ValueError, "max_interaction"),
+        (lambda: vp.Hyperbolic(-1, 0.5), ValueError, "order"),
+        (lambda: vp.TotalDegree(2.5), TypeError, "order"),
+    ],
+)
+def test_bad_truncations(make, error, match):
+    with pytest.raises(error, match=match):
+        make()

@@ -61,7 +61,12 @@ from ._montecarlo import (
     MonteCarloResult as MonteCarloResult,
     monte_carlo as monte_carlo,
 )
-from ._multiindex import total_degree as total_degree
+from ._multiindex import (
+    AbstractTruncation as AbstractTruncation,
+    Hyperbolic as Hyperbolic,
+    TotalDegree as TotalDegree,
+    total_degree as total_degree,
+)
 from ._polynomials import (
     AbstractPolynomials as AbstractPolynomials,
     Hermite as Hermite,

@@ -1,4 +1,5 @@
-"""Multivariate orthonormal bases on total-degree index sets (paper eq 8)."""
+"""Multivariate orthonormal bases on total-degree (paper eq 8) or truncated
+index sets."""
 
 from collections.abc import Sequence
 
@@ -7,8 +8,7 @@ import jax.numpy as jnp
 import numpy as np
 from jaxtyping import Array, ArrayLike, Float
 
-from ._misc import check_int
-from ._multiindex import total_degree
+from ._multiindex import AbstractTruncation, truncation_of
 from ._polynomials import AbstractPolynomials
 
 
@@ -18,18 +18,25 @@ class PolynomialBasis(eqx.Module):
     Term `j` is `prod_i p_{alpha_ji}(xi_i)` for the multi-index `alpha_j`; the
     terms follow `total_degree`'s graded order, so term 0 is the constant and
     `(q+p)!/(q!p!)` terms span total degree `p` in `q` dimensions. Orthonormal
-    under the product of the families' probability measures.
+    under the product of the families' probability measures. `order` is an
+    integer total degree or an `AbstractTruncation` (e.g. `vehpc.Hyperbolic`),
+    which keeps a subset of those terms; `order` is then its largest degree.
     """
 
     families: tuple[AbstractPolynomials, ...]
     order: int = eqx.field(static=True)
     _indices: tuple[tuple[int, ...], ...] = eqx.field(static=True)
 
-    def __init__(self, families: Sequence[AbstractPolynomials], order: int):
+    def __init__(
+        self,
+        families: Sequence[AbstractPolynomials],
+        order: int | AbstractTruncation,
+    ):
         self.families = tuple(families)
-        self.order = check_int("order", order, 0)
+        truncation = truncation_of(order)
+        self.order = truncation.order
         self._indices = tuple(
-            map(tuple, total_degree(len(self.families), self.order).tolist())
+            map(tuple, truncation.indices(len(self.families)).tolist())
         )
 
     @property

@@ -99,13 +99,15 @@ _CACHE: dict = {}
 
 
 def _cached(build):
-    """Memoise a design on the families' types and parameters and the order."""
+    """Memoise a design on the families' types and parameters, the order and
+    the kept terms."""
 
     @functools.wraps(build)
     def wrapper(basis: PolynomialBasis) -> Design:
         key = (
             build.__name__,
             basis.order,
+            basis.multiindex.tobytes(),
             tuple(
                 (type(f).__name__,)
                 + tuple(

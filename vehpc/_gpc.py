@@ -18,6 +18,7 @@ from ._collocation import (
 from ._ensemble import solve_at_nodes, solve_ensemble
 from ._misc import check_int, on_device
 from ._model import state_shape
+from ._multiindex import AbstractTruncation
 from ._problem import Problem
 from ._qoi import AbstractQoI, member_values, qoi_of
 from ._sampling import AbstractSampler, check_key, sampler_of
@@ -393,7 +394,7 @@ def _exceeding(result: "GPCResult", u, limit, state: int, chunk: int):
 
 def gpc_design(
     problem: Problem,
-    order: int,
+    order: int | AbstractTruncation,
     nodes: AbstractCollocation | str = "ecm",
     *,
     key: PRNGKeyArray | None = None,
@@ -453,7 +454,7 @@ def _project_qoi(ys: Float[Array, "nodes times states"], args):
 
 def gpc(
     problem: Problem,
-    order: int,
+    order: int | AbstractTruncation,
     nodes: AbstractCollocation | str = "ecm",
     *,
     key: PRNGKeyArray | None = None,
@@ -464,7 +465,9 @@ def gpc(
     **Arguments:**
 
     - `problem`: the `Problem`.
-    - `order`: total polynomial degree `p` (paper's P); `(q+p)!/(q!p!)` terms.
+    - `order`: total polynomial degree `p` (paper's P), `(q+p)!/(q!p!)` terms;
+      or a truncation keeping fewer: `vehpc.Hyperbolic(p, q, max_interaction)`
+      (`vehpc.TotalDegree(p)` is the integer's).
     - `nodes`: the collocation rule, a `vehpc.AbstractCollocation`: `ECM()`
       (one node per term, paper eq 11), `TensorGauss()` (tensor Gauss
       projection, `(p+1)^q` nodes) or `Regression(oversampling, sampler)`

@@ -1,7 +1,10 @@
-"""Multi-indices for multivariate polynomial chaos bases (host-side NumPy)."""
+"""Multi-indices for multivariate polynomial chaos bases (host-side NumPy), and
+the truncations that choose them."""
 
+import abc
 import math
 
+import equinox as eqx
 import numpy as np
 
 from ._misc import check_int
@@ -56,3 +59,82 @@ def total_degree(dim: int, order: int) -> np.ndarray:
     order = check_int("order", order, 0)
     rows = [row for degree in range(order + 1) for row in _compositions(degree, dim)]
     return np.array(rows, dtype=np.int64).reshape(len(rows), dim)
+
+
+class AbstractTruncation(eqx.Module):
+    """Which multi-indices a gPC basis keeps, up to the degree `order` in any
+    one variable; its rows are in `total_degree`'s graded order (row 0 the
+    constant)."""
+
+    order: eqx.AbstractVar[int]
+
+    @abc.abstractmethod
+    def indices(self, dim: int) -> np.ndarray:
+        """The kept multi-indices, an integer array `(n_terms, dim)`."""
+
+    def n_terms(self, dim: int) -> int:
+        """The number of kept terms in `dim` variables."""
+        return int(self.indices(dim).shape[0])
+
+
+class TotalDegree(AbstractTruncation):
+    """`|alpha|_1 <= order`: `(dim + order)! / (dim! order!)` terms (the
+    paper's eq 8; what an integer `order` means)."""
+
+    order: int = eqx.field(static=True)
+
+    def __init__(self, order: int):
+        self.order = check_int("order", order, 0)
+
+    def indices(self, dim: int) -> np.ndarray:
+        return total_degree(dim, self.order)
+
+
+class Hyperbolic(AbstractTruncation):
+    """The hyperbolic (q-norm) truncation of Blatman & Sudret (2011):
+    `(sum_i alpha_i^q)^(1/q) <= order`, optionally with at most
+    `max_interaction` variables in a term. `q = 1` is the total degree; smaller
+    `q` drops high-order interactions first (at `q = 0.5`, `dim = 10`, `order =
+    5`: 96 terms where the total degree has 3003), and `max_interaction = 1`
+    keeps `1 + dim * order` terms, an additive model. The count for given
+    arguments is `Hyperbolic(...).n_terms(dim)`.
+
+    **Arguments:** `order` the largest degree, `q` in `(0, 1]`,
+    `max_interaction` an int `>= 1` or `None` (no limit).
+    """
+
+    order: int = eqx.field(static=True)
+    q: float = eqx.field(static=True)
+    max_interaction: int | None = eqx.field(static=True)
+
+    def __init__(self, order: int, q: float = 1.0, max_interaction: int | None = None):
+        self.order = check_int("order", order, 0)
+        if isinstance(q, bool) or not isinstance(q, (int, float, np.floating)):
+            raise TypeError(f"`q` must be a number in (0, 1], got {q!r}")
+        if not 0 < q <= 1:
+            raise ValueError(f"`q` must be in (0, 1], got {q}")
+        self.q = float(q)
+        if max_interaction is not None:
+            max_interaction = check_int("max_interaction", max_interaction, 1)
+        self.max_interaction = max_interaction
+
+    def indices(self, dim: int) -> np.ndarray:
+        rows = total_degree(dim, self.order)
+        norm = np.sum(rows.astype(float) ** self.q, axis=1) ** (1.0 / self.q)
+        keep = norm <= self.order * (1 + 1e-12)
+        if self.max_interaction is not None:
+            keep &= np.count_nonzero(rows, axis=1) <= self.max_interaction
+        return rows[keep]
+
+
+def truncation_of(order) -> AbstractTruncation:
+    """`order` as a truncation: an `AbstractTruncation` itself, or an integer
+    total degree; a `TypeError` otherwise."""
+    if isinstance(order, AbstractTruncation):
+        return order
+    if isinstance(order, bool) or not isinstance(order, (int, np.integer)):
+        raise TypeError(
+            "`order` must be an integer total degree or a truncation such as "
+            f"vehpc.Hyperbolic(order, q), got {order!r}"
+        )
+    return TotalDegree(order)
