@@ -9,6 +9,7 @@ import scipy.special as sps
 from helpers import (
     Constant,
     Decay,
+    Polynomial,
     ishigami,
     quarter_car_rhs,
     scipy_solve,
@@ -398,3 +399,36 @@ def test_truncated_bases():
     assert float(pc.sobol().first["b"][0, 0]) == pytest.approx(49 / 8 / v, abs=1e-3)
     with pytest.raises(TypeError, match="integer total degree or a truncation"):
         vp.gpc(problem, 2.5)
+
+
+def test_adaptive_degree_by_loo():
+    """A cubic (helpers.Polynomial) is exact from order 3: its LOO error drops
+    to rounding there and order 3 is chosen. For exp(-k t) the LOO error falls
+    with the order and the chosen fit's variance is as accurate as its LOO
+    error says (within a factor 10 of sqrt(LOO), the relative error of the
+    output's RMS deviation)."""
+    laws = {"a": vp.Uniform(-1.0, 1.0), "b": vp.Uniform(0.0, 2.0)}
+    problem = vp.Problem(Polynomial(), laws, jnp.linspace(0, 1, 2))
+    key = jax.random.key(0)
+    pc = vp.gpc(problem, vp.AdaptiveDegree(6), "regression", key=key)
+    errors = dict(pc.loo_by_order)
+    assert pc.basis.order == 3 and sorted(errors) == [1, 2, 3, 4, 5, 6]
+    assert errors[2] > 1e-4 and errors[3] < 1e-20
+    # E[1 + 2a + 3ab + b^3] = 1 + 0 + 0 + E[b^3] = 1 + 2.
+    assert float(pc.mean[0, 0]) == pytest.approx(3.0, rel=1e-12)
+
+    law = vp.Uniform(0.5, 1.5)
+    decay = vp.Problem(Decay(), {"k": law}, TS, TIGHT)
+    pc = vp.gpc(decay, vp.AdaptiveDegree(8, target=0.0), "regression", key=key)
+    errors = dict(pc.loo_by_order)
+    assert [errors[p] > errors[p + 1] for p in range(1, 8)] == [True] * 7
+    assert pc.basis.order == 8
+    _, m2 = _decay_moments(("uniform", 0.5, 1.5), np.asarray(TS))
+    m1, _ = _decay_moments(("uniform", 0.5, 1.5), np.asarray(TS))
+    exact = m2 - m1**2
+    rel = np.abs(np.asarray(pc.var[1:, 0]) - exact[1:]).max() / exact.max()
+    assert rel < 10 * np.sqrt(errors[8])
+    with pytest.raises(ValueError, match="needs nodes=vehpc.Regression"):
+        vp.gpc(decay, vp.AdaptiveDegree(3))
+    with pytest.raises(ValueError, match="`min_order`"):
+        vp.AdaptiveDegree(2, min_order=3)

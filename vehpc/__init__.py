@@ -63,6 +63,7 @@ from ._montecarlo import (
 )
 from ._multiindex import (
     AbstractTruncation as AbstractTruncation,
+    AdaptiveDegree as AdaptiveDegree,
     Hyperbolic as Hyperbolic,
     TotalDegree as TotalDegree,
     total_degree as total_degree,

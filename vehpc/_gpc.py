@@ -16,9 +16,9 @@ from ._collocation import (
     rule_of,
 )
 from ._ensemble import solve_at_nodes, solve_ensemble
-from ._misc import check_int, on_device
+from ._misc import check_int, is_traced, on_device
 from ._model import state_shape
-from ._multiindex import AbstractTruncation
+from ._multiindex import AbstractTruncation, AdaptiveDegree
 from ._problem import Problem
 from ._qoi import AbstractQoI, member_values, qoi_of
 from ._sampling import AbstractSampler, check_key, sampler_of
@@ -60,6 +60,9 @@ class GPCResult(eqx.Module):
 
     The expansion of a scalar QoI (`gpc(..., qoi=...)`, kept in `qoi`) has one
     time, the run's last, and one state: its statistics are `(1, 1)` arrays.
+    With `order=vehpc.AdaptiveDegree(...)`, `loo_by_order` holds each
+    candidate order's leave-one-out error, `((order, error), ...)`, and
+    `basis.order` the one chosen; `None` otherwise.
     """
 
     coefficients: Float[Array, "terms times states"]
@@ -71,6 +74,9 @@ class GPCResult(eqx.Module):
     names: tuple[str, ...] = eqx.field(static=True)
     rule: AbstractCollocation = eqx.field(static=True)
     qoi: AbstractQoI | None = None
+    loo_by_order: tuple[tuple[int, float], ...] | None = eqx.field(
+        default=None, static=True
+    )
 
     @property
     def mean(self) -> Float[Array, "times states"]:
@@ -454,7 +460,7 @@ def _project_qoi(ys: Float[Array, "nodes times states"], args):
 
 def gpc(
     problem: Problem,
-    order: int | AbstractTruncation,
+    order: int | AbstractTruncation | AdaptiveDegree,
     nodes: AbstractCollocation | str = "ecm",
     *,
     key: PRNGKeyArray | None = None,
@@ -467,7 +473,9 @@ def gpc(
     - `problem`: the `Problem`.
     - `order`: total polynomial degree `p` (paper's P), `(q+p)!/(q!p!)` terms;
       or a truncation keeping fewer: `vehpc.Hyperbolic(p, q, max_interaction)`
-      (`vehpc.TotalDegree(p)` is the integer's).
+      (`vehpc.TotalDegree(p)` is the integer's); or `vehpc.AdaptiveDegree(
+      max_order, ...)` to choose it by the leave-one-out error (with
+      `Regression` nodes).
     - `nodes`: the collocation rule, a `vehpc.AbstractCollocation`: `ECM()`
       (one node per term, paper eq 11), `TensorGauss()` (tensor Gauss
       projection, `(p+1)^q` nodes) or `Regression(oversampling, sampler)`
@@ -487,6 +495,14 @@ def gpc(
     if qoi is not None:
         qoi = qoi_of(qoi)
         qoi.check(np.asarray(problem.ts), int(np.prod(state_shape(problem.model))))
+    adaptive = order if isinstance(order, AdaptiveDegree) else None
+    if adaptive is not None:
+        if not isinstance(collocation_of(nodes), Regression):
+            raise ValueError(
+                "vehpc.AdaptiveDegree chooses the order by the leave-one-out "
+                "error of a least-squares fit: it needs nodes=vehpc.Regression()"
+            )
+        order = adaptive.truncation(adaptive.max_order)
     basis, des = gpc_design(problem, order, nodes, key=key)
     rule = collocation_of(nodes)
     xi = on_device(des.nodes)
@@ -508,6 +524,11 @@ def gpc(
             reduce_at_times=False,
         )
         ts = problem.ts[-1:]
+    loo_by_order = None
+    if adaptive is not None:
+        basis, coefficients, loo_by_order = _select_order(
+            adaptive, problem, basis, xi, ys
+        )
     return GPCResult(
         coefficients=coefficients,
         basis=basis,
@@ -518,4 +539,34 @@ def gpc(
         names=problem.names,
         rule=rule,
         qoi=qoi,
+        loo_by_order=loo_by_order,
     )
+
+
+def _select_order(adaptive, problem: Problem, largest: PolynomialBasis, xi, ys):
+    """The basis and coefficients of `adaptive`'s chosen order, and every
+    candidate's variance-weighted LOO error, fitted on the solutions `ys` at
+    the points `xi` of the largest basis."""
+    if is_traced(ys):
+        raise TypeError(
+            "vehpc.AdaptiveDegree chooses the order on the host from concrete "
+            "solutions, so it cannot run under jax.grad or jax.jit; choose once, "
+            "then differentiate gpc(problem, vehpc.Hyperbolic(result.basis.order, "
+            "q, max_interaction), ...)"
+        )
+    rows = [tuple(r) for r in largest.multiindex.tolist()]
+    psi = np.asarray(largest(xi), np.float64)
+    errors, fits = {}, {}
+    for p in range(adaptive.min_order, adaptive.max_order + 1):
+        basis = PolynomialBasis(problem.polynomials(), adaptive.truncation(p))
+        columns = [rows.index(tuple(r)) for r in basis.multiindex.tolist()]
+        sub = psi[:, columns]
+        coefficients = jnp.tensordot(on_device(np.linalg.pinv(sub)), ys, axes=1)
+        loo = _loo(on_device(sub), ys, coefficients, True)
+        var = jnp.var(ys, axis=0)
+        weight = float(jnp.sum(var))
+        errors[p] = float(jnp.sum(var * loo)) / weight if weight > 0 else 0.0
+        fits[p] = (basis, coefficients)
+    good = [p for p, e in errors.items() if e <= adaptive.target]
+    chosen = good[0] if good else min(errors, key=errors.get)
+    return *fits[chosen], tuple(errors.items())

@@ -138,3 +138,48 @@ def truncation_of(order) -> AbstractTruncation:
             f"vehpc.Hyperbolic(order, q), got {order!r}"
         )
     return TotalDegree(order)
+
+
+class AdaptiveDegree(eqx.Module):
+    """Let a least-squares fit choose its order (Blatman & Sudret 2011's degree
+    adaptivity): the model is solved once, on the points of the largest basis,
+    `Hyperbolic(max_order, q, max_interaction)`; every order from `min_order`
+    up is fitted on those same solutions and the lowest order whose
+    leave-one-out error is at most `target` is kept, else the order of the
+    smallest. The error of an order is the LOO error of every output time and
+    state, weighted by their variances (the expansion's relative mean-square
+    error over all outputs). Needs `nodes=vehpc.Regression(...)`; the result
+    reports `result.loo_by_order`."""
+
+    max_order: int = eqx.field(static=True)
+    q: float = eqx.field(static=True)
+    max_interaction: int | None = eqx.field(static=True)
+    min_order: int = eqx.field(static=True)
+    target: float = eqx.field(static=True)
+
+    def __init__(
+        self,
+        max_order: int,
+        q: float = 1.0,
+        max_interaction: int | None = None,
+        *,
+        min_order: int = 1,
+        target: float = 1e-12,
+    ):
+        self.max_order = check_int("max_order", max_order, 1)
+        self.min_order = check_int("min_order", min_order, 0)
+        if self.min_order > self.max_order:
+            raise ValueError(
+                f"`min_order` ({min_order}) must be at most `max_order` ({max_order})"
+            )
+        largest = Hyperbolic(self.max_order, q, max_interaction)  # checks q, r
+        self.q, self.max_interaction = largest.q, largest.max_interaction
+        if isinstance(target, bool) or not isinstance(target, (int, float)):
+            raise TypeError(f"`target` must be a number >= 0, got {target!r}")
+        if not 0 <= target < np.inf:
+            raise ValueError(f"`target` must be a finite number >= 0, got {target}")
+        self.target = float(target)
+
+    def truncation(self, order: int) -> "Hyperbolic":
+        """The candidate of order `order`."""
+        return Hyperbolic(order, self.q, self.max_interaction)
