@@ -432,3 +432,110 @@ def test_adaptive_degree_by_loo():
         vp.gpc(decay, vp.AdaptiveDegree(3))
     with pytest.raises(ValueError, match="`min_order`"):
         vp.AdaptiveDegree(2, min_order=3)
+
+
+class _Six(vp.AbstractModel):
+    """A constant state: a polynomial of five orthonormal Legendre terms in six
+    inputs on [-1, 1], written out by hand."""
+
+    x0: float | jax.Array = 0.0
+    x1: float | jax.Array = 0.0
+    x2: float | jax.Array = 0.0
+    x3: float | jax.Array = 0.0
+    x4: float | jax.Array = 0.0
+    x5: float | jax.Array = 0.0
+
+    def vector_field(self, t, y):
+        return jnp.zeros_like(y)
+
+    def initial_state(self):
+        x = [jnp.asarray(getattr(self, f"x{i}"), float) for i in range(6)]
+        p1 = np.sqrt(3.0) * x[0]
+        p1b, p1c = np.sqrt(3.0) * x[1], np.sqrt(3.0) * x[4]
+        p2 = np.sqrt(5.0) * (3 * x[3] ** 2 - 1) / 2
+        p3 = np.sqrt(7.0) * (5 * x[5] ** 3 - 3 * x[5]) / 2
+        return jnp.stack([2 + 3 * p1 + 0.5 * p2 + 1.5 * p1b * p1c - p3])
+
+
+def test_sparse_regression_recovers_a_sparse_support():
+    """Five terms of the 84 of order 3 in six inputs, from 40 solves: OMP finds
+    exactly them and their coefficients (its LOO error falls to rounding once
+    the support is complete)."""
+    law = vp.Uniform(-1.0, 1.0)
+    problem = vp.Problem(
+        _Six(), {f"x{i}": law for i in range(6)}, jnp.linspace(0, 1, 2)
+    )
+    pc = vp.gpc(problem, 3, vp.SparseRegression(40), key=jax.random.key(0))
+    support = {
+        tuple(r): float(c)
+        for r, c in zip(
+            pc.basis.multiindex.tolist(), pc.coefficients[:, 0, 0], strict=True
+        )
+    }
+    expected = {
+        (0, 0, 0, 0, 0, 0): 2.0,
+        (1, 0, 0, 0, 0, 0): 3.0,
+        (0, 0, 0, 2, 0, 0): 0.5,
+        (0, 1, 0, 0, 1, 0): 1.5,
+        (0, 0, 0, 0, 0, 3): -1.0,
+    }
+    assert set(support) == set(expected)
+    for row, value in expected.items():
+        assert support[row] == pytest.approx(value, abs=1e-12)
+    errors = dict(pc.loo_by_terms)
+    assert errors[4] > 1e-3 and errors[5] < 1e-25
+    assert float(pc.loo()[0, 0]) < 1e-25
+
+
+def test_sparse_regression_on_ishigami():
+    """300 solves, order 12 (455 terms): first and total indices within 1e-3
+    of the analytic ones (measured 1e-5 or better with 100 to 300)."""
+    law = vp.Uniform(-np.pi, np.pi)
+    problem = vp.Problem(
+        Constant(ishigami), {"a": law, "b": law, "c": law}, jnp.linspace(0, 1, 2)
+    )
+    pc = vp.gpc(problem, 12, vp.SparseRegression(300), key=jax.random.key(0))
+    s = pc.sobol()
+    v = 49 / 8 + 0.1 * np.pi**4 / 5 + 0.01 * np.pi**8 / 18 + 0.5
+    s1, s2 = 0.5 * (1 + 0.1 * np.pi**4 / 5) ** 2 / v, 49 / 8 / v
+    s13 = 0.01 * np.pi**8 * (1 / 18 - 1 / 50) / v
+    for kind, name, value in [
+        ("first", "a", s1),
+        ("first", "b", s2),
+        ("first", "c", 0.0),
+        ("total", "a", s1 + s13),
+        ("total", "b", s2),
+        ("total", "c", s13),
+    ]:
+        assert float(getattr(s, kind)[name][0, 0]) == pytest.approx(value, abs=1e-3)
+    assert pc.basis.n_terms < 300
+
+
+def test_sparse_fit_differentiates_on_its_support():
+    """With the support held (`support=`), the fit is a least-squares solve
+    that jax.grad goes through: d std(y(2)) / d (k's lower bound) against
+    central differences of the same fit."""
+
+    def problem_at(low):
+        laws = {"y0": vp.Uniform(1.0, 2.0), "k": vp.Uniform(low, 1.5)}
+        return vp.Problem(Decay(), laws, TS, TIGHT)
+
+    key = jax.random.key(0)
+    chosen = vp.gpc(problem_at(0.5), 6, vp.SparseRegression(30), key=key)
+    rule = vp.SparseRegression(30, support=vp.Terms(chosen.basis.multiindex))
+
+    def std(low):
+        return vp.gpc(problem_at(low), 6, rule, key=key).std[-1, 0]
+
+    np.testing.assert_allclose(std(0.5), chosen.std[-1, 0], rtol=1e-12)
+    h = 1e-5
+    central = (std(0.5 + h) - std(0.5 - h)) / (2 * h)
+    assert float(jax.grad(std)(0.5)) == pytest.approx(float(central), rel=1e-6)
+    with pytest.raises(TypeError, match="selects its support on the host"):
+        jax.grad(
+            lambda low: vp.gpc(
+                problem_at(low), 6, vp.SparseRegression(30), key=key
+            ).std[-1, 0]
+        )(0.5)
+    with pytest.raises(ValueError, match="at most n - 2"):
+        vp.SparseRegression(10, max_terms=9)

@@ -65,6 +65,7 @@ from ._multiindex import (
     AbstractTruncation as AbstractTruncation,
     AdaptiveDegree as AdaptiveDegree,
     Hyperbolic as Hyperbolic,
+    Terms as Terms,
     TotalDegree as TotalDegree,
     total_degree as total_degree,
 )
@@ -103,6 +104,7 @@ from ._sampling import (
     Stratified as Stratified,
     sample_unit as sample_unit,
 )
+from ._sparse import SparseRegression as SparseRegression
 
 try:
     __version__ = importlib.metadata.version("vehpc")

@@ -22,6 +22,7 @@ import abc
 import dataclasses
 import functools
 import itertools
+import math
 import warnings
 from collections.abc import Callable
 
@@ -508,25 +509,39 @@ class Regression(AbstractCollocation):
     def design(
         self, basis: PolynomialBasis, standard_icdf: Icdf, key: PRNGKeyArray | None
     ) -> Design:
-        if key is None:
-            raise ValueError(
-                "nodes=vehpc.Regression() (or 'regression') needs a `key` to draw "
-                "its points, e.g. key=jax.random.key(0)"
-            )
-        check_key(key)
-        if is_traced(key):
-            raise TypeError(
-                "nodes=vehpc.Regression() builds its design on the host from the "
-                "points of `key`, so `key` cannot be traced under jax.jit or "
-                "jax.vmap; close over a concrete key"
-            )
         n = int(np.ceil(self.oversampling * basis.n_terms))
-        check_size(basis, n, "regression")
-        u = self.sampler(key, n, basis.dim)
-        nodes = np.asarray(standard_icdf(u), dtype=np.float64)
-        matrix = _basis_matrix(basis, nodes)
-        cond = _check_condition(matrix, "regression")
-        return Design(nodes, np.linalg.pinv(matrix), "regression", cond)
+        return sampled_design(basis, standard_icdf, key, n, self.sampler, "regression")
+
+
+def sampled_design(
+    basis: PolynomialBasis,
+    standard_icdf: Icdf,
+    key: PRNGKeyArray | None,
+    n: int,
+    sampler: AbstractSampler,
+    rule: str,
+) -> Design:
+    """`n` points drawn by `sampler` from `key` and the least-squares
+    projection (pseudo-inverse) of `basis` on them: the design of the rules
+    that sample (`Regression`, `SparseRegression`)."""
+    if key is None:
+        raise ValueError(
+            f"nodes={rule!r} needs a `key` to draw its points, e.g. "
+            "key=jax.random.key(0)"
+        )
+    check_key(key)
+    if is_traced(key):
+        raise TypeError(
+            f"nodes={rule!r} builds its design on the host from the points of "
+            "`key`, so `key` cannot be traced under jax.jit or jax.vmap; close "
+            "over a concrete key"
+        )
+    check_size(basis, n, rule)
+    u = sampler(key, n, basis.dim)
+    nodes = np.asarray(standard_icdf(u), dtype=np.float64)
+    matrix = _basis_matrix(basis, nodes)
+    cond = _check_condition(matrix, rule) if n >= basis.n_terms else math.inf
+    return Design(nodes, np.linalg.pinv(matrix), rule, cond)
 
 
 _SHORTHANDS = {"ecm": ECM, "gauss": TensorGauss, "regression": Regression}

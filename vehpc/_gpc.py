@@ -22,6 +22,7 @@ from ._multiindex import AbstractTruncation, AdaptiveDegree
 from ._problem import Problem
 from ._qoi import AbstractQoI, member_values, qoi_of
 from ._sampling import AbstractSampler, check_key, sampler_of
+from ._sparse import SparseRegression, sparse_fit
 from ._statistics import DETERMINISTIC, check_levels, quantiles_by_time, safe_sqrt
 
 
@@ -62,7 +63,9 @@ class GPCResult(eqx.Module):
     time, the run's last, and one state: its statistics are `(1, 1)` arrays.
     With `order=vehpc.AdaptiveDegree(...)`, `loo_by_order` holds each
     candidate order's leave-one-out error, `((order, error), ...)`, and
-    `basis.order` the one chosen; `None` otherwise.
+    `basis.order` the one chosen; with `nodes=vehpc.SparseRegression(...)`,
+    `loo_by_terms` the error along the selection path, `((terms, error),
+    ...)`, and `basis` the support kept; `None` otherwise.
     """
 
     coefficients: Float[Array, "terms times states"]
@@ -75,6 +78,9 @@ class GPCResult(eqx.Module):
     rule: AbstractCollocation = eqx.field(static=True)
     qoi: AbstractQoI | None = None
     loo_by_order: tuple[tuple[int, float], ...] | None = eqx.field(
+        default=None, static=True
+    )
+    loo_by_terms: tuple[tuple[int, float], ...] | None = eqx.field(
         default=None, static=True
     )
 
@@ -196,10 +202,11 @@ class GPCResult(eqx.Module):
         **Raises:** `ValueError` for other rules: ECM interpolates its nodes and
         tensor Gauss projects by quadrature, so neither leaves a residual.
         """
-        if not isinstance(self.rule, Regression):
+        if not isinstance(self.rule, (Regression, SparseRegression)):
             raise ValueError(
-                "the leave-one-out error needs a least-squares fit "
-                f"(nodes=vehpc.Regression()); this expansion used {self.rule!r}"
+                "the leave-one-out error needs a least-squares fit (nodes="
+                "vehpc.Regression() or vehpc.SparseRegression(n)); this expansion "
+                f"used {self.rule!r}"
             )
         return _loo(
             self.basis(self.nodes), self.evaluations, self.coefficients, corrected
@@ -479,9 +486,11 @@ def gpc(
     - `nodes`: the collocation rule, a `vehpc.AbstractCollocation`: `ECM()`
       (one node per term, paper eq 11), `TensorGauss()` (tensor Gauss
       projection, `(p+1)^q` nodes) or `Regression(oversampling, sampler)`
-      (least squares on `ceil(oversampling * n_terms)` sampled points); or the
-      shorthand `"ecm"` (default), `"gauss"` or `"regression"` of the
-      default-configured rule.
+      (least squares on `ceil(oversampling * n_terms)` sampled points) or
+      `SparseRegression(n)` (a support chosen by orthogonal matching pursuit
+      on `n` points, fewer than the terms if need be); or the shorthand
+      `"ecm"` (default), `"gauss"` or `"regression"` of the default-configured
+      rule.
     - `key`: a `jax.random` key, for `Regression` only (its points).
     - `qoi`: optional `vehpc.qoi` quantity: expand this scalar of each
       trajectory instead (computed in the solve, no trajectories kept); the
@@ -524,11 +533,13 @@ def gpc(
             reduce_at_times=False,
         )
         ts = problem.ts[-1:]
-    loo_by_order = None
+    loo_by_order = loo_by_terms = None
     if adaptive is not None:
         basis, coefficients, loo_by_order = _select_order(
             adaptive, problem, basis, xi, ys
         )
+    if isinstance(rule, SparseRegression):
+        basis, coefficients, loo_by_terms = sparse_fit(rule, basis, xi, ys)
     return GPCResult(
         coefficients=coefficients,
         basis=basis,
@@ -540,6 +551,7 @@ def gpc(
         rule=rule,
         qoi=qoi,
         loo_by_order=loo_by_order,
+        loo_by_terms=loo_by_terms,
     )
 
 

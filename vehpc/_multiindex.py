@@ -183,3 +183,33 @@ class AdaptiveDegree(eqx.Module):
     def truncation(self, order: int) -> "Hyperbolic":
         """The candidate of order `order`."""
         return Hyperbolic(order, self.q, self.max_interaction)
+
+
+class Terms(AbstractTruncation):
+    """An explicit set of multi-indices `(n_terms, dim)` (e.g. the support a
+    sparse fit selected), in `total_degree`'s graded order; the first must be
+    the constant."""
+
+    order: int = eqx.field(static=True)
+    rows: tuple[tuple[int, ...], ...] = eqx.field(static=True)
+
+    def __init__(self, rows):
+        rows = np.asarray(rows)
+        if (
+            rows.ndim != 2
+            or rows.shape[0] == 0
+            or not np.issubdtype(rows.dtype, np.integer)
+        ):
+            raise ValueError(
+                f"`rows` must be a non-empty integer array (n_terms, dim), got {rows!r}"
+            )
+        if np.any(rows < 0) or np.any(rows[0] != 0):
+            raise ValueError("`rows` must be non-negative, with the constant first")
+        self.order = int(rows.sum(axis=1).max())
+        self.rows = tuple(map(tuple, rows.tolist()))
+
+    def indices(self, dim: int) -> np.ndarray:
+        rows = np.asarray(self.rows, dtype=np.int64)
+        if rows.shape[1] != dim:
+            raise ValueError(f"these terms are in {rows.shape[1]} variables, not {dim}")
+        return rows
