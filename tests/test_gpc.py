@@ -482,7 +482,7 @@ def test_sparse_regression_recovers_a_sparse_support():
     assert set(support) == set(expected)
     for row, value in expected.items():
         assert support[row] == pytest.approx(value, abs=1e-12)
-    errors = dict(pc.loo_by_terms)
+    errors = dict(pc.cv_by_terms)
     assert errors[4] > 1e-3 and errors[5] < 1e-25
     assert float(pc.loo()[0, 0]) < 1e-25
 

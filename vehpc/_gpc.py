@@ -64,8 +64,8 @@ class GPCResult(eqx.Module):
     With `order=vehpc.AdaptiveDegree(...)`, `loo_by_order` holds each
     candidate order's leave-one-out error, `((order, error), ...)`, and
     `basis.order` the one chosen; with `nodes=vehpc.SparseRegression(...)`,
-    `loo_by_terms` the error along the selection path, `((terms, error),
-    ...)`, and `basis` the support kept; `None` otherwise.
+    `cv_by_terms` the cross-validation error along the selection path,
+    `((terms, error), ...)`, and `basis` the support kept; `None` otherwise.
     """
 
     coefficients: Float[Array, "terms times states"]
@@ -80,7 +80,7 @@ class GPCResult(eqx.Module):
     loo_by_order: tuple[tuple[int, float], ...] | None = eqx.field(
         default=None, static=True
     )
-    loo_by_terms: tuple[tuple[int, float], ...] | None = eqx.field(
+    cv_by_terms: tuple[tuple[int, float], ...] | None = eqx.field(
         default=None, static=True
     )
 
@@ -533,13 +533,13 @@ def gpc(
             reduce_at_times=False,
         )
         ts = problem.ts[-1:]
-    loo_by_order = loo_by_terms = None
+    loo_by_order = cv_by_terms = None
     if adaptive is not None:
         basis, coefficients, loo_by_order = _select_order(
             adaptive, problem, basis, xi, ys
         )
     if isinstance(rule, SparseRegression):
-        basis, coefficients, loo_by_terms = sparse_fit(rule, basis, xi, ys)
+        basis, coefficients, cv_by_terms = sparse_fit(rule, basis, xi, ys)
     return GPCResult(
         coefficients=coefficients,
         basis=basis,
@@ -551,7 +551,7 @@ def gpc(
         rule=rule,
         qoi=qoi,
         loo_by_order=loo_by_order,
-        loo_by_terms=loo_by_terms,
+        cv_by_terms=cv_by_terms,
     )
 
 

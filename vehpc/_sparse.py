@@ -1,17 +1,21 @@
-"""Sparse polynomial chaos: orthogonal matching pursuit with leave-one-out
-selection (Blatman & Sudret 2011's scheme, with OMP in place of LARS).
+"""Sparse polynomial chaos: orthogonal matching pursuit (OMP) with its path's
+length chosen by cross-validation (Blatman & Sudret 2011's scheme, with OMP in
+place of LARS and K-fold cross-validation in place of the corrected
+leave-one-out error, which ignores that the support was chosen on the same
+solutions: on the borehole function with 100 runs it understated the error
+1000-fold where 10-fold cross-validation is within a few times).
 
 Time-dependent outputs share one support. The solutions at the points, `(n,
 times x states)`, are first compressed to their principal components (those
 above 1e-12 of the largest singular value: the selection criterion and the
-leave-one-out error are sums of squares over the outputs, which the dropped
-components change by less than that share). One simultaneous OMP path runs on
-the components: each step adds the term whose column is most correlated with
-the residuals of all components together (the squared correlations summed),
-and refits the support by least squares (Gram-Schmidt on the chosen columns).
-The support kept is the step with the smallest corrected leave-one-out error
-along the path (`GPCResult.loo`'s, from the same hat matrix). The final
-coefficients are the least-squares fit of the full solutions on that support,
+errors are sums of squares over the outputs, which the dropped components
+change by less than that share). One simultaneous OMP path runs on the
+components: each step adds the term whose column is most correlated with the
+residuals of all components together (the squared correlations summed), and
+refits the support by least squares (Gram-Schmidt on the chosen columns). The
+path is run again on each fold's training rows, scored on its held-out rows,
+and the length with the smallest summed error kept; the final coefficients
+are the least-squares fit of the full solutions on the support of that length,
 which `jax.grad` goes through (the support itself is a host decision).
 
 Written in numpy: scikit-learn's `OrthogonalMatchingPursuit` selects a support
@@ -41,20 +45,26 @@ class SparseRegression(AbstractCollocation):
     - `n`: the number of points (model solves), an int `>= 4`.
     - `sampler`: the `vehpc.AbstractSampler` of the points in the unit cube
       (`vehpc.Sobol()`).
-    - `max_terms`: the longest path, at most `n - 2` (its default, or the
-      basis's term count if smaller).
+    - `max_terms`: the longest path (default `n - 2`, or the basis's term
+      count if smaller).
+    - `folds`: the path's length is chosen by `folds`-fold cross-validation
+      (10), the selection run again in each fold.
     - `support`: a support chosen before (`vehpc.Terms(result.basis.
       multiindex)`): fitted on the same points without selecting, which
       `jax.grad` and `jax.jit` can go through (the selection itself is a host
       decision on concrete solutions).
 
     `gpc` returns the selected support as `result.basis` and the path's
-    errors as `result.loo_by_terms`, `((terms, error), ...)`.
+    cross-validation errors as `result.cv_by_terms`, `((terms, error), ...)`:
+    the smallest of them estimates the fit's relative mean-square error.
+    (`result.loo()`, the hat matrix's error of the final fit, leaves out that
+    the support was chosen on the same solutions, and understates it.)
     """
 
     n: int = eqx.field(static=True)
     sampler: AbstractSampler = eqx.field(default=Sobol(), converter=sampler_of)
     max_terms: int | None = eqx.field(default=None, static=True)
+    folds: int = eqx.field(default=10, static=True)
     support: Terms | None = eqx.field(default=None, static=True)
 
     def __check_init__(self):
@@ -63,12 +73,14 @@ class SparseRegression(AbstractCollocation):
                 f"`support` must be a vehpc.Terms or None, got {self.support!r}"
             )
         check_int("n", self.n, 4)
+        check_int("folds", self.folds, 2)
+        if self.folds > self.n:
+            raise ValueError(f"`folds` must be at most n = {self.n}, got {self.folds}")
         if self.max_terms is not None:
             check_int("max_terms", self.max_terms, 1)
             if self.max_terms > self.n - 2:
                 raise ValueError(
-                    f"`max_terms` must be at most n - 2 = {self.n - 2} (the "
-                    f"leave-one-out correction needs n > terms + 1), got "
+                    f"`max_terms` must be at most n - 2 = {self.n - 2}, got "
                     f"{self.max_terms}"
                 )
 
@@ -90,11 +102,11 @@ def _compress(ys: np.ndarray) -> np.ndarray:
     return u[:, keep] * s[keep]
 
 
-def omp_path(psi: np.ndarray, y: np.ndarray, max_terms: int):
+def omp_path(psi: np.ndarray, y: np.ndarray, max_terms: int, held=None):
     """Simultaneous OMP on the design `psi` `(n, P)` (column 0 the constant,
     always first) and the outputs `y` `(n, k)`: the order the columns enter,
-    and the corrected LOO error (relative to the outputs' variance) after each
-    step."""
+    and after each step the squared error summed over the outputs on the held
+    out rows `held = (psi_out, y_out)` (none without them)."""
     n, p = psi.shape
     norms = np.linalg.norm(psi, axis=0)
     norms = np.where(norms > 0, norms, 1.0)
@@ -102,20 +114,15 @@ def omp_path(psi: np.ndarray, y: np.ndarray, max_terms: int):
     q = psi[:, :1] / np.linalg.norm(psi[:, 0])
     r = np.array([[np.linalg.norm(psi[:, 0])]])
     residual = y - q @ (q.T @ y)
-    var = np.sum((y - y.mean(axis=0)) ** 2) / n
     errors = []
 
-    def loo_error():
-        s = len(chosen)
-        leverage = np.sum(q**2, axis=1)
-        if s >= n - 1 or np.any(leverage >= 1 - 1e-12):
-            return np.inf
-        loo = np.sum((residual / (1 - leverage)[:, None]) ** 2) / n
-        r_inv = np.linalg.solve(r, np.eye(s))
-        correction = n / (n - s) * (1 + np.sum(r_inv**2))
-        return loo * correction / var if var > 0 else 0.0
+    def held_error():
+        if held is None:
+            return np.nan
+        coefficients = np.linalg.solve(r, q.T @ y)
+        return float(np.sum((held[0][:, chosen] @ coefficients - held[1]) ** 2))
 
-    errors.append(loo_error())
+    errors.append(held_error())
     free = np.ones(p, bool)
     free[0] = False
     while len(chosen) < max_terms and free.any():
@@ -140,8 +147,27 @@ def omp_path(psi: np.ndarray, y: np.ndarray, max_terms: int):
             [[r, coeffs[:, None]], [np.zeros((1, r.shape[1])), np.full((1, 1), length)]]
         )
         residual = residual - np.outer(column, column @ residual)
-        errors.append(loo_error())
+        errors.append(held_error())
     return chosen, np.asarray(errors)
+
+
+def cross_validated(psi: np.ndarray, y: np.ndarray, max_terms: int, folds: int):
+    """The K-fold cross-validation error of OMP's path after each step, the
+    selection run again on each fold's training rows (so the error includes
+    the selection's own optimism), relative to the outputs' variance: `(steps,)`,
+    over the steps every fold reached. The folds are a fixed shuffle of the
+    rows (deterministic)."""
+    n = psi.shape[0]
+    order = np.random.default_rng(0).permutation(n)
+    total = None
+    for k in range(folds):
+        out = order[k::folds]
+        keep = np.setdiff1d(order, out)
+        longest = min(max_terms, keep.size - 1)
+        _, errors = omp_path(psi[keep], y[keep], longest, (psi[out], y[out]))
+        total = errors if total is None else total[: errors.size] + errors[: total.size]
+    var = np.sum((y - y.mean(axis=0)) ** 2)
+    return total / var if var > 0 else np.zeros_like(total)
 
 
 def sparse_fit(
@@ -168,11 +194,12 @@ def sparse_fit(
                 "select once, then differentiate with SparseRegression(n, "
                 "support=vehpc.Terms(result.basis.multiindex))"
             )
-        y = np.asarray(ys, np.float64).reshape(ys.shape[0], -1)
-        longest = min(basis.n_terms, rule.n - 2, rule.max_terms or rule.n - 2)
-        chosen, errors = omp_path(psi, _compress(y), longest)
+        y = _compress(np.asarray(ys, np.float64).reshape(ys.shape[0], -1))
+        longest = min(basis.n_terms, rule.max_terms or rule.n - 2)
+        errors = cross_validated(psi, y, longest, rule.folds)
         best = int(np.argmin(errors))
-        support = np.sort(np.asarray(chosen[: best + 1]))
+        chosen, _ = omp_path(psi, y, best + 1)
+        support = np.sort(np.asarray(chosen))
         path = tuple((k + 1, float(e)) for k, e in enumerate(errors))
     selected = PolynomialBasis(basis.families, Terms(basis.multiindex[support]))
     projection = np.linalg.pinv(psi[:, support])

@@ -1,0 +1,179 @@
+"""Sparse and adaptive polynomial chaos on closed-form functions, against
+references computed here: the borehole function (8 uniform inputs, Morris et
+al. 1993's ranges; mean and std of 10^7 direct numpy samples) and Ishigami
+(a = 7, b = 0.1; analytic Sobol indices). Each fit's leave-one-out error is
+printed beside its true error on 10^5 fresh points (relative mean square).
+
+    .venv/bin/python benchmarks/bench_sparse.py
+"""
+
+import math
+import time
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+jax.config.update("jax_enable_x64", True)
+
+from _common import table  # noqa: E402
+
+import vehpc as vp  # noqa: E402
+
+BOREHOLE = {
+    "rw": (0.05, 0.15),
+    "r": (100.0, 50000.0),
+    "Tu": (63070.0, 115600.0),
+    "Hu": (990.0, 1110.0),
+    "Tl": (63.1, 116.0),
+    "Hl": (700.0, 820.0),
+    "L": (1120.0, 1680.0),
+    "Kw": (9855.0, 12045.0),
+}
+
+
+def borehole(x, xp=np):
+    log = xp.log(x["r"] / x["rw"])
+    down = log * (
+        1 + 2 * x["L"] * x["Tu"] / (log * x["rw"] ** 2 * x["Kw"]) + x["Tu"] / x["Tl"]
+    )
+    return 2 * math.pi * x["Tu"] * (x["Hu"] - x["Hl"]) / down
+
+
+def ishigami(x, xp=np):
+    return xp.sin(x["a"]) + 7 * xp.sin(x["b"]) ** 2 + 0.1 * x["c"] ** 4 * xp.sin(x["a"])
+
+
+class Borehole(vp.AbstractModel):
+    """The borehole flow rate as a constant state of the model's fields."""
+
+    rw: float | jax.Array = 0.1
+    r: float | jax.Array = 25050.0
+    Tu: float | jax.Array = 89335.0
+    Hu: float | jax.Array = 1050.0
+    Tl: float | jax.Array = 89.55
+    Hl: float | jax.Array = 760.0
+    L: float | jax.Array = 1400.0
+    Kw: float | jax.Array = 10950.0
+
+    def vector_field(self, t, y):
+        return jnp.zeros_like(y)
+
+    def initial_state(self):
+        x = {n: jnp.asarray(getattr(self, n), float) for n in BOREHOLE}
+        return jnp.stack([borehole(x, jnp)])
+
+
+class Ishigami(vp.AbstractModel):
+    """The Ishigami function as a constant state of the model's fields."""
+
+    a: float | jax.Array = 0.0
+    b: float | jax.Array = 0.0
+    c: float | jax.Array = 0.0
+
+    def vector_field(self, t, y):
+        return jnp.zeros_like(y)
+
+    def initial_state(self):
+        x = {n: jnp.asarray(getattr(self, n), float) for n in "abc"}
+        return jnp.stack([ishigami(x, jnp)])
+
+
+def _fit_rows(name, problem, fn, fits, reference, validation):
+    rows = []
+    u = validation
+    x = {
+        n: lo + (hi - lo) * u[:, i]
+        for i, (n, (lo, hi)) in enumerate(reference["bounds"])
+    }
+    truth = fn(x)
+    xi = 2 * u - 1  # uniform laws: standard points on [-1, 1]
+    for label, order, rule in fits:
+        t0 = time.perf_counter()
+        pc = vp.gpc(problem, order, rule, key=jax.random.key(0))
+        seconds = time.perf_counter() - t0
+        runs = int(pc.nodes.shape[0])
+        surrogate = np.asarray(pc(jnp.asarray(xi)))[:, 0, 0]
+        true_error = np.mean((surrogate - truth) ** 2) / np.var(truth)
+        loo = float(pc.loo()[0, 0])
+        mean, std = float(pc.mean[0, 0]), float(pc.std[0, 0])
+        row = [name, label, runs, pc.basis.n_terms]
+        row += [abs(mean / reference["mean"] - 1), abs(std / reference["std"] - 1)]
+        row += [loo, true_error, loo / true_error, seconds]
+        rows.append(row)
+    return rows
+
+
+def main():
+    rng = np.random.default_rng(7)
+    validation = rng.random((100_000, 8))
+    # Borehole: the reference moments of 10^7 samples of the formula.
+    bounds = list(BOREHOLE.items())
+    total, total2, n = 0.0, 0.0, 0
+    for _ in range(10):
+        u = rng.random((1_000_000, 8))
+        x = {k: lo + (hi - lo) * u[:, i] for i, (k, (lo, hi)) in enumerate(bounds)}
+        f = borehole(x)
+        total, total2, n = total + f.sum(), total2 + (f**2).sum(), n + f.size
+    mean = total / n
+    reference = {"mean": mean, "std": math.sqrt(total2 / n - mean**2), "bounds": bounds}
+    laws = {k: vp.Uniform(lo, hi) for k, (lo, hi) in bounds}
+    problem = vp.Problem(Borehole(), laws, jnp.linspace(0, 1, 2))
+    fits = [
+        ("OMP, 100 runs, order 4", 4, vp.SparseRegression(100)),
+        ("OMP, 200 runs, order 5", 5, vp.SparseRegression(200)),
+        (
+            "OMP, 200 runs, q = 0.75, order 6",
+            vp.Hyperbolic(6, 0.75),
+            vp.SparseRegression(200),
+        ),
+        ("least squares, 2 x 45 runs, order 2", 2, vp.Regression()),
+        ("least squares, 2 x 165 runs, order 3", 3, vp.Regression()),
+        ("adaptive degree <= 3, 330 runs", vp.AdaptiveDegree(3), vp.Regression()),
+    ]
+    rows = _fit_rows("borehole", problem, borehole, fits, reference, validation)
+    names = ["a", "b", "c"]
+    law = vp.Uniform(-math.pi, math.pi)
+    problem = vp.Problem(Ishigami(), {n: law for n in names}, jnp.linspace(0, 1, 2))
+    v = 49 / 8 + 0.1 * math.pi**4 / 5 + 0.01 * math.pi**8 / 18 + 0.5
+    s1, s2 = 0.5 * (1 + 0.1 * math.pi**4 / 5) ** 2 / v, 49 / 8 / v
+    s13 = 0.01 * math.pi**8 * (1 / 18 - 1 / 50) / v
+    ish_ref = {
+        "mean": 3.5,
+        "std": math.sqrt(v),
+        "bounds": [(n, (-math.pi, math.pi)) for n in names],
+    }
+    fits = [
+        (f"OMP, {k} runs, order 12", 12, vp.SparseRegression(k))
+        for k in (100, 200, 300)
+    ]
+    rows += _fit_rows("Ishigami", problem, ishigami, fits, ish_ref, validation[:, :3])
+    sobol_rows = []
+    for k in (100, 200, 300):
+        s = vp.gpc(problem, 12, vp.SparseRegression(k), key=jax.random.key(0)).sobol()
+        errors = [
+            abs(float(s.first["a"][0, 0]) - s1),
+            abs(float(s.first["b"][0, 0]) - s2),
+            abs(float(s.first["c"][0, 0])),
+            abs(float(s.total["a"][0, 0]) - s1 - s13),
+            abs(float(s.total["b"][0, 0]) - s2),
+            abs(float(s.total["c"][0, 0]) - s13),
+        ]
+        sobol_rows.append([k, *errors])
+    print(
+        f"{jax.devices()[0].platform}, float64; borehole reference: 10^7 samples, "
+        f"mean {reference['mean']:.6g}, std {reference['std']:.6g}"
+    )
+    print()
+    headers = ["function", "fit", "runs", "terms", "mean rel err", "std rel err"]
+    headers += ["LOO", "true error", "LOO / true", "seconds"]
+    print(table(headers, rows))
+    print()
+    print("Ishigami Sobol indices, |error| against the analytic values:")
+    print()
+    headers = ["runs", "S_a", "S_b", "S_c", "S_T,a", "S_T,b", "S_T,c"]
+    print(table(headers, sobol_rows))
+
+
+if __name__ == "__main__":
+    main()
