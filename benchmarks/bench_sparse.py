@@ -1,8 +1,10 @@
 """Sparse and adaptive polynomial chaos on closed-form functions, against
 references computed here: the borehole function (8 uniform inputs, Morris et
 al. 1993's ranges; mean and std of 10^7 direct numpy samples) and Ishigami
-(a = 7, b = 0.1; analytic Sobol indices). Each fit's leave-one-out error is
-printed beside its true error on 10^5 fresh points (relative mean square).
+(a = 7, b = 0.1; analytic Sobol indices). Each fit's error estimate (sparse:
+its cross-validation error; dense: its corrected leave-one-out error) and its
+hat-matrix LOO are printed beside its true error on 10^5 fresh points
+(relative mean square).
 
     .venv/bin/python benchmarks/bench_sparse.py
 """
@@ -96,10 +98,13 @@ def _fit_rows(name, problem, fn, fits, reference, validation):
         surrogate = np.asarray(pc(jnp.asarray(xi)))[:, 0, 0]
         true_error = np.mean((surrogate - truth) ** 2) / np.var(truth)
         loo = float(pc.loo()[0, 0])
+        # A sparse fit's honest estimate is its cross-validation error (the
+        # hat matrix's LOO ignores the selection); a dense fit's, its LOO.
+        estimate = min(e for _, e in pc.cv_by_terms) if pc.cv_by_terms else loo
         mean, std = float(pc.mean[0, 0]), float(pc.std[0, 0])
         row = [name, label, runs, pc.basis.n_terms]
         row += [abs(mean / reference["mean"] - 1), abs(std / reference["std"] - 1)]
-        row += [loo, true_error, loo / true_error, seconds]
+        row += [loo, estimate, true_error, estimate / true_error, seconds]
         rows.append(row)
     return rows
 
@@ -121,7 +126,9 @@ def main():
     problem = vp.Problem(Borehole(), laws, jnp.linspace(0, 1, 2))
     fits = [
         ("OMP, 100 runs, order 4", 4, vp.SparseRegression(100)),
+        ("OMP, 100 LHS runs, order 4", 4, vp.SparseRegression(100, sampler="lhs")),
         ("OMP, 200 runs, order 5", 5, vp.SparseRegression(200)),
+        ("OMP, 200 LHS runs, order 5", 5, vp.SparseRegression(200, sampler="lhs")),
         (
             "OMP, 200 runs, q = 0.75, order 6",
             vp.Hyperbolic(6, 0.75),
@@ -166,7 +173,7 @@ def main():
     )
     print()
     headers = ["function", "fit", "runs", "terms", "mean rel err", "std rel err"]
-    headers += ["LOO", "true error", "LOO / true", "seconds"]
+    headers += ["hat LOO", "estimate", "true error", "estimate / true", "seconds"]
     print(table(headers, rows))
     print()
     print("Ishigami Sobol indices, |error| against the analytic values:")
