@@ -33,7 +33,6 @@ from ._ensemble import SolveError as SolveError, solve_ensemble as solve_ensembl
 from ._gpc import (
     Exceedance as Exceedance,
     GPCResult as GPCResult,
-    SobolIndices as SobolIndices,
     gpc as gpc,
     gpc_design as gpc_design,
 )
@@ -105,6 +104,7 @@ from ._sampling import (
     sample_unit as sample_unit,
 )
 from ._sparse import SparseRegression as SparseRegression
+from ._statistics import SobolIndices as SobolIndices
 
 try:
     __version__ = importlib.metadata.version("vehpc")

@@ -23,25 +23,13 @@ from ._problem import Problem
 from ._qoi import AbstractQoI, member_values, qoi_of
 from ._sampling import AbstractSampler, check_key, sampler_of
 from ._sparse import SparseRegression, sparse_fit
-from ._statistics import DETERMINISTIC, check_levels, quantiles_by_time, safe_sqrt
-
-
-class SobolIndices(eqx.Module):
-    """First-order, second-order and total Sobol indices: `first` and `total`
-    dicts `name -> (times, states)`, `second` a dict `(name_i, name_j) ->
-    (times, states)` over the pairs `i < j` in the inputs' order.
-
-    Computed from the coefficients (Sudret 2008): the share of the variance of
-    the terms that depend on `name` only (first order), on exactly the pair
-    (second order, the interaction beyond the two first-order shares) or on
-    `name` at all (total). Where the output is deterministic (its std below
-    1e-10 of its RMS value, e.g. a fixed initial state) the indices are
-    reported as 0.
-    """
-
-    first: dict[str, Float[Array, "times states"]]
-    total: dict[str, Float[Array, "times states"]]
-    second: dict[tuple[str, str], Float[Array, "times states"]]
+from ._statistics import (
+    DETERMINISTIC,
+    SobolIndices,
+    check_levels,
+    quantiles_by_time,
+    safe_sqrt,
+)
 
 
 class GPCResult(eqx.Module):

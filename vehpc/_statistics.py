@@ -18,6 +18,25 @@ def safe_sqrt(x: Float[Array, "*shape"]) -> Float[Array, "*shape"]:
     return jnp.where(positive, jnp.sqrt(jnp.where(positive, x, 1.0)), 0.0)
 
 
+class SobolIndices(eqx.Module):
+    """First-order, second-order and total Sobol indices: `first` and `total`
+    dicts `name -> (times, states)`, `second` a dict `(name_i, name_j) ->
+    (times, states)` over the pairs `i < j` in the inputs' order.
+
+    gPC computes them from the coefficients (Sudret 2008): the share of the
+    variance of the terms that depend on `name` only (first order), on exactly
+    the pair (second order, the interaction beyond the two first-order shares)
+    or on `name` at all (total); MEgPC from the conditional expectations over
+    its partition (`vehpc._megpc._sobol`). Where the output is deterministic
+    (its std below 1e-10 of its RMS value, e.g. a fixed initial state) the
+    indices are reported as 0.
+    """
+
+    first: dict[str, Float[Array, "times states"]]
+    total: dict[str, Float[Array, "times states"]]
+    second: dict[tuple[str, str], Float[Array, "times states"]]
+
+
 class Moments(eqx.Module):
     """Count, mean and sum of squared deviations (`M2`) of a stream of samples.
 

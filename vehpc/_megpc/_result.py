@@ -8,10 +8,15 @@ from jaxtyping import Array, ArrayLike, Float, Int, PRNGKeyArray
 
 from .._basis import PolynomialBasis
 from .._collocation import AbstractCollocation
-from .._gpc import SobolIndices
 from .._misc import check_int, on_device
 from .._sampling import AbstractSampler, check_key, sampler_of
-from .._statistics import DETERMINISTIC, check_levels, quantiles_by_time, safe_sqrt
+from .._statistics import (
+    DETERMINISTIC,
+    SobolIndices,
+    check_levels,
+    quantiles_by_time,
+    safe_sqrt,
+)
 from ._element import Element
 from ._local import element_basis
 

@@ -19,9 +19,8 @@ import jax.numpy as jnp
 import numpy as np
 
 from .._collocation import TensorGauss, rule_from_recurrence
-from .._gpc import SobolIndices
 from .._misc import on_device
-from .._statistics import DETERMINISTIC
+from .._statistics import DETERMINISTIC, SobolIndices
 from ._local import LocalBuilder, element_basis
 
 # The most quadrature points of one conditional variance (`A`'s cells times
