@@ -308,10 +308,10 @@ def test_quantiles_of_gpc_and_megpc():
     t = np.asarray(TS)
     exact = np.exp(-(1.5 - q)[:, None] * t[None])
     key = jax.random.key(0)
-    bands = vp.gpc(problem, 8).quantile(q, key=key)
+    bands = vp.gpc(problem, 8).quantile(q, key=key, n=10**5)
     assert bands.shape == (3, len(t), 1)
     np.testing.assert_allclose(bands[..., 0], exact, rtol=5e-5)
-    bands = vp.megpc(problem, 3, elements=4).quantile(q, key=key)
+    bands = vp.megpc(problem, 3, elements=4).quantile(q, key=key, n=10**5)
     np.testing.assert_allclose(bands[..., 0], exact, rtol=5e-5)
     with pytest.raises(ValueError, match=r"levels in \[0, 1\]"):
         vp.gpc(problem, 2).quantile(1.5, key=key)

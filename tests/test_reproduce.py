@@ -95,8 +95,10 @@ def test_rollover_studies_small(tmp_path):
     pytest.importorskip("matplotlib")
     from vehpc.studies import rollover_design, rollover_event, rollover_probability
 
+    # One batch size for importance sampling, subset simulation's first level
+    # and Monte Carlo: one compilation of the solve for the three.
     report = rollover_probability(
-        tmp_path, n_mc=1000, n_subset=200, n_importance=200, n_surrogate=4096, order=2
+        tmp_path, n_mc=200, n_subset=200, n_importance=200, n_surrogate=4096, order=2
     )
     rows = {r[0]: r for r in _rows(report.markdown, "P(max |LTR| >= 1)")}
     assert set(rows) == {
@@ -116,7 +118,7 @@ def test_rollover_studies_small(tmp_path):
     assert abs(float(event.limit_state(jnp.asarray(f.design_point)[None])[0])) < 1e-5
 
     # The design study (in the same test: it reuses the compiled FORM).
-    design = rollover_design(tmp_path / "design", n_mc=2000)
+    design = rollover_design(tmp_path / "design", n_mc=200)
     checks = {r[0]: r[1] for r in _rows(design.markdown, "Checks at the optimum")}
     steps = _rows(design.markdown, "Newton steps")
     # Newton met the target: Phi(-beta) = 1e-3 at the last step.

@@ -137,19 +137,22 @@ class GPCResult(eqx.Module):
         q: float | Float[ArrayLike, " levels"],
         *,
         key: PRNGKeyArray,
-        n: int = 100_000,
+        n: int = 2**14,
         sampler: AbstractSampler | str = "sobol",
     ) -> Float[Array, "levels times states"]:
         """Quantiles of the surrogate at levels `q` per time and state, from
-        its values at `n` points of the inputs' law (scrambled Sobol points by
-        default), evaluated 8 output times at a time: a 5-95% band is
+        its values at `n` points of the inputs' law (2^14 scrambled Sobol
+        points by default: an empirical quantile within about `1 / n` in
+        probability), evaluated 32 output times at a time: a 5-95% band is
         `pc.quantile([0.05, 0.95], key=...)`. The surrogate's own error adds to
-        the sampling error of the empirical quantile."""
+        the sampling error of the empirical quantile. The values are ranked on
+        the host: a second a million values per time, so 501 times of 2 states
+        at 10^5 points take several seconds."""
         levels = check_levels(q)
         check_key(key)
         n = check_int("n", n, 2)
         u = sampler_of(sampler)(key, n, self.basis.dim)
-        return quantiles_by_time(self, self._standard(u), on_device(levels), 8)
+        return on_device(quantiles_by_time(self, self._standard(u), levels, 32))
 
     def _standard(self, u: Float[Array, "n dim"]) -> Float[Array, "n dim"]:
         return jnp.stack(

@@ -68,12 +68,8 @@ class MonteCarloResult(eqx.Module):
                 "keep_trajectories=True, or stream a histogram "
                 "(histogram=(times, edges)) and use result.histogram.quantile"
             )
-        return _quantile(self.trajectories, on_device(levels))
-
-
-@eqx.filter_jit
-def _quantile(trajectories, levels):
-    return jnp.quantile(trajectories, levels, axis=0)
+        # On the host: numpy's selection is linear in n, XLA's CPU sort is not.
+        return on_device(np.quantile(np.asarray(self.trajectories), levels, axis=0))
 
 
 def _statistics(t, y: Float[Array, "states batch"], args):

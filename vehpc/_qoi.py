@@ -4,8 +4,8 @@ an RMS, the time above a threshold, a first passage), composable by arithmetic.
 Each is a function of the output times `ts`, one member's trajectory `ys`
 `(times, states)` and its model; between output times a trajectory is read as
 piecewise linear, so the quantities are those of the saved outputs (choose
-`ts` fine enough for a peak or a crossing). `vehpc.Event` evaluates them inside the
-compiled ensemble solve.
+`ts` fine enough for a peak or a crossing). `vehpc.Event` and `gpc(...,
+qoi=...)` evaluate them inside the compiled ensemble solve.
 """
 
 import abc

@@ -325,8 +325,9 @@ def form(
     """FORM: the design point `u* = argmin |u|` subject to `g(u) = 0`, by the
     improved Hasofer-Lind-Rackwitz-Fiessler iteration (Zhang & Der Kiureghian
     1995: the HL-RF step with a backtracking search on the merit function
-    `|u|^2 / 2 + c |g(u)|`), with `jax.jacfwd` gradients of the limit state
-    through the solve.
+    `|u|^2 / 2 + c |g(u)|`), with gradients of the limit state through the
+    solve (`jax.grad`; `jax.jacfwd` when the integrator's adjoint is
+    `diffrax.ForwardMode()`).
 
     **Arguments:**
 

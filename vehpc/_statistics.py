@@ -136,24 +136,24 @@ def check_levels(q) -> np.ndarray:
 
 
 @eqx.filter_jit
-def quantiles_by_time(result, points, levels, block: int):
+def _block(result, points, start, block: int):
+    """`result(points)` at the output times `start` to `start + block`."""
+    part = jax.lax.dynamic_slice_in_dim(result.coefficients, start, block, axis=-2)
+    return eqx.tree_at(lambda r: r.coefficients, result, part)(points)
+
+
+def quantiles_by_time(result, points, levels, block: int) -> np.ndarray:
     """The `levels`-quantiles over `points` of a surrogate `result(points)`
     `(n, times, states)`, per time and state, `(len(levels), times, states)`:
-    evaluated `block` output times at a time (the result's `coefficients`
-    sliced along their times axis, -2), so no `n x times` array is held."""
-    coefficients = result.coefficients
-    n_times = coefficients.shape[-2]
-    pad = -n_times % block
-    widths = [(0, 0)] * coefficients.ndim
-    widths[-2] = (0, pad)
-    padded = jnp.pad(coefficients, widths)
-
-    def one(start):
-        part = jax.lax.dynamic_slice_in_dim(padded, start, block, axis=-2)
-        values = eqx.tree_at(lambda r: r.coefficients, result, part)(points)
-        return jnp.quantile(values, levels, axis=0)
-
-    starts = jnp.arange(0, n_times + pad, block)
-    out = jax.lax.map(one, starts)  # (blocks, levels, block, states)
-    out = jnp.moveaxis(out, 0, 1).reshape(len(levels), n_times + pad, -1)
-    return out[:, :n_times]
+    evaluated compiled `block` output times at a time (the result's
+    `coefficients` sliced along their times axis, -2, so no `n x times` array
+    is held) and ranked on the host (numpy's selection is linear in `n`; XLA's
+    CPU sort took 50-60 s for `10^5 x 501 x 4` values)."""
+    n_times = result.coefficients.shape[-2]
+    block = min(block, n_times)
+    out = []
+    for start in range(0, n_times, block):
+        first = min(start, n_times - block)  # the last block ends at the end
+        values = np.asarray(_block(result, points, jnp.asarray(first), block))
+        out.append(np.quantile(values, levels, axis=0)[:, start - first :])
+    return np.concatenate(out, axis=1)

@@ -126,17 +126,18 @@ class MEgPCResult(eqx.Module):
         q: float | Float[ArrayLike, " levels"],
         *,
         key: PRNGKeyArray,
-        n: int = 100_000,
+        n: int = 2**14,
         sampler: AbstractSampler | str = "sobol",
     ) -> Float[Array, "levels times states"]:
         """Quantiles of the surrogate at levels `q` per time and state, from its
-        values at `n` points of the unit cube (scrambled Sobol points by
-        default), each in its element, evaluated 4 output times at a time."""
+        values at `n` points of the unit cube (2^14 scrambled Sobol points by
+        default), each in its element, evaluated 8 output times at a time, as
+        `GPCResult.quantile`."""
         levels = check_levels(q)
         check_key(key)
         n = check_int("n", n, 2)
         u = sampler_of(sampler)(key, n, self.basis.dim)
-        return quantiles_by_time(self, u, on_device(levels), 4)
+        return on_device(quantiles_by_time(self, u, levels, 8))
 
     def __call__(
         self, u: Float[ArrayLike, "*batch dim"]
