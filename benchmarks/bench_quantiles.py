@@ -1,8 +1,8 @@
 """Quantiles of the quarter car's x1 at t = 5 s (Table 2, step road, uniform
 and normal inputs) from gPC and adaptive MEgPC surrogates (10^5 scrambled
 Sobol points each) against 10^6 Monte Carlo solves (random sampling, a
-streamed histogram of 20000 bins at t = 5 s: exact to a bin width, 1e-5 of
-the quantiles' spread).
+streamed histogram of 1000 bins at t = 5 s over 1.2x the surrogate's 1-99%
+range: exact to a bin width, 1.2e-3 of that range).
 
     .venv/bin/python benchmarks/bench_quantiles.py [--mc N]
 """
@@ -22,6 +22,8 @@ import vehpc as vp  # noqa: E402
 from vehpc.studies import quarter_car_problem  # noqa: E402
 
 LEVELS = np.array([0.01, 0.05, 0.25, 0.5, 0.75, 0.95, 0.99])
+# The histogram's bins over 1.2x the 1-99% range: a bin is 1.2e-3 of it.
+BINS = 1000
 T = 5.0
 
 
@@ -47,17 +49,15 @@ def main():
         }
         ref = bands["MEgPC P=3 adaptive"]
         spread = ref[-1] - ref[0]
-        lo, hi = ref[0] - spread, ref[-1] + spread
-        edges = jnp.linspace(lo, hi, 20001)[None]
+        lo, hi = ref[0] - 0.1 * spread, ref[-1] + 0.1 * spread
+        edges = jnp.linspace(lo, hi, BINS + 1)[None]
         t0 = time.perf_counter()
         mc = vp.monte_carlo(
             problem,
             args.mc,
             key=jax.random.key(1),
-            histogram=(
-                jnp.asarray([problem.ts[k]]),
-                jnp.broadcast_to(edges, (4, 20001)),
-            ),
+            # x1's edges for every state (only x1's quantiles are read).
+            histogram=(jnp.asarray([problem.ts[k]]), jnp.repeat(edges, 4, axis=0)),
         )
         seconds = time.perf_counter() - t0
         reference = np.array([float(mc.histogram.quantile(q)[0, 0]) for q in LEVELS])

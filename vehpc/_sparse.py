@@ -3,7 +3,8 @@ length chosen by cross-validation (Blatman & Sudret 2011's scheme, with OMP in
 place of LARS and K-fold cross-validation in place of the corrected
 leave-one-out error, which ignores that the support was chosen on the same
 solutions: on the borehole function with 100 runs it understated the error
-1000-fold where 10-fold cross-validation is within a few times).
+1000-fold, where 10-fold cross-validation was 1.6x the true error on Sobol
+points and 15x on Latin hypercube ones, `benchmarks/README.md`).
 
 Time-dependent outputs share one support. The solutions at the points, `(n,
 times x states)`, are first compressed to their principal components (those
