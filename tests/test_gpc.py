@@ -539,3 +539,20 @@ def test_sparse_fit_differentiates_on_its_support():
         )(0.5)
     with pytest.raises(ValueError, match="at most n - 2"):
         vp.SparseRegression(10, max_terms=9)
+
+
+def test_density_of_gpc_and_megpc():
+    """y(t) = exp(-k t), k ~ U(0.5, 1.5): f_y(y) = 1 / (t y) on [exp(-1.5 t),
+    exp(-0.5 t)]. Inside, away from the edges (where the kernel estimate
+    smears the jumps), within 1% at t = 1 with 2^14 points (measured 0.26%:
+    the kernel's bias, h^2 f'' / 2 with Scott's h ~ 0.02, is ~1e-3 here)."""
+    problem = _decay_uniform_k()
+    t_index = 10  # TS[10] = 1.0
+    y = np.linspace(np.exp(-1.3), np.exp(-0.7), 7)
+    exact = 1 / (1.0 * y)
+    key = jax.random.key(0)
+    for result in (vp.gpc(problem, 8), vp.megpc(problem, 3, elements=4)):
+        density = result.density(y, time_index=t_index, key=key)
+        np.testing.assert_allclose(density, exact, rtol=0.01)
+    with pytest.raises(ValueError, match="`time_index` must be an int"):
+        vp.gpc(problem, 2).density(y, time_index=99, key=key)

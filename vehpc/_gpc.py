@@ -29,6 +29,7 @@ from ._statistics import (
     check_levels,
     quantiles_by_time,
     safe_sqrt,
+    surrogate_density,
 )
 
 
@@ -153,6 +154,27 @@ class GPCResult(eqx.Module):
         n = check_int("n", n, 2)
         u = sampler_of(sampler)(key, n, self.basis.dim)
         return on_device(quantiles_by_time(self, self._standard(u), levels, 32))
+
+    def density(
+        self,
+        x: Float[ArrayLike, " points"],
+        *,
+        time_index: int,
+        state: int = 0,
+        key: PRNGKeyArray,
+        n: int = 2**14,
+        sampler: AbstractSampler | str = "sobol",
+    ) -> Float[Array, " points"]:
+        """The density of `state` at output time `ts[time_index]` at the values
+        `x`: a Gaussian kernel density estimate (Scott's bandwidth) of the
+        surrogate at `n` points of the inputs' law. Its bias is of the order of
+        the bandwidth squared times the density's curvature: smooth densities
+        come out within a few percent, a peak or an edge is smeared."""
+        check_key(key)
+        n = check_int("n", n, 2)
+        u = sampler_of(sampler)(key, n, self.basis.dim)
+        points = self._standard(u)
+        return on_device(surrogate_density(self, points, time_index, state, x))
 
     def _standard(self, u: Float[Array, "n dim"]) -> Float[Array, "n dim"]:
         return jnp.stack(

@@ -4,6 +4,7 @@ histograms and surrogates' quantiles."""
 import equinox as eqx
 import jax
 import jax.numpy as jnp
+import jax.scipy.stats
 import numpy as np
 from jaxtyping import Array, Float
 
@@ -157,3 +158,19 @@ def quantiles_by_time(result, points, levels, block: int) -> np.ndarray:
         values = np.asarray(_block(result, points, jnp.asarray(first), block))
         out.append(np.quantile(values, levels, axis=0)[:, start - first :])
     return np.concatenate(out, axis=1)
+
+
+def surrogate_density(result, points, time_index: int, state: int, x) -> np.ndarray:
+    """The density of a surrogate's `state` at output `time_index` at the
+    values `x`: a Gaussian kernel density estimate (Scott's bandwidth,
+    `jax.scipy.stats.gaussian_kde`) of its values at `points`."""
+    n_times, n_states = result.coefficients.shape[-2:]
+    if not isinstance(time_index, (int, np.integer)) or not 0 <= time_index < n_times:
+        raise ValueError(
+            f"`time_index` must be an int in [0, {n_times}), got {time_index!r}"
+        )
+    if not isinstance(state, (int, np.integer)) or not 0 <= state < n_states:
+        raise ValueError(f"`state` must be an int in [0, {n_states}), got {state!r}")
+    values = np.asarray(_block(result, points, jnp.asarray(time_index), 1))
+    kde = jax.scipy.stats.gaussian_kde(jnp.asarray(values[:, 0, state])[None])
+    return np.asarray(kde.evaluate(jnp.atleast_1d(jnp.asarray(x, float))[None]))

@@ -16,6 +16,7 @@ from .._statistics import (
     check_levels,
     quantiles_by_time,
     safe_sqrt,
+    surrogate_density,
 )
 from ._element import Element
 from ._local import element_basis
@@ -138,6 +139,24 @@ class MEgPCResult(eqx.Module):
         n = check_int("n", n, 2)
         u = sampler_of(sampler)(key, n, self.basis.dim)
         return on_device(quantiles_by_time(self, u, levels, 8))
+
+    def density(
+        self,
+        x: Float[ArrayLike, " points"],
+        *,
+        time_index: int,
+        state: int = 0,
+        key: PRNGKeyArray,
+        n: int = 2**14,
+        sampler: AbstractSampler | str = "sobol",
+    ) -> Float[Array, " points"]:
+        """The density of `state` at output time `ts[time_index]` at the values
+        `x`, a kernel density estimate of the surrogate at `n` points, as
+        `GPCResult.density`."""
+        check_key(key)
+        n = check_int("n", n, 2)
+        u = sampler_of(sampler)(key, n, self.basis.dim)
+        return on_device(surrogate_density(self, u, time_index, state, x))
 
     def __call__(
         self, u: Float[ArrayLike, "*batch dim"]
