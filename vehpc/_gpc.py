@@ -16,12 +16,11 @@ from ._collocation import (
     rule_of,
 )
 from ._ensemble import solve_at_nodes, solve_ensemble
-from ._misc import check_int, is_traced, on_device
-from ._model import state_shape
+from ._misc import check_index, check_int, is_traced, on_device
 from ._multiindex import AbstractTruncation, AdaptiveDegree
 from ._problem import Problem
-from ._qoi import AbstractQoI, member_values, qoi_of
-from ._sampling import AbstractSampler, check_key, sampler_of
+from ._qoi import AbstractQoI, checked_qoi, member_values
+from ._sampling import AbstractSampler, sample_unit
 from ._sparse import SparseRegression, sparse_fit
 from ._statistics import (
     DETERMINISTIC,
@@ -150,9 +149,7 @@ class GPCResult(eqx.Module):
         the host: a second a million values per time, so 501 times of 2 states
         at 10^5 points take several seconds."""
         levels = check_levels(q)
-        check_key(key)
-        n = check_int("n", n, 2)
-        u = sampler_of(sampler)(key, n, self.basis.dim)
+        u = sample_unit(key, check_int("n", n, 2), self.basis.dim, sampler)
         return on_device(quantiles_by_time(self, self._standard(u), levels, 32))
 
     def density(
@@ -170,9 +167,7 @@ class GPCResult(eqx.Module):
         surrogate at `n` points of the inputs' law. Its bias is of the order of
         the bandwidth squared times the density's curvature: smooth densities
         come out within a few percent, a peak or an edge is smeared."""
-        check_key(key)
-        n = check_int("n", n, 2)
-        u = sampler_of(sampler)(key, n, self.basis.dim)
+        u = sample_unit(key, check_int("n", n, 2), self.basis.dim, sampler)
         points = self._standard(u)
         return on_device(surrogate_density(self, points, time_index, state, x))
 
@@ -252,16 +247,11 @@ class GPCResult(eqx.Module):
         surrogate's: its own error (e.g. `loo()`) adds to the sampling error
         `cov` reports; for events rarer than about `10 / n`, `cov` is large.
         """
-        check_key(key)
         n = check_int("n", n, 1)
-        n_states = self.coefficients.shape[2]
-        if not isinstance(state, (int, np.integer)) or not 0 <= state < n_states:
-            raise ValueError(
-                f"`state` must be an int in [0, {n_states}), got {state!r}"
-            )
-        u = sampler_of(sampler)(key, n, self.basis.dim)
+        state = check_index("state", state, self.coefficients.shape[2])
+        u = sample_unit(key, n, self.basis.dim, sampler)
         chunk = min(n, 8192)
-        count = _exceeding(self, u, jnp.asarray(limit, float), int(state), chunk)
+        count = _exceeding(self, u, jnp.asarray(limit, float), state, chunk)
         p = count / n
         safe = jnp.where(count > 0, p, 1.0)
         cov = jnp.where(count > 0, jnp.sqrt((1 - p) / (n * safe)), jnp.inf)
@@ -279,9 +269,7 @@ class GPCResult(eqx.Module):
         - `sampler`: an `AbstractSampler`, or its shorthand (`"random"`,
           default, `"lhs"`, `"stratified"` or `"sobol"`).
         """
-        sampler = sampler_of(sampler)
-        check_key(key)
-        return self(self._standard(sampler(key, n, self.basis.dim)))
+        return self(self._standard(sample_unit(key, n, self.basis.dim, sampler)))
 
 
 # The largest tensor grid `skewness` and `kurtosis` integrate on.
@@ -515,8 +503,7 @@ def gpc(
     All nodes go through one `solve_ensemble` call.
     """
     if qoi is not None:
-        qoi = qoi_of(qoi)
-        qoi.check(np.asarray(problem.ts), int(np.prod(state_shape(problem.model))))
+        qoi = checked_qoi(qoi, problem)
     adaptive = order if isinstance(order, AdaptiveDegree) else None
     if adaptive is not None:
         if not isinstance(collocation_of(nodes), Regression):

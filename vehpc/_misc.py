@@ -29,6 +29,16 @@ def check_int(name: str, value, minimum: int) -> int:
     return value
 
 
+def check_index(name: str, value, size: int) -> int:
+    """`value` as an index into `size` things, or a `ValueError` naming the
+    argument `name` (an int in `[0, size)`)."""
+    if isinstance(value, bool) or not isinstance(value, (int, np.integer)):
+        raise ValueError(f"`{name}` must be an int in [0, {size}), got {value!r}")
+    if not 0 <= value < size:
+        raise ValueError(f"`{name}` must be an int in [0, {size}), got {value!r}")
+    return int(value)
+
+
 def check_value(condition_fn, value, message: str):
     """`value`, after a `ValueError(message)` if it is concrete and not finite
     or fails `condition_fn`. A traced `value` gets the same check staged with

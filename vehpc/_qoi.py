@@ -19,7 +19,7 @@ import numpy as np
 from jaxtyping import Array, ArrayLike, Float
 
 from ._misc import check_int
-from ._model import AbstractModel, substitute
+from ._model import AbstractModel, state_shape, substitute
 
 
 class AbstractQoI(eqx.Module):
@@ -362,6 +362,14 @@ def member_values(
         return qoi(ts, y, substitute(model, names, values))
 
     return jax.vmap(one)(ys, columns)
+
+
+def checked_qoi(qoi, problem) -> AbstractQoI:
+    """`qoi` as an `AbstractQoI` checked against `problem`'s output times and
+    state count (before anything is compiled)."""
+    qoi = qoi_of(qoi)
+    qoi.check(np.asarray(problem.ts), int(np.prod(state_shape(problem.model))))
+    return qoi
 
 
 def qoi_of(qoi) -> AbstractQoI:

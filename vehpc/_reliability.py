@@ -25,10 +25,9 @@ from ._ensemble import solve_ensemble
 from ._gpc import GPCResult
 from ._megpc import MEgPCResult
 from ._misc import check_int, on_device
-from ._model import state_shape
 from ._problem import Problem, normal_columns
-from ._qoi import AbstractQoI, member_values, qoi_of
-from ._sampling import AbstractSampler, check_key, sampler_of
+from ._qoi import AbstractQoI, checked_qoi, member_values
+from ._sampling import AbstractSampler, check_key, sample_unit
 
 
 class Event(eqx.Module):
@@ -65,9 +64,7 @@ class Event(eqx.Module):
                     "`dependence` belongs to the Problem (Problem(..., "
                     "dependence=...)); it must be None here"
                 )
-            qoi = qoi_of(qoi_or_uncertain)
-            n_states = _n_states(model)
-            qoi.check(np.asarray(model.ts), n_states)
+            qoi = checked_qoi(qoi_or_uncertain, model)
             self.problem, self.qoi, self.function = model, qoi, None
             # The laws stay the problem's own (one place, so gradients reach
             # them there).
@@ -218,10 +215,6 @@ def _surrogate_trajectories(result, z: Float[Array, "n dim"]):
         )
         return result(xi)
     return result(jsp.ndtr(z))
-
-
-def _n_states(problem: Problem) -> int:
-    return int(np.prod(state_shape(problem.model)))
 
 
 @eqx.filter_jit
@@ -501,9 +494,8 @@ def monte_carlo_probability(
     choices); they are evaluated in compiled chunks of `chunk`."""
     if not isinstance(event, Event):
         raise TypeError(f"`event` must be a vehpc.Event, got {type(event).__name__}")
-    check_key(key)
     n = check_int("n", n, 1)
-    unit = sampler_of(sampler)(key, n, event.dim)
+    unit = sample_unit(key, n, event.dim, sampler)
     count = int(np.sum(_values(event, unit, _chunk(n, chunk), unit=True) <= 0))
     p = count / n
     cov = math.sqrt((1 - p) / (n * p)) if count else math.inf

@@ -211,4 +211,5 @@ def sample_unit(
 
     **Returns:** an array of shape `(n, dim)`, `sampler_of(sampler)(key, n, dim)`.
     """
+    check_key(key)
     return sampler_of(sampler)(key, n, dim)

@@ -8,6 +8,8 @@ import jax.scipy.stats
 import numpy as np
 from jaxtyping import Array, Float
 
+from ._misc import check_index
+
 # Below this share of the RMS value a variance counts as zero: the output is
 # deterministic up to rounding in the projection (gPC and MEgPC statistics).
 DETERMINISTIC = 1e-10
@@ -165,12 +167,8 @@ def surrogate_density(result, points, time_index: int, state: int, x) -> np.ndar
     values `x`: a Gaussian kernel density estimate (Scott's bandwidth,
     `jax.scipy.stats.gaussian_kde`) of its values at `points`."""
     n_times, n_states = result.coefficients.shape[-2:]
-    if not isinstance(time_index, (int, np.integer)) or not 0 <= time_index < n_times:
-        raise ValueError(
-            f"`time_index` must be an int in [0, {n_times}), got {time_index!r}"
-        )
-    if not isinstance(state, (int, np.integer)) or not 0 <= state < n_states:
-        raise ValueError(f"`state` must be an int in [0, {n_states}), got {state!r}")
+    time_index = check_index("time_index", time_index, n_times)
+    state = check_index("state", state, n_states)
     values = np.asarray(_block(result, points, jnp.asarray(time_index), 1))
     kde = jax.scipy.stats.gaussian_kde(jnp.asarray(values[:, 0, state])[None])
     return np.asarray(kde.evaluate(jnp.atleast_1d(jnp.asarray(x, float))[None]))

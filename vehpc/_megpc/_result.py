@@ -9,7 +9,7 @@ from jaxtyping import Array, ArrayLike, Float, Int, PRNGKeyArray
 from .._basis import PolynomialBasis
 from .._collocation import AbstractCollocation
 from .._misc import check_int, on_device
-from .._sampling import AbstractSampler, check_key, sampler_of
+from .._sampling import AbstractSampler, sample_unit
 from .._statistics import (
     DETERMINISTIC,
     SobolIndices,
@@ -135,9 +135,7 @@ class MEgPCResult(eqx.Module):
         default), each in its element, evaluated 8 output times at a time, as
         `GPCResult.quantile`."""
         levels = check_levels(q)
-        check_key(key)
-        n = check_int("n", n, 2)
-        u = sampler_of(sampler)(key, n, self.basis.dim)
+        u = sample_unit(key, check_int("n", n, 2), self.basis.dim, sampler)
         return on_device(quantiles_by_time(self, u, levels, 8))
 
     def density(
@@ -153,9 +151,7 @@ class MEgPCResult(eqx.Module):
         """The density of `state` at output time `ts[time_index]` at the values
         `x`, a kernel density estimate of the surrogate at `n` points, as
         `GPCResult.density`."""
-        check_key(key)
-        n = check_int("n", n, 2)
-        u = sampler_of(sampler)(key, n, self.basis.dim)
+        u = sample_unit(key, check_int("n", n, 2), self.basis.dim, sampler)
         return on_device(surrogate_density(self, u, time_index, state, x))
 
     def __call__(

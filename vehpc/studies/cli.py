@@ -89,43 +89,43 @@ def _studies(command: str) -> list[str]:
     return [study for c, study in STUDIES if c == command]
 
 
+def _command(sub, command: str, summary: str, samples: str) -> argparse.ArgumentParser:
+    """The subcommand `command`: its study, `--out` and `--samples`."""
+    parser = sub.add_parser(command, help=summary)
+    parser.add_argument("study", choices=_studies(command))
+    parser.add_argument("--out", default=None, help="output folder")
+    parser.add_argument("--samples", type=_count(2), default=None, help=samples)
+    return parser
+
+
 def _parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(
         prog="vehpc", description="Uncertainty propagation for vehicle dynamics."
     )
     sub = parser.add_subparsers(dest="command", required=True)
-    rep = sub.add_parser("reproduce", help="reproduce a study of the paper")
-    rep.add_argument("study", choices=_studies("reproduce"))
-    rep.add_argument("--out", default=None, help="output folder")
-    rep.add_argument(
-        "--samples",
-        type=_count(2),
-        default=None,
-        help="Monte Carlo samples (quarter-car, roll-yaw 2000; obstacle 500)",
+    _command(
+        sub,
+        "reproduce",
+        "reproduce a study of the paper",
+        "Monte Carlo samples (quarter-car, roll-yaw 2000; obstacle 500)",
     )
-    des = sub.add_parser("design", help="a design study under uncertainty")
-    des.add_argument("study", choices=_studies("design"))
-    des.add_argument("--out", default=None, help="output folder")
+    des = _command(
+        sub,
+        "design",
+        "a design study under uncertainty",
+        "Monte Carlo check samples (quarter-car 2000, rollover 200000)",
+    )
     des.add_argument(
         "--lam", type=_weight, default=3.0, help="quarter-car: weight of Std[J] (3)"
     )
     des.add_argument(
         "--steps", type=_count(1), default=60, help="quarter-car: Adam steps (60)"
     )
-    des.add_argument(
-        "--samples",
-        type=_count(2),
-        default=None,
-        help="Monte Carlo check samples (quarter-car 2000, rollover 200000)",
-    )
-    rel = sub.add_parser("reliability", help="a failure probability study")
-    rel.add_argument("study", choices=_studies("reliability"))
-    rel.add_argument("--out", default=None, help="output folder")
-    rel.add_argument(
-        "--samples",
-        type=_count(2),
-        default=None,
-        help="direct Monte Carlo solves of the reference (1000000)",
+    _command(
+        sub,
+        "reliability",
+        "a failure probability study",
+        "direct Monte Carlo solves of the reference (1000000)",
     )
     return parser
 
