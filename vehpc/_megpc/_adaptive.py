@@ -72,6 +72,10 @@ _GROWTH = 2
 # Split on the device where the inputs allow it (`_device_split`); off, every
 # inline split goes through the host callback.
 _DEVICE_SPLIT = True
+# Members of one stacked solve of a window (`_block`): each block costs its
+# members' arithmetic plus a per-step overhead, so blocks of a few elements cut
+# the padding of a capacity without multiplying the overhead much.
+_BLOCK_MEMBERS = 80
 # With a progress meter, the seconds between its updates that the adaptive pass
 # aims at (it stops and reports between compiled calls, `adaptive`).
 _REPORT_EVERY = 0.25
@@ -400,38 +404,79 @@ def _split_here(call: _Call, i, slots: Slots, y, c, v, need, held, counts, event
     return new, y, need, held | held_split, counts, events
 
 
+def _block(n_cap: int, n_nodes: int) -> int:
+    """Elements per stacked solve of a window: a power of two of about
+    `_BLOCK_MEMBERS` members, dividing the capacity."""
+    block = 1
+    while block * 2 * n_nodes <= _BLOCK_MEMBERS and block * 2 <= n_cap:
+        block *= 2
+    return block
+
+
 def _solve(call: _Call, carry: _Carry, old):
     """One window from `ts[i]` for every member: the states at its end, the
     history block after `ts[i]`, whether a member failed (then the states and
     `old`, the block there now, stay), the members' `ok` flags, the member-steps
-    and the next first steps."""
+    and the next first steps.
+
+    The slots are solved in blocks of `_block` elements, one stacked solve each
+    (each with its own shared step size), and only the blocks that hold real
+    elements: the padding of a capacity costs at most one block. Padding slots
+    in a solved block are copies of slot 0, states included."""
     i, slots, y = carry.run.i, carry.run.slots, carry.y
-    n_cap, n_nodes, _ = slots.xi.shape
+    n_cap, n_nodes, n_states = y.shape
     window = jax.lax.dynamic_slice(call.ts_pad, (i,), (call.width + 1,))
     # Unless the integrator fixes `dt0`, each window starts with the mean step
     # of the one before (a hundredth of the window in a call's first), not with
     # diffrax's initial-step estimate.
     span = window[-1] - window[0]
     dt = jnp.where(carry.dt > 0, carry.dt, span / 100)
-    ys, solved, stats = trajectories(
-        call.model,
-        call.names,
-        _columns(call, slots),
-        window,
-        call.integrator,
-        y.reshape(-1, y.shape[-1]),
-        dt0=dt if call.integrator.dt0 is None else None,
+    real = jnp.arange(n_cap) < slots.count
+    y0 = jnp.where(real[:, None, None], y, y[:1]).reshape(-1, n_states)
+    columns = _columns(call, slots)
+    size = _block(n_cap, n_nodes) * n_nodes
+    n_blocks = (slots.count * n_nodes + size - 1) // size
+    steps = jnp.zeros(y0.shape[0], carry.run.steps.dtype)
+    start = (
+        jnp.broadcast_to(y0[:, None], (y0.shape[0], call.width + 1, n_states)),
+        jnp.ones(y0.shape[0], bool),
+        steps,
+        steps,
     )
-    accepted = jnp.broadcast_to(stats["num_accepted_steps"], dt.shape)
-    dt = span / jnp.maximum(accepted, 1).astype(span.dtype)
-    members = jnp.repeat(jnp.arange(n_cap) < slots.count, n_nodes)
+
+    def one(b, out):
+        at = b * size
+        cut = functools.partial(
+            jax.lax.dynamic_slice_in_dim, start_index=at, slice_size=size
+        )
+        ys, solved, stats = trajectories(
+            call.model,
+            call.names,
+            tuple(cut(c) for c in columns),
+            window,
+            call.integrator,
+            cut(y0),
+            dt0=cut(dt) if call.integrator.dt0 is None else None,
+        )
+        counts = (
+            jnp.broadcast_to(stats[k], (size,)).astype(steps.dtype)
+            for k in ("num_steps", "num_accepted_steps")
+        )
+        parts = (ys, solved, *counts)
+        return tuple(
+            jax.lax.dynamic_update_slice_in_dim(o, p, at, axis=0)
+            for o, p in zip(out, parts, strict=True)
+        )
+
+    ys, solved, per_member, accepted = jax.lax.fori_loop(0, n_blocks, one, start)
+    members = jnp.repeat(real, n_nodes)
     ok = solved & jnp.all(jnp.isfinite(ys), axis=(1, 2))
     failed = jnp.any(~ok & members)
+    dt = jnp.where(accepted > 0, span / jnp.maximum(accepted, 1).astype(span.dtype), dt)
     ys = ys.reshape((n_cap, n_nodes) + ys.shape[1:])
     block = jnp.einsum("kjn,knws->kjws", slots.projection, ys[:, :, 1:])
-    per_member = jnp.broadcast_to(stats["num_steps"], members.shape)
     taken = jnp.sum(per_member * members.astype(per_member.dtype))
-    taken = jnp.where(failed, 0, taken).astype(carry.run.steps.dtype)
+    taken = jnp.where(failed, 0, taken)
     y = jnp.where(failed, y, ys[:, :, -1])
     return y, jnp.where(failed, old, block), failed, ok, taken, dt
 
