@@ -333,7 +333,8 @@ def test_adaptive_megpc_of_dependent_inputs(chained):
     mapping germs to inputs through the copula or the chain: against the closed
     forms at t = 2, far closer than gPC P=3 (measured: copula 53 elements,
     variance 1.7e-7 against gPC's 3.3e-3; chain 18 elements, 1.1e-5 against
-    5.5e-3)."""
+    5.5e-3). The final nodes are solved again (`"deferred"`), so the tolerances
+    are the partition's; the default's projection adds 1.2e-6 to the mean."""
     r = 0.5
     base = _chained_normals(r) if chained else _normal_problem(r)
     ts = jnp.linspace(0.0, 2.0, 21)
@@ -344,7 +345,8 @@ def test_adaptive_megpc_of_dependent_inputs(chained):
         TIGHT,
         dependence=None if chained else base.dependence,
     )
-    me = vp.megpc(problem, 3, vp.AdaptiveSplitting(1e-4, check_every=1))
+    split = vp.AdaptiveSplitting(1e-4, check_every=1, restart="deferred")
+    me = vp.megpc(problem, 3, split)
     mean, var = _normal_moments(r, 2.0)
     assert len(me.elements) > 10
     np.testing.assert_allclose(me.mean[-1, 0], mean, rtol=1e-6)

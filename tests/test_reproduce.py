@@ -22,7 +22,7 @@ def test_reproduce_quarter_car_one_case(tmp_path):
         assert (tmp_path / name).stat().st_size > 10_000
     text = report.markdown
     assert "MEgPC/gPC" in text and "1.585" in text and "191.96" in text
-    # The error row: SMC, gPC, MEgPC (elements), MEgPC eqs 25-27 (elements).
+    # The error row: SMC, gPC, MEgPC (elements), MEgPC re-solved (elements).
     row = next(
         line
         for line in text.splitlines()

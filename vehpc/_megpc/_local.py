@@ -21,6 +21,7 @@ share most of their intervals, cost a lookup each.
 """
 
 import functools
+import statistics
 from typing import NamedTuple
 
 import equinox as eqx
@@ -30,7 +31,7 @@ import numpy as np
 
 from .._basis import PolynomialBasis
 from .._collocation import ECM, TensorGauss, rule_from_recurrence
-from .._distributions import Uniform
+from .._distributions import Normal, Uniform
 from .._misc import on_device
 from .._multiindex import total_degree
 from .._polynomials import Legendre, Tabulated, stieltjes
@@ -94,13 +95,26 @@ def _law_key(dist) -> tuple:
     )
 
 
+def _points(x_lo, x_hi, gl_x):
+    """The rule `gl_x` on `[x_lo, x_hi]`, `(K, q)` (numpy or traced)."""
+    return (x_lo + x_hi)[:, None] / 2 + (x_hi - x_lo)[:, None] / 2 * gl_x[None]
+
+
 @eqx.filter_jit
 def _discretised(dist, u_lo, u_hi, gl_x):
     """The points `x` `(K, q)` of the rule `gl_x` over the standard intervals
     with probabilities `[u_lo, u_hi]`, and the standard density there."""
-    x_lo, x_hi = dist.standard_icdf(u_lo), dist.standard_icdf(u_hi)
-    x = (x_lo + x_hi)[:, None] / 2 + (x_hi - x_lo)[:, None] / 2 * gl_x[None]
+    x = _points(dist.standard_icdf(u_lo), dist.standard_icdf(u_hi), gl_x)
     return x, dist.standard_pdf(x)
+
+
+def _normal_discretised(u_lo, u_hi, gl_x):
+    """`_discretised` of the standard normal in numpy (quantiles by Wichura's
+    AS 241, `statistics.NormalDist`, to rounding): the commonest law needs no
+    compiled program for its setup."""
+    icdf = np.vectorize(statistics.NormalDist().inv_cdf, otypes=[np.float64])
+    x = _points(icdf(u_lo), icdf(u_hi), gl_x)
+    return x, np.exp(-0.5 * x**2) / np.sqrt(2.0 * np.pi)
 
 
 def _conditional(dist, lo: np.ndarray, hi: np.ndarray, m: int):
@@ -109,13 +123,17 @@ def _conditional(dist, lo: np.ndarray, hi: np.ndarray, m: int):
     # In float32 (x64 off) 1 - 1e-14 rounds to 1, whose quantile is inf.
     tail = max(_TAIL, float(np.finfo(jnp.result_type(float)).eps))
     u_lo, u_hi = np.clip(lo, tail, 1 - tail), np.clip(hi, tail, 1 - tail)
-    # One compiled call, its batch padded to a power of two (few compilations).
     n = lo.shape[0]
-    rows = np.zeros(max(16, 1 << (n - 1).bit_length()), dtype=int)
-    rows[:n] = np.arange(n)
     gl_x, gl_w = _discrete_rule()
-    x, pdf = _discretised(dist, *map(on_device, (u_lo[rows], u_hi[rows], gl_x)))
-    x, pdf = (np.asarray(v, np.float64)[:n] for v in (x, pdf))
+    if type(dist) is Normal:
+        x, pdf = _normal_discretised(u_lo, u_hi, gl_x)
+    else:
+        # One compiled call, its batch padded to a power of two (few
+        # compilations).
+        rows = np.zeros(max(16, 1 << (n - 1).bit_length()), dtype=int)
+        rows[:n] = np.arange(n)
+        x, pdf = _discretised(dist, *map(on_device, (u_lo[rows], u_hi[rows], gl_x)))
+        x, pdf = (np.asarray(v, np.float64)[:n] for v in (x, pdf))
     w = gl_w * pdf
     w = w / w.sum(axis=1, keepdims=True)
     a, b = stieltjes(x, w, m)

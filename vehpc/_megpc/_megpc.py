@@ -122,10 +122,11 @@ def megpc(
     `eta_k**alpha * V_k > theta1`. A split element is halved along the
     dimensions of eq 24 (`r_i` from the state with the largest `eta_k`), its
     children get their states by the splitting's `restart`, and the next window
-    follows. With `restart="project"` an element's coefficients before its birth
-    are its ancestors' restricted to it (exact: a polynomial restricted to a
-    sub-box is a polynomial of the same degree); with `"deferred"` (default) and
-    `"resolve"` they come from its own nodes solved from the start.
+    follows. With `restart="project"` (default) an element's coefficients before
+    its birth are its ancestors' restricted to it (exact: a polynomial
+    restricted to a sub-box is a polynomial of the same degree); with
+    `"deferred"` and `"resolve"` they come from its own nodes solved from the
+    start.
 
     **Raises:** `TypeError` for an adaptive run under a JAX transformation or on
     a host model (both need concrete, restartable states); `SolveError` naming

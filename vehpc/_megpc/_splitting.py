@@ -8,7 +8,7 @@ from jaxtyping import Array, Bool, Float, Int
 from .._misc import check_int
 from .._statistics import DETERMINISTIC
 
-_RESTARTS = ("deferred", "project", "resolve")
+_RESTARTS = ("project", "deferred", "resolve")
 
 
 def _fraction(name: str, value, low: float, high: float, *, open_high=True):
@@ -41,17 +41,18 @@ class AdaptiveSplitting(eqx.Module):
     - `restart`: how a split element's children get their states at the split
       time, the parent's expansion at their nodes (the paper's eqs 25-27) or
       their own solves:
-      - `"deferred"` (default): projected while splitting; at the end every
-        final element's nodes are solved again from the first output time
-        (collocation allows it: each node is a parameter value). Exact
-        trajectories for one more solve of the final partition; the splitting
-        decisions see the projected states.
+      - `"project"` (default): eqs 25-27 alone, as the paper and a Galerkin
+        MEgPC do: one pass, no re-solve, the cheapest. The projection's error
+        at a split stays in the children's trajectories, and grows with them
+        where they grow (an unstable mode, a resonance).
+      - `"deferred"`: projected while splitting; at the end every final
+        element's nodes are solved again from the first output time
+        (collocation allows it: each node is a parameter value). The
+        partition's own collocation error for one more solve of the final
+        partition; the splitting decisions see the projected states.
       - `"resolve"`: the children's nodes are solved again from the first
         output time at each split: exact states for the decisions too, at the
         cost of integrating the new nodes up to every split time.
-      - `"project"`: eqs 25-27 alone, as a Galerkin MEgPC must: one pass, no
-        re-solve, the cheapest; the projection's error at a split stays in the
-        children's trajectories (and grows with them where they grow).
 
     The measured costs and errors of the three are in `benchmarks/README.md`
     (`bench_megpc.py`). A state whose local standard deviation is below
@@ -65,7 +66,7 @@ class AdaptiveSplitting(eqx.Module):
     check_every: int | None = eqx.field(default=None, static=True)
     max_elements: int = eqx.field(default=256, static=True)
     min_width: float = eqx.field(default=2.0**-10, static=True)
-    restart: str = eqx.field(default="deferred", static=True)
+    restart: str = eqx.field(default="project", static=True)
 
     def __check_init__(self):
         _fraction("theta1", self.theta1, 0.0, np.inf)

@@ -51,7 +51,7 @@ REPORT_TIMES = (1.0, 2.0, 5.0, 10.0)
 PAPER_SMC_RATIO = {"step": 191.96, "sine": 197.76}
 PAPER_MEGPC_RATIO = {"step": 1.585, "sine": 2.33}
 MEGPC = AdaptiveSplitting(theta1=1e-3, alpha=0.5, theta2=0.5)
-PROJECTED = AdaptiveSplitting(theta1=1e-3, alpha=0.5, theta2=0.5, restart="project")
+RESOLVED = AdaptiveSplitting(theta1=1e-3, alpha=0.5, theta2=0.5, restart="deferred")
 REFERENCE_ORDER = 15
 FAN_SAMPLES = 30
 
@@ -89,14 +89,14 @@ def _study(variant: str, road: str, distribution: str, n_mc: int, log) -> dict:
     )
     log(f"{name}: gPC P=3 (ECM)")
     pc, pc_cold, pc_warm = timed(lambda: gpc(problem, order=3))
-    log(f"{name}: MEgPC P=3 (theta1=1e-3, alpha=0.5), final nodes solved again")
+    log(f"{name}: MEgPC P=3 (theta1=1e-3, alpha=0.5), children projected (eqs 25-27)")
     me, me_cold, me_warm = timed(
         lambda: megpc(problem, 3, MEGPC, progress=True), repeats=1
     )
-    log(f"{name}: MEgPC P=3, children projected (eqs 25-27)")
+    log(f"{name}: MEgPC P=3, final nodes solved again")
     t0 = time.perf_counter()
-    proj = megpc(problem, 3, PROJECTED, progress=True)
-    proj_time = time.perf_counter() - t0
+    again = megpc(problem, 3, RESOLVED, progress=True)
+    again_time = time.perf_counter() - t0
     log(f"{name}: reference (tensor Gauss P={REFERENCE_ORDER})")
     ref = gpc(problem, order=REFERENCE_ORDER, nodes="gauss")
     ref_std = np.asarray(ref.std[:, 0])
@@ -106,7 +106,7 @@ def _study(variant: str, road: str, distribution: str, n_mc: int, log) -> dict:
         "SMC": np.asarray(mc.std[:, 0]),
         "gPC": np.asarray(pc.std[:, 0]),
         "MEgPC": np.asarray(me.std[:, 0]),
-        "MEgPC eqs 25-27": np.asarray(proj.std[:, 0]),
+        "MEgPC re-solved": np.asarray(again.std[:, 0]),
     }
     return {
         "variant": variant,
@@ -118,13 +118,13 @@ def _study(variant: str, road: str, distribution: str, n_mc: int, log) -> dict:
         "errors": {k: _max_error(v, ref_std) for k, v in std.items()},
         "ref_error": _max_error(np.asarray(lower.std[:, 0]), ref_std),
         "fan": np.asarray(fan.trajectories[:, :, 0]),
-        "elements": (len(me.elements), len(proj.elements)),
+        "elements": (len(me.elements), len(again.elements)),
         "n_elements": np.asarray(me.n_elements),
         "times": {
             "SMC": (mc_cold, mc_warm),
             "gPC": (pc_cold, pc_warm),
             "MEgPC": (me_cold, me_warm),
-            "MEgPC eqs 25-27": (proj_time, proj_time),
+            "MEgPC re-solved": (again_time, again_time),
         },
         "sobol_first": {k: np.asarray(v[:, 0]) for k, v in ref.sobol().first.items()},
         "n_mc": n_mc,
@@ -152,14 +152,14 @@ def _tables(results: list[dict]) -> str:
         "### Largest error of std(x1) over 0-10 s, relative to its peak",
         "",
         "| road | inputs | SMC | gPC P=3 | MEgPC P=3 (elements) | "
-        f"MEgPC eqs 25-27 (elements) | reference P={REFERENCE_ORDER - 2} |",
+        f"MEgPC re-solved (elements) | reference P={REFERENCE_ORDER - 2} |",
         "|---|---|---|---|---|---|---|",
     ]
     for r in results:
-        e, (n_me, n_proj) = r["errors"], r["elements"]
+        e, (n_me, n_again) = r["errors"], r["elements"]
         lines.append(
             f"| {r['road']} | {r['distribution']} | {e['SMC']:.2e} | {e['gPC']:.2e} "
-            f"| {e['MEgPC']:.2e} ({n_me}) | {e['MEgPC eqs 25-27']:.2e} ({n_proj}) "
+            f"| {e['MEgPC']:.2e} ({n_me}) | {e['MEgPC re-solved']:.2e} ({n_again}) "
             f"| {r['ref_error']:.1e} |"
         )
     lines += [
@@ -300,20 +300,19 @@ def reproduce_quarter_car(
         "atol 1e-9, float64. SMC: random sampling. gPC: P = 3 on the 10 ECM "
         "nodes. MEgPC: P = 3 per element on ECM nodes, adaptive (theta1 = 1e-3, "
         "alpha = 0.5, theta2 = 0.5, checked every 10 output intervals), children "
-        "started from the parent's expansion (eqs 25-27) and the final elements' "
-        "nodes solved again from t = 0 (`restart='deferred'`, the default); the "
-        "column 'eqs 25-27' keeps the projected trajectories, as in the paper. "
+        "started from the parent's expansion (eqs 25-27, `restart='project'`, "
+        "the default, as in the paper); the column 're-solved' also solves the "
+        "final elements' nodes again from t = 0 (`restart='deferred'`). "
         "Errors are against a tensor Gauss expansion of order "
         f"{REFERENCE_ORDER} ({(REFERENCE_ORDER + 1) ** 2} solves); the last error "
         f"column is the order-{REFERENCE_ORDER - 2} expansion's distance from it, "
         "a bound on the reference's own error.",
         "",
         "Timing note: our gPC is one batched solve of 10 nodes, so its time is "
-        "mostly fixed overhead; MEgPC's window loop is one compiled program per "
-        "element capacity, and its time over gPC's is set by the restarts at "
-        "window boundaries, the padding of the element arrays to their capacity "
-        "and the final re-solve of the default restart (member-steps against "
-        "gPC's in `benchmarks/bench_megpc.py`).",
+        "mostly fixed overhead; MEgPC's window loop is one compiled program, and "
+        "its time over gPC's is set by the restarts at window boundaries and the "
+        "solves of every element's nodes (member-steps against gPC's in "
+        "`benchmarks/bench_megpc.py`).",
     ]
     tables = []
     for variant in variants:
