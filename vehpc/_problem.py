@@ -273,14 +273,6 @@ def _physical(distributions, dependence, u):
     return physical_columns(distributions, dependence, u)
 
 
-@eqx.filter_jit
-def affine(distributions) -> tuple[Float[Array, " dim"], Float[Array, " dim"]]:
-    """Eq 9's `loc` and `scale` of every law, in one compiled call."""
-    return tuple(
-        jnp.stack([getattr(d, a) for d in distributions]) for a in ("loc", "scale")
-    )
-
-
 class Problem(eqx.Module):
     """An uncertainty-propagation problem: model, uncertain inputs, output times.
 

@@ -54,7 +54,7 @@ from .._ensemble import (
 from .._misc import on_device
 from .._model import state_shape
 from .._multiindex import total_degree
-from .._problem import Problem, affine, germ_columns
+from .._problem import Problem, germ_columns
 from .._progress import NoProgressMeter
 from ._device_split import Slots, Tables, divide as device_divide, rows_of, tables
 from ._element import children
@@ -633,7 +633,8 @@ class _Loop:
         # The laws enter the compiled loop only through eq 9's `loc` and `scale`
         # (traced), so that inputs of other families share its compilation.
         self.loc, self.scale = (
-            np.asarray(v, float) for v in affine(problem.distributions)
+            np.asarray([getattr(d, a) for d in problem.distributions], float)
+            for a in ("loc", "scale")
         )
         self.inline = split.restart != "resolve"
         self.project = np.asarray(split.restart == "project")
@@ -986,8 +987,9 @@ def adaptive(
         _ACTIVE.clear()
     boxes = [_real(g.slots) for g in done]
     low, high, born = (np.concatenate(parts) for parts in zip(*boxes, strict=True))
-    history = [g.history[: int(g.slots.count), :, :n_times] for g in done]
-    history = history[0] if len(history) == 1 else jnp.concatenate(history)
+    # On the host: an eager slice or concatenation compiles for every shape.
+    history = [np.asarray(g.history)[: int(g.slots.count), :, :n_times] for g in done]
+    history = on_device(np.concatenate(history))
     n_active = np.zeros(n_times, dtype=int)
     for counts, end in spans:
         active = np.zeros(n_times, dtype=int)
@@ -1122,10 +1124,9 @@ def _real(slots: Slots):
     return tuple(np.asarray(x)[:count] for x in (slots.low, slots.high, slots.born))
 
 
-@functools.partial(jax.jit, static_argnums=(0, 1))
 def _zeros(history_shape: tuple[int, ...], y_shape: tuple[int, ...]):
-    """An empty history and states, in one compiled call."""
-    return jnp.zeros(history_shape), jnp.zeros(y_shape)
+    """An empty history and states, copied from the host (no compilation)."""
+    return on_device(np.zeros(history_shape)), on_device(np.zeros(y_shape))
 
 
 def _grow(history, y, capacity: int):
