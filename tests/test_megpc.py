@@ -23,6 +23,7 @@ from scipy.integrate import solve_ivp
 
 import vehpc as vp
 import vehpc._ensemble
+import vehpc._megpc._result
 
 TIGHT = vp.Integrator(rtol=1e-10, atol=1e-12)
 TS = jnp.linspace(0.0, 5.0, 11)
@@ -703,6 +704,66 @@ def test_megpc_sobol_of_decay_in_closed_form():
     np.testing.assert_allclose(
         s.second["y0", "k"][1:, 0], 1 - (v_y0 + v_k) / var, atol=2e-5
     )
+
+
+def test_megpc_skewness_and_kurtosis_of_a_cubic_are_exact():
+    """f = a^3 + a b + b^2, a ~ N(0.5, 1), b ~ U(-1, 2): every element's order-3
+    expansion is f itself, so the partition's moments are the laws' own. The
+    reference is numpy's Gauss-Hermite x Gauss-Legendre product rule (20 x 20
+    points, exact for degree 12), independent of the elements' conditional
+    families (built by Stieltjes). Those cut the normal's tails at u = 1e-14
+    (`_local._TAIL`, 7.65 sd), which moves E[a^12] by about 1e-7 of itself
+    (measured: skewness 1.8e-9, kurtosis 4.1e-8 relative)."""
+
+    def f(a, b, c):
+        return a**3 + a * b + b**2
+
+    laws = {"a": vp.Normal(0.5, 1.0), "b": vp.Uniform(-1.0, 2.0)}
+    problem = vp.Problem(Constant(f), laws, jnp.linspace(0.0, 1.0, 2), TIGHT)
+    me = vp.megpc(problem, 3, elements=(3, 2))
+    x, wx = np.polynomial.hermite_e.hermegauss(20)
+    y, wy = np.polynomial.legendre.leggauss(20)
+    a, b = np.meshgrid(0.5 + x, 0.5 + 1.5 * y, indexing="ij")
+    w = np.outer(wx / wx.sum(), wy / wy.sum())
+    values = f(a, b, None)
+    centred = values - np.sum(w * values)
+    var = np.sum(w * centred**2)
+    skew, kurt = np.sum(w * centred**3) / var**1.5, np.sum(w * centred**4) / var**2
+    assert float(me.skewness()[0, 0]) == pytest.approx(skew, rel=1e-8)
+    assert float(me.kurtosis()[0, 0]) == pytest.approx(kurt, rel=2e-7)
+
+
+def test_megpc_skewness_and_kurtosis_of_decay_in_closed_form():
+    """y = exp(-k t), k ~ U(0.5, 1.5), order 4 on 4 elements: against the raw
+    moments E[y^m] = (e^(-m t / 2) - e^(-3 m t / 2)) / (m t). The error falls
+    as the elements narrow (measured, kurtosis: 2.0e-6 on 2 elements, 2.9e-9
+    on 4, where the skewness is 1.4e-10 off); 1e-8 is asserted."""
+    ts = jnp.linspace(0.0, 2.0, 11)
+    problem = vp.Problem(Decay(), {"k": vp.Uniform(0.5, 1.5)}, ts, TIGHT)
+    me = vp.megpc(problem, 4, elements=4)
+    t = np.asarray(ts)[1:]
+    m = [(np.exp(-0.5 * j * t) - np.exp(-1.5 * j * t)) / (j * t) for j in range(1, 5)]
+    var = m[1] - m[0] ** 2
+    third = m[2] - 3 * m[0] * m[1] + 2 * m[0] ** 3
+    fourth = m[3] - 4 * m[0] * m[2] + 6 * m[0] ** 2 * m[1] - 3 * m[0] ** 4
+    np.testing.assert_allclose(me.skewness()[1:, 0], third / var**1.5, atol=1e-8)
+    np.testing.assert_allclose(me.kurtosis()[1:, 0], fourth / var**2, atol=1e-8)
+    # At t = 0 the output is deterministic.
+    assert float(me.skewness()[0, 0]) == 0.0
+
+
+def test_megpc_skewness_of_one_element_is_gpc():
+    """One element of a normal input is Hermite gPC: the same skewness and
+    kurtosis as `GPCResult`'s (exact Hermite rules there, Stieltjes-built here)."""
+    me, pc = _normal_run(1), vp.gpc(NORMAL, order=3)
+    np.testing.assert_allclose(me.skewness(), pc.skewness(), rtol=1e-6, atol=1e-12)
+    np.testing.assert_allclose(me.kurtosis(), pc.kurtosis(), rtol=1e-6, atol=1e-12)
+
+
+def test_megpc_moments_refuse_too_many_points(monkeypatch):
+    monkeypatch.setattr(vehpc._megpc._result, "_MAX_MOMENT_POINTS", 16)
+    with pytest.raises(ValueError, match="quadrature points"):
+        _normal_run(4).kurtosis()
 
 
 def test_megpc_sobol_of_ishigami():

@@ -74,6 +74,19 @@ def element_basis(a, b, order: int) -> PolynomialBasis:
     )
 
 
+def axis_rules(builder: "LocalBuilder", i: int, lo, hi, order: int):
+    """Per interval `[lo[k], hi[k]]` of probabilities in dimension `i`: the
+    Gauss rule of `order + 1` points of the input's law conditioned on it, its
+    standard points `(K, order + 1)` and weights `(K, order + 1)` summing to 1
+    (`builder` built for at least `order`)."""
+    points, weights = [], []
+    for _, a, b, shift, scale in builder.families(i, np.asarray(lo), np.asarray(hi)):
+        rule = rule_from_recurrence(a, b, order)
+        points.append(shift + scale * rule.roots)
+        weights.append(rule.weights / rule.weights.sum())
+    return np.stack(points), np.stack(weights)
+
+
 def _remember(table: dict, key, value):
     if len(table) >= _TABLE_SIZE:
         table.clear()

@@ -1,5 +1,7 @@
 """The result of MEgPC: a piecewise gPC expansion and its moments (eqs 18-21)."""
 
+import itertools
+
 import equinox as eqx
 import jax
 import jax.numpy as jnp
@@ -7,7 +9,7 @@ import numpy as np
 from jaxtyping import Array, ArrayLike, Float, Int, PRNGKeyArray
 
 from .._basis import PolynomialBasis
-from .._collocation import AbstractCollocation
+from .._collocation import AbstractCollocation, TensorGauss
 from .._misc import check_int, on_device
 from .._sampling import AbstractSampler, sample_unit
 from .._statistics import (
@@ -19,7 +21,7 @@ from .._statistics import (
     surrogate_density,
 )
 from ._element import Element
-from ._local import element_basis
+from ._local import LocalBuilder, axis_rules, element_basis
 
 
 class MEgPCResult(eqx.Module):
@@ -111,6 +113,24 @@ class MEgPCResult(eqx.Module):
         denom = jnp.where(positive, var, 1.0)
         return jnp.where(positive, jnp.sum(sq[:, top], axis=1) / denom, 0.0)
 
+    def skewness(self) -> Float[Array, "times states"]:
+        """The piecewise expansion's skewness `E[(y - mean)^3] / std^3`, exact:
+        eq 18's sum over the elements of their probability times the element's
+        central moment, each by the tensor Gauss rule of the inputs' law
+        conditioned on its box (`2p + 1` points a dimension, exact for the
+        degree-`3p` integrand in its local variables). 0 where the output is
+        deterministic.
+
+        **Raises:** `ValueError` when the elements' rules hold more than 2^20
+        points in all (use the surrogate at sampled points instead)."""
+        return _standardised(self, 3)
+
+    def kurtosis(self) -> Float[Array, "times states"]:
+        """The piecewise expansion's kurtosis `E[(y - mean)^4] / std^4` (3 for
+        a normal output, not the excess), exact as `skewness` is; 0 where the
+        output is deterministic."""
+        return _standardised(self, 4)
+
     def sobol(self) -> SobolIndices:
         """First-order, second-order and total Sobol indices of the piecewise
         expansion at every time and state, exact: `Var(E[f | u_A])` integrated
@@ -188,6 +208,61 @@ def _moments(probabilities, coefficients):
     spread = local_var + (coefficients[:, 0] - mean[None]) ** 2
     var = jnp.tensordot(probabilities, spread, axes=1)
     return mean, var, safe_sqrt(var)
+
+
+# The most points of the elements' rules `skewness` and `kurtosis` sum over.
+_MAX_MOMENT_POINTS = 2**20
+
+
+def _element_rules(result: MEgPCResult, per_axis: int):
+    """Each element's tensor Gauss rule of the inputs' law conditioned on its
+    box, `per_axis` points a dimension: standard points `(K, N, d)` and weights
+    `(K, N)` summing to 1."""
+    low = np.stack([e.low for e in result.elements])
+    high = np.stack([e.high for e in result.elements])
+    n_el, dim = low.shape
+    if n_el * per_axis**dim > _MAX_MOMENT_POINTS:
+        raise ValueError(
+            f"the exact moments of an order-{result.basis.order} expansion on "
+            f"{n_el} elements in {dim} dimensions need {n_el} x {per_axis}^{dim} "
+            f"quadrature points (more than {_MAX_MOMENT_POINTS}); estimate them "
+            "from the surrogate at sampled points instead"
+        )
+    builder = LocalBuilder(result.distributions, per_axis - 1, TensorGauss())
+    axes = [
+        axis_rules(builder, i, low[:, i], high[:, i], per_axis - 1) for i in range(dim)
+    ]
+    grid = np.asarray(list(itertools.product(range(per_axis), repeat=dim)))
+    points = np.stack([x[:, grid[:, i]] for i, (x, _) in enumerate(axes)], axis=-1)
+    weights = np.prod([w[:, grid[:, i]] for i, (_, w) in enumerate(axes)], axis=0)
+    return points, weights
+
+
+def _standardised(result: MEgPCResult, power: int) -> Float[Array, "times states"]:
+    # 2p + 1 points a dimension: exact for degree 4p >= power * p.
+    points, weights = _element_rules(result, 2 * result.basis.order + 1)
+    probabilities = result._probabilities()
+    return _central(result, *map(on_device, (probabilities, points, weights)), power)
+
+
+@eqx.filter_jit
+def _central(result: MEgPCResult, probabilities, points, weights, power: int):
+    """`sum_k V_k E_k[(y - mean)^power] / std^power`, elements one at a time."""
+    mean, var, _ = _moments(probabilities, result.coefficients)
+    order = result.basis.order
+
+    def add(total, k):
+        z = (points[k] - result.local_shift[k][None]) / result.local_scale[k][None]
+        phi = element_basis(result.local_a[k], result.local_b[k], order)(z)
+        y = jnp.tensordot(phi, result.coefficients[k], axes=1) - mean[None]
+        return total + probabilities[k] * jnp.tensordot(weights[k], y**power, 1), None
+
+    steps = jnp.arange(probabilities.shape[0])
+    moment, _ = jax.lax.scan(add, jnp.zeros_like(mean), steps)
+    square = jnp.tensordot(probabilities, jnp.sum(result.coefficients**2, 1), 1)
+    positive = var > DETERMINISTIC**2 * square
+    scale = jnp.where(positive, var, 1.0) ** (power / 2)
+    return jnp.where(positive, moment / scale, 0.0)
 
 
 @eqx.filter_jit

@@ -18,10 +18,10 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from .._collocation import TensorGauss, rule_from_recurrence
+from .._collocation import TensorGauss
 from .._misc import on_device
 from .._statistics import DETERMINISTIC, SobolIndices
-from ._local import LocalBuilder, element_basis
+from ._local import LocalBuilder, axis_rules, element_basis
 
 # The most quadrature points of one conditional variance (`A`'s cells times
 # their rule's points).
@@ -33,13 +33,8 @@ def _axis_rules(builder: LocalBuilder, i: int, edges: np.ndarray, order: int):
     order + 1)`, weights (summing to the segment's probability) and the
     segments' midpoints in `u`."""
     lo, hi = edges[:-1], edges[1:]
-    points, weights = [], []
-    for _, a, b, shift, scale in builder.families(i, lo, hi):
-        rule = rule_from_recurrence(a, b, order)
-        points.append(shift + scale * rule.roots)
-        weights.append(rule.weights / rule.weights.sum())
-    width = (hi - lo)[:, None]
-    return np.stack(points), np.stack(weights) * width, 0.5 * (lo + hi)
+    points, weights = axis_rules(builder, i, lo, hi, order)
+    return points, weights * (hi - lo)[:, None], 0.5 * (lo + hi)
 
 
 def _cells(result, subset: tuple[int, ...], builder: LocalBuilder):
