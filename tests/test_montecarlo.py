@@ -1,9 +1,12 @@
 """Monte Carlo against closed-form moments; streaming equals one pass."""
 
+import math
+
 import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
+import scipy.stats
 from helpers import Decay
 
 import vehpc as vp
@@ -37,6 +40,53 @@ def test_moments_against_closed_form(sampler):
     assert mc.samples.shape == (4096, 2)
 
 
+def test_skewness_and_kurtosis_against_closed_form():
+    """y = y0 exp(-k t): raw moments E[y^m] = E[y0^m] E[exp(-m k t)], with
+    E[y0^m] = (2^(m+1) - 1) / (m + 1). Random sampling, n = 4096: within 4
+    standard errors, those of the delta method from the central moments to the
+    eighth (Cramer 1946, 27.7: Cov(m_r, m_s) of the sample central moments)."""
+    n = 4096
+    mc = vp.monte_carlo(PROBLEM, n=n, key=jax.random.key(5))
+    t = np.asarray(TS)[1:]
+    raw = [np.ones_like(t)] + [
+        (2 ** (j + 1) - 1)
+        / (j + 1)
+        * (np.exp(-0.5 * j * t) - np.exp(-1.5 * j * t))
+        / (j * t)
+        for j in range(1, 9)
+    ]
+    mu = [
+        sum(math.comb(k, j) * raw[j] * (-raw[1]) ** (k - j) for j in range(k + 1))
+        for k in range(9)
+    ]
+
+    def cov(r, s):
+        return (
+            mu[r + s]
+            - mu[r] * mu[s]
+            - r * mu[r - 1] * mu[s + 1]
+            - s * mu[r + 1] * mu[s - 1]
+            + r * s * mu[r - 1] * mu[s - 1] * mu[2]
+        ) / n
+
+    skew, kurt = mu[3] / mu[2] ** 1.5, mu[4] / mu[2] ** 2
+    # Gradients of m3 / m2^1.5 and m4 / m2^2 in (m2, m3) and (m2, m4).
+    for got, value, (r, dr), (s, ds) in (
+        (mc.skewness(), skew, (2, -1.5 * skew / mu[2]), (3, mu[2] ** -1.5)),
+        (mc.kurtosis(), kurt, (2, -2 * kurt / mu[2]), (4, mu[2] ** -2)),
+    ):
+        se = np.sqrt(dr**2 * cov(r, r) + 2 * dr * ds * cov(r, s) + ds**2 * cov(s, s))
+        assert np.all(np.abs(got[1:, 0] - value) < 4 * se)
+
+
+def test_skewness_of_a_constant_output_is_zero():
+    """At t = 0 every sample is y0 = 1: no skewness or kurtosis, not NaN."""
+    problem = vp.Problem(Decay(), {"k": vp.Uniform(0.5, 1.5)}, jnp.linspace(0, 1, 3))
+    mc = vp.monte_carlo(problem, n=64, key=jax.random.key(1))
+    assert float(mc.skewness()[0, 0]) == float(mc.kurtosis()[0, 0]) == 0.0
+    assert np.all(np.isfinite(mc.skewness())) and float(mc.kurtosis()[1, 0]) > 1
+
+
 @pytest.mark.parametrize(
     "sampler, name",
     [
@@ -68,6 +118,10 @@ def test_streaming_equals_one_pass():
     np.testing.assert_allclose(streamed.mean, ys.mean(axis=0), rtol=1e-12)
     np.testing.assert_allclose(streamed.var, ys.var(axis=0, ddof=1), rtol=1e-10)
     np.testing.assert_allclose(streamed.sem, ys.std(axis=0, ddof=1) / np.sqrt(1000))
+    # Pebay's merge of the third and fourth moments, against scipy's one pass.
+    skew, kurt = scipy.stats.skew(ys, axis=0), scipy.stats.kurtosis(ys, 0, False)
+    np.testing.assert_allclose(streamed.skewness(), skew, rtol=1e-10, atol=1e-13)
+    np.testing.assert_allclose(streamed.kurtosis(), kurt, rtol=1e-10)
     # The samples are those of the key, whatever the chunking.
     whole = vp.monte_carlo(PROBLEM, n=1000, key=key, chunk_size=96 * 11)
     np.testing.assert_allclose(whole.samples, streamed.samples)
@@ -95,6 +149,8 @@ def test_keep_a_subset_of_trajectories():
     np.testing.assert_allclose(some.trajectories[:, :, 0], exact, rtol=1e-6)
     np.testing.assert_allclose(some.mean, full.mean, rtol=1e-13)
     np.testing.assert_allclose(some.var, full.var, rtol=1e-12)
+    np.testing.assert_allclose(some.skewness(), full.skewness(), rtol=1e-11)
+    np.testing.assert_allclose(some.kurtosis(), full.kurtosis(), rtol=1e-11)
     assert full.trajectories is None
     every = vp.monte_carlo(
         problem, n=40, key=key, chunk_size=16, keep_trajectories=True

@@ -24,6 +24,9 @@ class MonteCarloResult(eqx.Module):
       `M2 / (n - 1)` (the paper's eq 4 divides by `n`; the two differ by a factor
       `n / (n - 1)`).
     - `sem`: standard error of the mean, `std / sqrt(n)`.
+    - `skewness()`, `kurtosis()`: `(times, states)`, the moment estimators
+      `sqrt(n) M3 / M2^1.5` and `n M4 / M2^2` (3 for a normal output, not the
+      excess), streamed like the mean; 0 where the output is constant.
     - `samples`: the physical parameter values, `(n, dim)`.
     - `trajectories`: `(m, times, states)` for the first `m` samples when asked
       for (`m = n` with `keep_trajectories=True`), else `None`.
@@ -35,6 +38,8 @@ class MonteCarloResult(eqx.Module):
 
     mean: Float[Array, "times states"]
     var: Float[Array, "times states"]
+    _skewness: Float[Array, "times states"]
+    _kurtosis: Float[Array, "times states"]
     samples: Float[Array, "n dim"]
     trajectories: Float[Array, "m times states"] | None
     histogram: Histogram | None
@@ -50,6 +55,14 @@ class MonteCarloResult(eqx.Module):
     @property
     def sem(self) -> Float[Array, "times states"]:
         return self.std / np.sqrt(self.n)
+
+    def skewness(self) -> Float[Array, "times states"]:
+        """The sample skewness `sqrt(n) M3 / M2^1.5` per time and state."""
+        return self._skewness
+
+    def kurtosis(self) -> Float[Array, "times states"]:
+        """The sample kurtosis `n M4 / M2^2` per time and state."""
+        return self._kurtosis
 
     def quantile(
         self, q: float | Float[ArrayLike, " levels"]
@@ -95,7 +108,7 @@ def _chunk(stacked, hist):
     """The `Moments` and `Histogram` of a chunk from `_statistics` stacked over
     the output times."""
     moments, counts = stacked
-    moments = Moments(moments.count[0], moments.mean, moments.m2)
+    moments = eqx.tree_at(lambda m: m.count, moments, moments.count[0])
     if hist is None:
         return moments, None
     index, times, edges = hist
@@ -116,7 +129,7 @@ def _merged(a, b):
     return b if a is None else _merge(a, b)
 
 
-_mean_var = eqx.filter_jit(lambda m: (m.mean, m.var))
+_summary = eqx.filter_jit(lambda m: (m.mean, m.var, *m.standardised()))
 
 
 @eqx.filter_jit
@@ -139,20 +152,19 @@ def _merge_processes(moments, counts, histogram: bool):
     order, so all processes return the same statistics."""
     from jax.experimental import multihost_utils
 
-    arrays = [moments.count, moments.mean, moments.m2]
-    if histogram:
-        arrays.append(counts.counts)
+    fields = jax.tree.leaves(moments)
+    arrays = fields + [counts.counts] if histogram else fields
     gathered = [
         np.asarray(multihost_utils.process_allgather(x, tiled=False)) for x in arrays
     ]
-    count, mean, m2 = gathered[:3]
-    merged = Moments(jnp.asarray(count[0]), jnp.asarray(mean[0]), jnp.asarray(m2[0]))
-    for p in range(1, count.shape[0]):
-        merged = merged.merge(
-            Moments(jnp.asarray(count[p]), jnp.asarray(mean[p]), jnp.asarray(m2[p]))
-        )
+    tree = jax.tree.structure(moments)
+    parts = gathered[: len(fields)]
+    merged = None
+    for p in range(parts[0].shape[0]):
+        part = jax.tree.unflatten(tree, [jnp.asarray(x[p]) for x in parts])
+        merged = part if merged is None else merged.merge(part)
     if histogram:
-        total = jnp.asarray(gathered[3].sum(axis=0))
+        total = jnp.asarray(gathered[-1].sum(axis=0))
         counts = Histogram(counts.times, counts.edges, total)
     return merged, counts
 
@@ -378,10 +390,12 @@ def monte_carlo(
         meter.close(bar)
     if processes > 1 and not mesh:
         moments, counts = _merge_processes(moments, counts, hist is not None)
-    mean, var = _mean_var(moments)
+    mean, var, skewness, kurtosis = _summary(moments)
     return MonteCarloResult(
         mean=mean,
         var=var,
+        _skewness=skewness,
+        _kurtosis=kurtosis,
         samples=samples,
         trajectories=jnp.concatenate(kept) if keep else None,
         histogram=counts,

@@ -41,15 +41,19 @@ class SobolIndices(eqx.Module):
 
 
 class Moments(eqx.Module):
-    """Count, mean and sum of squared deviations (`M2`) of a stream of samples.
+    """Count, mean and sums of the second, third and fourth powers of the
+    deviations from it (`M2`, `M3`, `M4`) of a stream of samples.
 
-    Two `Moments` merge exactly (Chan, Golub & LeVeque's pairwise update), so
-    chunks of any size can be reduced one at a time in bounded memory.
+    Two `Moments` merge exactly (Chan, Golub & LeVeque's pairwise update, and
+    for `M3`, `M4` Pebay's, Sandia report SAND2008-6212), so chunks of any size can be reduced one at a time
+    in bounded memory.
     """
 
     count: Float[Array, ""]
     mean: Float[Array, "*shape"]
     m2: Float[Array, "*shape"]
+    m3: Float[Array, "*shape"]
+    m4: Float[Array, "*shape"]
 
     @classmethod
     def of(cls, x: Float[Array, "..."], weights=None, axis: int = 0) -> "Moments":
@@ -61,20 +65,50 @@ class Moments(eqx.Module):
         w = jnp.expand_dims(weights, tuple(d for d in range(x.ndim) if d != axis))
         count = jnp.sum(weights)
         mean = jnp.sum(w * x, axis=axis, keepdims=True) / count
-        m2 = jnp.sum(w * (x - mean) ** 2, axis=axis)
-        return cls(count, jnp.squeeze(mean, axis), m2)
+        d = x - mean
+        d2 = w * d**2
+        sums = (jnp.sum(d2 * d**k, axis=axis) for k in range(3))
+        return cls(count, jnp.squeeze(mean, axis), *sums)
 
     def merge(self, other: "Moments") -> "Moments":
-        count = self.count + other.count
+        na, nb = self.count, other.count
+        count = na + nb
         delta = other.mean - self.mean
-        mean = self.mean + delta * (other.count / count)
-        m2 = self.m2 + other.m2 + delta**2 * (self.count * other.count / count)
-        return Moments(count, mean, m2)
+        share = delta / count
+        mean = self.mean + share * nb
+        m2 = self.m2 + other.m2 + delta * share * na * nb
+        m3 = (
+            self.m3
+            + other.m3
+            + delta * share**2 * na * nb * (na - nb)
+            + 3 * share * (na * other.m2 - nb * self.m2)
+        )
+        m4 = (
+            self.m4
+            + other.m4
+            + delta * share**3 * na * nb * (na**2 - na * nb + nb**2)
+            + 6 * share**2 * (na**2 * other.m2 + nb**2 * self.m2)
+            + 4 * share * (na * other.m3 - nb * self.m3)
+        )
+        return Moments(count, mean, m2, m3, m4)
 
     @property
     def var(self) -> Float[Array, "*shape"]:
         """Unbiased sample variance, `M2 / (n - 1)`."""
         return self.m2 / (self.count - 1.0)
+
+    def standardised(self) -> tuple[Float[Array, "*shape"], Float[Array, "*shape"]]:
+        """The sample skewness `sqrt(n) M3 / M2^1.5` and kurtosis `n M4 / M2^2`
+        (the moment estimators, `scipy.stats.skew` and `kurtosis(fisher=False)`
+        by default); 0 where the samples are constant (`M2` not above
+        `DETERMINISTIC^2` of the sum of squares, as for the expansions)."""
+        square = self.m2 + self.count * self.mean**2
+        positive = (self.m2 > DETERMINISTIC**2 * square) & (self.m2 > 0)
+        m2 = jnp.where(positive, self.m2, 1.0)
+        n = self.count
+        skew = jnp.sqrt(n) * self.m3 / m2**1.5
+        kurt = n * self.m4 / m2**2
+        return jnp.where(positive, skew, 0.0), jnp.where(positive, kurt, 0.0)
 
 
 class Histogram(eqx.Module):
