@@ -12,24 +12,17 @@ import equinox as eqx
 import jax.numpy as jnp
 from jaxtyping import ArrayLike, Float
 
-from ._misc import check_field, check_scalar_field, check_value, is_traced
-from ._model import get_path
+from ._misc import check_scalar_field, check_value, is_traced
+from ._model import get_path, resolve_path
 from ._problem import Problem
 
 
 def _check_design_field(problem: Problem, name: str) -> None:
     if not isinstance(name, str) or not name:
         raise TypeError(f"design parameter names must be strings, got {name!r}")
-    node, where = problem.model, type(problem.model).__name__
-    for part in name.split("."):
-        if not isinstance(node, eqx.Module):
-            raise ValueError(
-                f"design parameter {name!r}: {where!r} is not a module with fields"
-            )
-        check_field(
-            node, part, f"design parameter {name!r}", where, "is not differentiable"
-        )
-        node, where = getattr(node, part), f"{where}.{part}"
+    node = resolve_path(
+        problem.model, name, f"design parameter {name!r}", "is not differentiable"
+    )
     check_scalar_field(node, f"design parameter {name!r}")
     if not (is_traced(node) or jnp.issubdtype(jnp.result_type(node), jnp.floating)):
         raise ValueError(

@@ -1,6 +1,7 @@
 """The model interfaces: a pure-JAX vector field, or a simulator run on the host."""
 
 import abc
+import re
 from typing import ClassVar
 
 import equinox as eqx
@@ -8,13 +9,16 @@ import jax
 import numpy as np
 from jaxtyping import Array, Float, Real
 
+from ._misc import check_field
+
 
 class AbstractModel(eqx.Module):
     """A deterministic dynamical system `dy/dt = vector_field(t, y)`.
 
     Its parameters are the module's fields: uncertain parameters are named by
     field (dotted paths reach nested modules, e.g. `"road.height"`) and are
-    substituted per sample or collocation node, so uncertain initial conditions
+    substituted per sample or collocation node (`"road.xi[3]"` names entry 3 of
+    a tuple field), so uncertain initial conditions
     work when `initial_state` reads fields too. Fields are differentiable.
 
     Subclasses implement `vector_field` and `initial_state`, and may set
@@ -74,11 +78,63 @@ class AbstractHostModel(eqx.Module):
         return substitute(self, tuple(names), [float(v) for v in values])
 
 
-def get_path(model: eqx.Module, path: str):
-    """The value of the (dotted) field `path` of `model`."""
-    node = model
+_PART = re.compile(r"([A-Za-z_][A-Za-z0-9_]*)(?:\[(\d+)\])?")
+
+
+def path_parts(path: str) -> list[tuple[str, int | None]]:
+    """The `(field, index)` steps of a (dotted) field path: `"road.xi[3]"` is
+    field `road`, then entry 3 of its tuple field `xi`; `index` is `None` for a
+    plain field. A `ValueError` for a malformed path."""
+    parts = []
     for part in path.split("."):
-        node = getattr(node, part)
+        match = _PART.fullmatch(part)
+        if match is None:
+            raise ValueError(
+                f"field path {path!r}: {part!r} is not a field name, optionally "
+                "followed by an index into a tuple field (e.g. 'xi[3]')"
+            )
+        index = match.group(2)
+        parts.append((match.group(1), None if index is None else int(index)))
+    return parts
+
+
+def get_path(model: eqx.Module, path: str):
+    """The value of the (dotted) field `path` of `model` (`path_parts`)."""
+    node = model
+    for field, index in path_parts(path):
+        node = getattr(node, field)
+        if index is not None:
+            node = node[index]
+    return node
+
+
+def resolve_path(model: eqx.Module, path: str, label: str, static_why: str):
+    """The value `path` reaches in `model`, each step checked: a `ValueError`
+    starting with `label` for a step into a value that is not a module, a
+    missing or static field (`check_field`, with `static_why`), or an index
+    into a field that is not a tuple or past its end."""
+    node, where = model, type(model).__name__
+    for field, index in path_parts(path):
+        if not isinstance(node, eqx.Module):
+            raise ValueError(
+                f"{label}: {where!r} is not a module with fields, so it has no "
+                f"field {field!r}"
+            )
+        check_field(node, field, label, where, static_why)
+        node, where = getattr(node, field), f"{where}.{field}"
+        if index is None:
+            continue
+        if not isinstance(node, tuple):
+            raise ValueError(
+                f"{label}: {where!r} is a {type(node).__name__}, not a tuple, so "
+                f"it cannot be indexed (only a tuple field's entries can be named)"
+            )
+        if index >= len(node):
+            raise ValueError(
+                f"{label}: index {index} is out of range for {where!r}, which "
+                f"holds {len(node)} entries"
+            )
+        node, where = node[index], f"{where}[{index}]"
     return node
 
 

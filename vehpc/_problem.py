@@ -14,8 +14,8 @@ from jaxtyping import Array, ArrayLike, Float
 
 from ._dependence import Chain, Conditional, GaussianCopula
 from ._distributions import AbstractDistribution, Normal
-from ._misc import check_field, check_scalar_field, check_value, is_traced, on_device
-from ._model import AbstractHostModel, AbstractModel
+from ._misc import check_scalar_field, check_value, is_traced, on_device
+from ._model import AbstractHostModel, AbstractModel, resolve_path
 
 LAYOUTS = ("stacked", "vmap")
 STAGES = ("auto", "unrolled", "loop")
@@ -118,17 +118,12 @@ def _floats_to_arrays(tree):
 def _check_field(model: AbstractModel, name: str) -> None:
     if not isinstance(name, str) or not name:
         raise TypeError(f"uncertain parameter names must be strings, got {name!r}")
-    node = model
-    for i, part in enumerate(name.split(".")):
-        where = ".".join(name.split(".")[:i]) or type(model).__name__
-        check_field(
-            node,
-            part,
-            f"uncertain parameter {name!r}",
-            where,
-            "cannot vary per sample or node",
-        )
-        node = getattr(node, part)
+    node = resolve_path(
+        model,
+        name,
+        f"uncertain parameter {name!r}",
+        "cannot vary per sample or node",
+    )
     check_scalar_field(node, f"uncertain parameter {name!r}")
     if isinstance(node, bool) or not (
         is_traced(node) or np.issubdtype(np.asarray(node).dtype, np.floating)

@@ -45,8 +45,8 @@ class Moments(eqx.Module):
     deviations from it (`M2`, `M3`, `M4`) of a stream of samples.
 
     Two `Moments` merge exactly (Chan, Golub & LeVeque's pairwise update, and
-    for `M3`, `M4` Pebay's, Sandia report SAND2008-6212), so chunks of any size can be reduced one at a time
-    in bounded memory.
+    for `M3`, `M4` Pebay's, Sandia report SAND2008-6212), so chunks of any size
+    can be reduced one at a time in bounded memory.
     """
 
     count: Float[Array, ""]

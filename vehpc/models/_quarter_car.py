@@ -46,7 +46,9 @@ class QuarterCar(AbstractModel):
     State `[x1, x1_dot, x2, x2_dot]`. Defaults are Table 2's means: ks = 400
     N/m^3, ku = 2000 N/m, ms = 20 kg, mu = 40 kg, c = 600 N s/m. The initial
     state is `(x1_0, v1_0, x2_0, v2_0)`, zero by default; these are fields, so
-    they can be uncertain too.
+    they can be uncertain too. `spring="linear"` (static) makes the spring
+    force `ks (x1 - x2)`, ks in N/m: the linear quarter car of ride studies,
+    whose response to a road has a closed-form frequency response.
     """
 
     road: AbstractRoad = StepRoad()
@@ -59,8 +61,15 @@ class QuarterCar(AbstractModel):
     v1_0: float | Array = 0.0
     x2_0: float | Array = 0.0
     v2_0: float | Array = 0.0
+    spring: str = eqx.field(default="cubic", static=True)
 
     state_names = ("x1", "x1_dot", "x2", "x2_dot")
+
+    def __check_init__(self):
+        if self.spring not in ("cubic", "linear"):
+            raise ValueError(
+                f"`spring` must be 'cubic' (eq 28) or 'linear', got {self.spring!r}"
+            )
 
     def suspension_travel(self, t, y: Float[Array, " 4"]) -> Float[Array, ""]:
         """`x1 - x2`, the suspension's extension from its static length (m);
@@ -77,7 +86,8 @@ class QuarterCar(AbstractModel):
 
     def vector_field(self, t, y):
         v1, v2 = y[1], y[3]
-        spring = self.ks * self.suspension_travel(t, y) ** 3
+        travel = self.suspension_travel(t, y)
+        spring = self.ks * (travel**3 if self.spring == "cubic" else travel)
         damper = self.c * (v1 - v2)
         tyre = self.tyre_force(t, y)
         a1 = -(spring + damper) / self.ms

@@ -1,0 +1,131 @@
+"""ISO 8608 random roads: their spectrum, the variance their modes hold, and
+the linear quarter car's response against its frequency response."""
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+import scipy.signal
+
+import vehpc as vp
+from vehpc.models import ISO8608Road, QuarterCar
+
+
+def test_welch_psd_of_realisations_matches_iso_8608():
+    """1000 realisations of a class C road (200 modes, L = 200 m) sampled every
+    0.1 m over one period: Welch's estimate (Hann, 50 m segments, 4 modes a
+    bin) within 5% of Gd(n) on 0.15-0.95 cycles/m. Each bin averages about
+    7000 segments (2.5% standard error at most). Below 0.15 the window's
+    leakage from the n^-2 spectrum biases the estimate up (+15% at 0.06,
+    measured), which is the estimator's, not the road's."""
+    n_terms, speed, dx = 200, 10.0, 0.1
+    road = ISO8608Road("C", n_terms, speed, length=200.0)
+    t = jnp.asarray(np.arange(2000) * dx / speed)
+    xi = np.random.default_rng(0).standard_normal((1000, 2 * n_terms))
+
+    def profile(v):
+        r = ISO8608Road("C", n_terms, speed, length=200.0, xi=tuple(v))
+        return jax.vmap(r)(t)
+
+    z = np.asarray(jax.jit(jax.vmap(profile))(jnp.asarray(xi)))
+    f, p = scipy.signal.welch(z, fs=1 / dx, nperseg=500, axis=-1)
+    inside = (f >= 0.15) & (f <= 0.95)
+    ratio = p.mean(axis=0)[inside] / road.psd(f[inside])
+    assert np.all(np.abs(ratio - 1) < 0.05), ratio
+    # The profile's variance is the modes' (one std of the sample variance).
+    assert z.var() == pytest.approx(np.sum(road.sigmas**2), rel=0.02)
+
+
+def test_variance_captured_against_the_band_integral():
+    """Modes k / 10 on the band [0.1, 1] cycles/m: all ten cover it; the first
+    m cover [0.1, m / 10 + 0.05], whose share of int n^-2 is closed form."""
+    whole = ISO8608Road("B", 10, 20.0, length=10.0, band=(0.1, 1.0))
+    assert whole.variance_captured() == pytest.approx(1.0, rel=1e-12)
+    for m in (1, 3, 6):
+        part = ISO8608Road("B", m, 20.0, length=10.0, band=(0.1, 1.0))
+        top = m / 10 + 0.05
+        expected = (1 / 0.1 - 1 / top) / (1 / 0.1 - 1 / 1.0)
+        assert part.variance_captured() == pytest.approx(expected, rel=1e-12)
+    # Classes differ by a factor 4 in Gd.
+    c = ISO8608Road("C", 10, 20.0, length=10.0, band=(0.1, 1.0))
+    np.testing.assert_allclose(c.sigmas**2, 4 * whole.sigmas**2, rtol=1e-12)
+    assert whole.psd(0.1) == pytest.approx(64e-6)
+
+
+def _frequency_response(car, omega):
+    """x1's complex amplitude per unit road amplitude at `omega` (rad/s), from
+    the hand-written mass, damping and stiffness matrices."""
+    m = np.diag([car.ms, car.mu])
+    c = car.c * np.array([[1.0, -1.0], [-1.0, 1.0]])
+    k = car.ks * np.array([[1.0, -1.0], [-1.0, 1.0]]) + np.diag([0.0, car.ku])
+    force = np.array([0.0, car.ku])
+    return np.array(
+        [np.linalg.solve(-(w**2) * m + 1j * w * c + k, force)[0] for w in omega]
+    )
+
+
+def test_linear_quarter_car_on_a_random_road_against_its_frequency_response():
+    """A linear quarter car (body 1.3 Hz, damping ratio 0.31) at 20 m/s on a
+    class C road of 40 modes: x1 is linear in the 80 inputs, so gPC of order 1
+    is exact, and once the start's transient has decayed (e^-2.5t) its std is
+    the stationary sum_k sigma_k^2 |H(2 pi v n_k)|^2 (measured: 4e-9), and
+    within 2% of the continuous integral of |H|^2 Gd over the modes' band
+    (measured: 0.12%)."""
+    road = ISO8608Road("C", 40, 20.0)
+    car = QuarterCar(
+        road=road, spring="linear", ks=2e4, ku=2e5, ms=300.0, mu=40.0, c=1500.0
+    )
+    problem = vp.Problem(car, road.uncertain(), jnp.linspace(0.0, 10.0, 101))
+    std = np.asarray(vp.gpc(problem, 1).std[80:, 0])
+    gain = np.abs(_frequency_response(car, 2 * np.pi * road.speed * road.frequencies))
+    discrete = np.sqrt(np.sum(road.sigmas**2 * gain**2))
+    np.testing.assert_allclose(std, discrete, rtol=1e-6)
+    half = 0.5 / road.length
+    n = np.linspace(road.frequencies[0] - half, road.frequencies[-1] + half, 20001)
+    n = n[n >= road.band[0]]
+    h = np.abs(_frequency_response(car, 2 * np.pi * road.speed * n))
+    continuous = np.sqrt(np.trapezoid(h**2 * road.psd(n), n))
+    assert discrete == pytest.approx(continuous, rel=0.02)
+
+
+@pytest.mark.parametrize(
+    "kwargs, match",
+    [
+        ({"road_class": "Z"}, "road_class"),
+        ({"n_terms": 0}, "n_terms"),
+        ({"speed": 0.0}, "speed"),
+        ({"speed": -5.0}, "speed"),
+        ({"length": 0.0}, "length"),
+        ({"band": (1.0, 0.5)}, "band"),
+        ({"n_terms": 1000}, "do not fit in the band"),
+        ({"n_terms": 2, "xi": (0.0,) * 3}, "xi"),
+        ({"waviness": -1.0}, "waviness"),
+    ],
+)
+def test_bad_road_parameters(kwargs, match):
+    with pytest.raises(ValueError, match=match):
+        ISO8608Road(**kwargs)
+
+
+@pytest.mark.parametrize(
+    "name, match",
+    [
+        ("road.xi[99]", "out of range"),
+        ("road.speed[0]", "not a tuple"),
+        ("road.xi[a]", "not a field name"),
+        ("road.nope[0]", "has no field 'nope'"),
+    ],
+)
+def test_tuple_entries_as_uncertain_inputs(name, match):
+    road = ISO8608Road("A", 3, 10.0)
+    car = QuarterCar(road=road, spring="linear", ks=2e4)
+    ts = jnp.linspace(0.0, 1.0, 3)
+    problem = vp.Problem(car, {"road.xi[4]": vp.Normal(0.0, 1.0)}, ts)
+    assert problem.names == ("road.xi[4]",)
+    with pytest.raises(ValueError, match=match):
+        vp.Problem(car, {name: vp.Normal(0.0, 1.0)}, ts)
+
+
+def test_quarter_car_spring_must_be_known():
+    with pytest.raises(ValueError, match="spring"):
+        QuarterCar(spring="quadratic")
