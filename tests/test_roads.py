@@ -55,10 +55,11 @@ def test_variance_captured_against_the_band_integral():
 def _frequency_response(car, omega):
     """x1's complex amplitude per unit road amplitude at `omega` (rad/s), from
     the hand-written mass, damping and stiffness matrices."""
-    m = np.diag([car.ms, car.mu])
-    c = car.c * np.array([[1.0, -1.0], [-1.0, 1.0]])
-    k = car.ks * np.array([[1.0, -1.0], [-1.0, 1.0]]) + np.diag([0.0, car.ku])
-    force = np.array([0.0, car.ku])
+    ms, mu, c, ks, ku = (float(getattr(car, k)) for k in ("ms", "mu", "c", "ks", "ku"))
+    m = np.diag([ms, mu])
+    c = c * np.array([[1.0, -1.0], [-1.0, 1.0]])
+    k = ks * np.array([[1.0, -1.0], [-1.0, 1.0]]) + np.diag([0.0, ku])
+    force = np.array([0.0, ku])
     return np.array(
         [np.linalg.solve(-(w**2) * m + 1j * w * c + k, force)[0] for w in omega]
     )
@@ -129,3 +130,64 @@ def test_tuple_entries_as_uncertain_inputs(name, match):
 def test_quarter_car_spring_must_be_known():
     with pytest.raises(ValueError, match="spring"):
         QuarterCar(spring="quadratic")
+
+
+# ISO 2631-1 Table 3, Wk at the one-third-octave bands 0.1 to 125 Hz (the
+# standard's factors, to three digits).
+WK_TABLE = {
+    0.1: 0.0312, 0.2: 0.121, 0.315: 0.263, 0.5: 0.418, 0.63: 0.459, 0.8: 0.477,
+    1.0: 0.482, 1.25: 0.484, 1.6: 0.494, 2.0: 0.531, 2.5: 0.631, 3.15: 0.804,
+    4.0: 0.967, 5.0: 1.039, 6.3: 1.054, 8.0: 1.036, 10.0: 0.988, 12.5: 0.902,
+    16.0: 0.768, 20.0: 0.636, 25.0: 0.513, 31.5: 0.405, 40.0: 0.314, 50.0: 0.246,
+    63.0: 0.186, 80.0: 0.132, 100.0: 0.0887, 125.0: 0.054,
+}  # fmt: skip
+
+
+def test_wk_against_the_standards_table():
+    """Within 0.5%: the table's three digits at nominal band frequencies
+    (measured: 0.28% at most, at 80 Hz)."""
+    f = np.asarray(list(WK_TABLE))
+    got = np.asarray(vp.qoi.iso2631_wk(f))
+    np.testing.assert_allclose(got, list(WK_TABLE.values()), rtol=5e-3)
+    assert float(vp.qoi.iso2631_wk(0.0)) == 0.0
+
+
+def test_weighted_rms_of_sinusoids():
+    """Two sinusoids of whole periods over the record: a_w^2 = sum (Wk(f) A)^2
+    / 2, exactly (no leakage), whatever the offset."""
+    ts = jnp.arange(1000.0) * 0.01
+
+    def signal(model, t, y):
+        return 0.3 + 2.0 * jnp.sin(2 * jnp.pi * 1.0 * t) + jnp.cos(2 * jnp.pi * 5 * t)
+
+    qoi = vp.qoi.WeightedRMS(signal)
+    got = vp.qoi.evaluate(qoi, ts, jnp.zeros((1000, 1)), QuarterCar())
+    wk = np.asarray(vp.qoi.iso2631_wk(np.array([1.0, 5.0])))
+    expected = np.sqrt(((2.0 * wk[0]) ** 2 + wk[1] ** 2) / 2)
+    assert float(got) == pytest.approx(expected, rel=1e-10)
+    with pytest.raises(ValueError, match="equally spaced"):
+        vp.qoi.WeightedRMS(0).check(np.array([0.0, 1.0, 3.0]), 1)
+
+
+def test_weighted_body_acceleration_on_a_random_road():
+    """One realisation of the road (every a_k = 1, b_k = 0) under the linear
+    quarter car: over 10-20 s, one period of the road at 20 m/s (each mode
+    whole periods) and long after the start's transient, a_w^2 = sum_k
+    (sigma_k omega_k^2 |H(omega_k)| Wk(f_k))^2 / 2 from the frequency
+    response (measured: 4e-8)."""
+    road = ISO8608Road("C", 40, 20.0, xi=(1.0,) * 40 + (0.0,) * 40)
+    car = QuarterCar(
+        road=road, spring="linear", ks=2e4, ku=2e5, ms=300.0, mu=40.0, c=1500.0
+    )
+    ts = jnp.linspace(0.0, 20.0, 2001)
+    problem = vp.Problem(car, {"c": vp.Uniform(1000.0, 2000.0)}, ts)
+    ys = vp.solve_ensemble(problem, jnp.array([[1500.0]]))[0]
+    qoi = vp.qoi.WeightedRMS(QuarterCar.body_acceleration)
+    period = slice(1000, 2000)  # 10 s to 19.99 s: the record of one period
+    got = float(vp.qoi.evaluate(qoi, ts[period], ys[period], car))
+    omega = 2 * np.pi * road.speed * road.frequencies
+    gain = omega**2 * np.abs(_frequency_response(car, omega))
+    wk = np.asarray(vp.qoi.iso2631_wk(omega / (2 * np.pi)))
+    expected = np.sqrt(np.sum((road.sigmas * gain * wk) ** 2) / 2)
+    print("REL", got / expected - 1)
+    assert got == pytest.approx(expected, rel=1e-5)

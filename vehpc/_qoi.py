@@ -9,6 +9,7 @@ qoi=...)` evaluate them inside the compiled ensemble solve.
 """
 
 import abc
+import math
 import operator
 from collections.abc import Callable
 
@@ -296,6 +297,73 @@ class RMS(_AbstractWindowed):
         dt = jnp.where(both, jnp.diff(ts), 0.0)
         area = jnp.sum(0.5 * (y2[1:] + y2[:-1]) * dt)
         return jnp.sqrt(area / jnp.sum(dt))
+
+
+def iso2631_wk(f: Float[ArrayLike, "..."]) -> Float[Array, "..."]:
+    """ISO 2631-1's frequency weighting Wk (vertical whole-body vibration, seat
+    surface) at frequencies `f` in Hz: the modulus of the standard's filter
+    (Annex A), the band limits (second-order Butterworth high pass at 0.4 Hz,
+    low pass at 100 Hz), the acceleration-velocity transition (12.5 Hz, Q
+    0.63) and the upward step (2.37 Hz and 3.35 Hz, Q 0.91)."""
+    f = jnp.asarray(f, float)
+    p = jax.lax.complex(jnp.zeros_like(f), 2 * jnp.pi * f)
+    w1, w2, w3, w4, w5, w6 = (
+        2 * math.pi * x for x in (0.4, 100, 12.5, 12.5, 2.37, 3.35)
+    )
+    q4, q5, q6 = 0.63, 0.91, 0.91
+    zero = f == 0
+    safe = jnp.where(zero, 1.0 + 0j, p)
+    high = 1 / (1 + math.sqrt(2.0) * w1 / safe + (w1 / safe) ** 2)
+    low = 1 / (1 + math.sqrt(2.0) * p / w2 + (p / w2) ** 2)
+    transition = (1 + p / w3) / (1 + p / (q4 * w4) + (p / w4) ** 2)
+    step = (1 + p / (q5 * w5) + (p / w5) ** 2) / (1 + p / (q6 * w6) + (p / w6) ** 2)
+    gain = jnp.abs(high * low * transition * step) * (w5 / w6) ** 2
+    return jnp.where(zero, 0.0, gain)
+
+
+class WeightedRMS(_AbstractWindowed):
+    """The frequency-weighted RMS of the output over `[start, stop]` (the
+    whole run by default), ISO 2631-1's `a_w` for an acceleration output: the
+    output less its mean over the window, zero outside it, weighted in
+    frequency by `iso2631_wk` through the discrete Fourier transform of the
+    output times, which must be equally spaced. Exact for a window of whole
+    periods of each component; otherwise the window's edges leak, as any
+    finite record does."""
+
+    output: int | Callable = eqx.field(static=True)
+    start: float | None = eqx.field(static=True)
+    stop: float | None = eqx.field(static=True)
+
+    def __init__(self, output: int | Callable, start: float | None = None, stop=None):
+        self._init_window(output, start, stop)
+
+    def __call__(self, ts, ys, model=None):
+        inside = self._inside(ts)
+        y = _series(self.output, ts, ys, model)
+        count = jnp.sum(inside, dtype=y.dtype)
+        mean = jnp.sum(jnp.where(inside, y, 0.0)) / count
+        y = jnp.where(inside, y - mean, 0.0)
+        n = y.shape[0]
+        spectrum = jnp.fft.rfft(y)
+        f = jnp.arange(spectrum.shape[0], dtype=y.dtype) / (n * (ts[1] - ts[0]))
+        power = (iso2631_wk(f) * jnp.abs(spectrum)) ** 2
+        # Parseval over the two-sided spectrum: interior bins count twice.
+        twice = jnp.where(
+            (jnp.arange(power.shape[0]) == 0) | (2 * jnp.arange(power.shape[0]) == n),
+            1.0,
+            2.0,
+        )
+        return jnp.sqrt(jnp.sum(twice * power) / (n * count))
+
+    def check(self, ts, n_states):
+        super().check(ts, n_states)
+        step = np.diff(ts)
+        if not np.allclose(step, step[0], rtol=1e-9, atol=0.0):
+            raise ValueError(
+                "WeightedRMS needs equally spaced output times (a discrete "
+                f"Fourier transform); their spacing ranges {step.min():g} to "
+                f"{step.max():g}"
+            )
 
 
 class TimeAbove(_AbstractWindowed):

@@ -84,6 +84,11 @@ class QuarterCar(AbstractModel):
         it falls below minus the static load."""
         return self.ku * (self.road(t) - y[2])
 
+    def body_acceleration(self, t, y: Float[Array, " 4"]) -> Float[Array, ""]:
+        """`x1''` (m/s^2), the sprung mass's acceleration: what ride comfort is
+        judged on (`vehpc.qoi.WeightedRMS` weights it as ISO 2631-1 does)."""
+        return self.vector_field(t, y)[1]
+
     def vector_field(self, t, y):
         v1, v2 = y[1], y[3]
         travel = self.suspension_travel(t, y)
