@@ -102,3 +102,93 @@ def test_state_shape_follows_the_model_structure():
     assert traced(1.0).shape == (3,)
     car = vp.models.QuarterCar()
     assert state_shape(car) == jax.eval_shape(car.initial_state).shape == (4,)
+
+
+def _half_car_matrices(car):
+    """The half car's mass, damping and stiffness matrices in `(z, theta, zf,
+    zr)`, written by hand from its free-body diagram."""
+    m, i, a, b = car.m, car.inertia, car.a, car.b
+    kf, kr, cf, cr, tf, tr = car.ksf, car.ksr, car.cf, car.cr, car.ktf, car.ktr
+
+    def coupling(f, r, wf, wr):
+        return np.array(
+            [
+                [f + r, a * f - b * r, -f, -r],
+                [a * f - b * r, a**2 * f + b**2 * r, -a * f, b * r],
+                [-f, -a * f, f + wf, 0.0],
+                [-r, b * r, 0.0, r + wr],
+            ]
+        )
+
+    mass = np.diag([m, i, car.muf, car.mur])
+    return mass, coupling(cf, cr, 0.0, 0.0), coupling(kf, kr, tf, tr)
+
+
+def test_half_car_linearisation_and_natural_frequencies():
+    """The vector field's Jacobian is the state-space matrix of the hand-written
+    M, C, K, and its undamped modes are sqrt(eig(M^-1 K)) (numpy)."""
+    car = vp.models.HalfCar(road=vp.models.StepRoad(height=0.0), speed=20.0)
+    jac = np.asarray(jax.jacfwd(lambda y: car.vector_field(0.5, y))(jnp.zeros(8)))
+    mass, damping, stiffness = _half_car_matrices(car)
+    inv = np.linalg.inv(mass)
+    pos, vel = [0, 2, 4, 6], [1, 3, 5, 7]
+    np.testing.assert_allclose(jac[np.ix_(pos, vel)], np.eye(4), atol=1e-15)
+    np.testing.assert_allclose(jac[np.ix_(vel, pos)], -inv @ stiffness, rtol=1e-12)
+    np.testing.assert_allclose(jac[np.ix_(vel, vel)], -inv @ damping, rtol=1e-12)
+    undamped = eqx.tree_at(lambda c: (c.cf, c.cr), car, (0.0, 0.0))
+    jac0 = np.asarray(jax.jacfwd(lambda y: undamped.vector_field(0.5, y))(jnp.zeros(8)))
+    omega = np.sort(np.linalg.eigvals(jac0).imag)[4:]
+    expected = np.sort(np.sqrt(np.linalg.eigvals(inv @ stiffness).real))
+    np.testing.assert_allclose(omega, expected, rtol=1e-10)
+    # Bounce and pitch near 1.1-1.3 Hz, wheel hop near 12 Hz.
+    assert 0.8 < expected[0] / (2 * np.pi) < expected[1] / (2 * np.pi) < 2.0
+    assert 10.0 < expected[2] / (2 * np.pi) < 15.0
+
+
+def test_half_car_with_dynamic_index_one_is_two_quarter_cars():
+    """inertia = m a b: the body's front and rear points move as quarter cars
+    of sprung masses m b / (a + b) and m a / (a + b), the rear one on the step
+    a wheelbase later."""
+    tight = vp.Integrator(rtol=1e-10, atol=1e-12)
+    ts = jnp.linspace(0.0, 3.0, 61)
+    step = vp.models.StepRoad(height=0.05)
+    car = vp.models.HalfCar(road=step, speed=10.0, inertia=600.0 * 1.2 * 1.4)
+    half = vp.Problem(car, {"ktf": vp.Uniform(1e5, 3e5)}, ts, tight)
+    y = np.asarray(vp.solve_ensemble(half, jnp.array([[2e5]]))[0])
+    front, rear = y[:, 0] + car.a * y[:, 2], y[:, 0] - car.b * y[:, 2]
+    length = car.a + car.b
+    for body, ms, ks, c, mu, road in (
+        (front, car.m * car.b / length, car.ksf, car.cf, car.muf, step),
+        (rear, car.m * car.a / length, car.ksr, car.cr, car.mur,
+         vp.models.StepRoad(height=0.05, time=length / 10.0)),
+    ):  # fmt: skip
+        quarter = vp.models.QuarterCar(
+            road=road, spring="linear", ks=ks, ms=ms, mu=mu, c=c
+        )
+        problem = vp.Problem(quarter, {"ku": vp.Uniform(1e5, 3e5)}, ts, tight)
+        x1 = np.asarray(vp.solve_ensemble(problem, jnp.array([[2e5]]))[0, :, 0])
+        np.testing.assert_allclose(body, x1, atol=1e-8)
+
+
+@pytest.mark.parametrize(
+    "kwargs, match",
+    [
+        ({}, "needs `speed`"),
+        ({"speed": 10.0, "m": -1.0}, "`m` must be positive"),
+        ({"speed": 0.0}, "`speed` must be positive"),
+        (
+            {"speed": 10.0, "road": vp.models.ISO8608Road("C", 5, 20.0)},
+            "differs from the road",
+        ),
+    ],
+)
+def test_half_car_bad_parameters(kwargs, match):
+    with pytest.raises(ValueError, match=match):
+        vp.models.HalfCar(**kwargs)
+
+
+def test_half_car_takes_the_road_speed():
+    road = vp.models.ISO8608Road("B", 5, 25.0)
+    car = vp.models.HalfCar(road=road)
+    assert float(car.delay) == pytest.approx((car.a + car.b) / 25.0)
+    assert car.vector_field(0.0, jnp.zeros(8)).shape == (8,)
