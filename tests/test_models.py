@@ -192,3 +192,59 @@ def test_half_car_takes_the_road_speed():
     car = vp.models.HalfCar(road=road)
     assert float(car.delay) == pytest.approx((car.a + car.b) / 25.0)
     assert car.vector_field(0.0, jnp.zeros(8)).shape == (8,)
+
+
+def test_bicycle_steady_yaw_rate_gain_of_linear_tyres():
+    """Linear tyres at 20 m/s and 1e-3 rad of steer: after the transient the
+    yaw rate is delta u / (L + K u^2), K = (m / L) (b / Cf - a / Cr); the
+    small-angle closed form holds to the slip angles' atan (1e-7 here)."""
+    steer = vp.models.ConstantSteer(1e-3)
+    car = vp.models.Bicycle(steering=steer, tyre="linear")
+    ts = jnp.linspace(0.0, 10.0, 11)
+    problem = vp.Problem(car, {"cf": vp.Uniform(7e4, 9e4)}, ts)
+    y = np.asarray(vp.solve_ensemble(problem, jnp.array([[8e4]]))[0])
+    length = car.a + car.b
+    gain = car.u / (length + float(car.understeer_gradient) * car.u**2)
+    assert float(car.understeer_gradient) > 0  # understeering by default
+    assert y[-1, 1] == pytest.approx(gain * 1e-3, rel=1e-6)
+
+
+def test_magic_formula_properties():
+    """Pacejka 2012, section 4.3.2: slope B C D at the origin, peak D, and the
+    asymptote D sin(C pi / 2) for E < 1; odd in the slip angle."""
+    b, c, d, e = 8.0, 1.3, 4000.0, -1.0
+    slope = jax.grad(lambda x: vp.models.magic_formula(x, b, c, d, e))(0.0)
+    assert float(slope) == pytest.approx(b * c * d, rel=1e-12)
+    alpha = jnp.linspace(0.0, 1.5, 30001)
+    force = np.asarray(vp.models.magic_formula(alpha, b, c, d, e))
+    assert force.max() == pytest.approx(d, rel=1e-8)
+    far = float(vp.models.magic_formula(1e8, b, c, d, e))
+    assert far == pytest.approx(d * np.sin(c * np.pi / 2), rel=1e-6)
+    np.testing.assert_allclose(
+        vp.models.magic_formula(-alpha, b, c, d, e), -force, rtol=1e-14
+    )
+
+
+def test_bicycle_magic_tyres_agree_with_linear_ones_at_small_slip():
+    """At 1e-4 rad of steer the magic formula is its tangent B C D = C_alpha:
+    the same steady yaw rate as linear tyres to 1e-4; at 0.05 rad the front
+    saturates first (understeer grows: a lower gain)."""
+    ts = jnp.linspace(0.0, 10.0, 11)
+
+    def steady(angle, tyre):
+        car = vp.models.Bicycle(steering=vp.models.ConstantSteer(angle), tyre=tyre)
+        problem = vp.Problem(car, {"cf": vp.Uniform(7e4, 9e4)}, ts)
+        return float(vp.solve_ensemble(problem, jnp.array([[8e4]]))[0, -1, 1])
+
+    assert steady(1e-4, "magic") == pytest.approx(steady(1e-4, "linear"), rel=1e-4)
+    assert steady(0.05, "magic") / 0.05 < steady(1e-4, "magic") / 1e-4
+
+
+@pytest.mark.parametrize(
+    "kwargs, match",
+    [({"tyre": "brush"}, "tyre"), ({"m": -1.0}, "`m` must be positive"),
+     ({"u": 0.0}, "`u` must be positive")],
+)  # fmt: skip
+def test_bicycle_bad_parameters(kwargs, match):
+    with pytest.raises(ValueError, match=match):
+        vp.models.Bicycle(**kwargs)
