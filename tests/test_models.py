@@ -248,3 +248,48 @@ def test_bicycle_magic_tyres_agree_with_linear_ones_at_small_slip():
 def test_bicycle_bad_parameters(kwargs, match):
     with pytest.raises(ValueError, match=match):
         vp.models.Bicycle(**kwargs)
+
+
+@pytest.mark.parametrize("law", ["skyhook", "groundhook"])
+def test_semi_active_dampers_dissipate_and_follow_their_law(law):
+    """At random states the damper force is the passive one plus the law's
+    ideal force where that dissipates, capped at c_max |x1' - x2'| (written
+    out here), and it always has the sign of x1' - x2'."""
+    car = vp.models.QuarterCar(
+        spring="linear", ks=2e4, c=300.0, c_sky=2000.0, c_ground=1500.0, damper=law
+    )
+    rng = np.random.default_rng(1)
+    for y in rng.normal(size=(200, 4)):
+        v1, v2 = y[1], y[3]
+        ideal = 2000.0 * v1 if law == "skyhook" else -1500.0 * v2
+        cap = 5000.0 * abs(v1 - v2)
+        extra = np.sign(v1 - v2) * min(abs(ideal), cap) if ideal * (v1 - v2) > 0 else 0
+        force = float(car.damper_force(0.0, jnp.asarray(y)))
+        assert force == pytest.approx(300.0 * (v1 - v2) + extra, rel=1e-12)
+        assert force * (v1 - v2) >= 0
+
+
+def test_skyhook_lowers_the_body_resonance():
+    """On a sine road at the body's natural frequency (1.3 Hz), skyhook on top
+    of light passive damping moves the body less than the passive damper
+    alone, as the sky damper it imitates would (measured: 0.0107 m against
+    0.0494 m)."""
+    ts = jnp.linspace(0.0, 20.0, 401)
+    f_body = np.sqrt(2e4 / 300.0) / (2 * np.pi)
+    road = vp.models.SineRoad(amplitude=0.01, period=1 / f_body)
+
+    def amplitude(law):
+        car = vp.models.QuarterCar(
+            road=road, spring="linear", ks=2e4, ku=2e5, ms=300.0, mu=40.0,
+            c=500.0, c_sky=3000.0, damper=law,
+        )  # fmt: skip
+        problem = vp.Problem(car, {"ku": vp.Uniform(1e5, 3e5)}, ts)
+        y = np.asarray(vp.solve_ensemble(problem, jnp.array([[2e5]]))[0])
+        return np.abs(y[300:, 0]).max()
+
+    assert amplitude("skyhook") < 0.6 * amplitude("passive")
+
+
+def test_unknown_damper_law():
+    with pytest.raises(ValueError, match="damper"):
+        vp.models.QuarterCar(damper="active")

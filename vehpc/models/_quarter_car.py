@@ -49,6 +49,15 @@ class QuarterCar(AbstractModel):
     they can be uncertain too. `spring="linear"` (static) makes the spring
     force `ks (x1 - x2)`, ks in N/m: the linear quarter car of ride studies,
     whose response to a road has a closed-form frequency response.
+
+    `damper` (static) chooses the control law of a semi-active damper on top
+    of the passive `c`: `"passive"` (default) none; `"skyhook"` follows the
+    force `c_sky x1'` of an ideal damper to the sky, `"groundhook"` the force
+    `-c_ground x2'` of one to the ground, wherever that force dissipates (has
+    the sign of `x1' - x2'`; elsewhere it adds nothing), its coefficient
+    capped at `c_max` (N s/m, default 5000): `sign(x1' - x2') min(|ideal|,
+    c_max |x1' - x2'|)`, continuous in the state, so adaptive steps do not
+    chatter where the law switches.
     """
 
     road: AbstractRoad = StepRoad()
@@ -61,7 +70,11 @@ class QuarterCar(AbstractModel):
     v1_0: float | Array = 0.0
     x2_0: float | Array = 0.0
     v2_0: float | Array = 0.0
+    c_sky: float | Array = 0.0
+    c_ground: float | Array = 0.0
+    c_max: float | Array = 5000.0
     spring: str = eqx.field(default="cubic", static=True)
+    damper: str = eqx.field(default="passive", static=True)
 
     state_names = ("x1", "x1_dot", "x2", "x2_dot")
 
@@ -69,6 +82,11 @@ class QuarterCar(AbstractModel):
         if self.spring not in ("cubic", "linear"):
             raise ValueError(
                 f"`spring` must be 'cubic' (eq 28) or 'linear', got {self.spring!r}"
+            )
+        if self.damper not in ("passive", "skyhook", "groundhook"):
+            raise ValueError(
+                "`damper` must be 'passive', 'skyhook' or 'groundhook', got "
+                f"{self.damper!r}"
             )
 
     def suspension_travel(self, t, y: Float[Array, " 4"]) -> Float[Array, ""]:
@@ -84,6 +102,21 @@ class QuarterCar(AbstractModel):
         it falls below minus the static load."""
         return self.ku * (self.road(t) - y[2])
 
+    def damper_force(self, t, y: Float[Array, " 4"]) -> Float[Array, ""]:
+        """The damper's force (N, positive in compression: it pushes the body
+        down and the wheel up when `x1' > x2'`), the passive `c (x1' - x2')`
+        plus the semi-active law's."""
+        v1, v2 = y[1], y[3]
+        relative = v1 - v2
+        force = self.c * relative
+        if self.damper == "passive":
+            return force
+        ideal = self.c_sky * v1 if self.damper == "skyhook" else -self.c_ground * v2
+        capped = jnp.sign(relative) * jnp.minimum(
+            jnp.abs(ideal), self.c_max * jnp.abs(relative)
+        )
+        return force + jnp.where(ideal * relative > 0, capped, 0.0)
+
     def body_acceleration(self, t, y: Float[Array, " 4"]) -> Float[Array, ""]:
         """`x1''` (m/s^2), the sprung mass's acceleration: what ride comfort is
         judged on (`vehpc.qoi.WeightedRMS` weights it as ISO 2631-1 does)."""
@@ -93,10 +126,10 @@ class QuarterCar(AbstractModel):
         v1, v2 = y[1], y[3]
         travel = self.suspension_travel(t, y)
         spring = self.ks * (travel**3 if self.spring == "cubic" else travel)
-        damper = self.c * (v1 - v2)
+        damping = self.damper_force(t, y)
         tyre = self.tyre_force(t, y)
-        a1 = -(spring + damper) / self.ms
-        a2 = (spring + damper + tyre) / self.mu
+        a1 = -(spring + damping) / self.ms
+        a2 = (spring + damping + tyre) / self.mu
         return jnp.stack([v1, a1, v2, a2])
 
     def initial_state(self):
