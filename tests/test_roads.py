@@ -182,9 +182,13 @@ def test_weighted_body_acceleration_on_a_random_road():
     ts = jnp.linspace(0.0, 20.0, 2001)
     problem = vp.Problem(car, {"c": vp.Uniform(1000.0, 2000.0)}, ts)
     ys = vp.solve_ensemble(problem, jnp.array([[1500.0]]))[0]
-    qoi = vp.qoi.WeightedRMS(QuarterCar.body_acceleration)
-    period = slice(1000, 2000)  # 10 s to 19.99 s: the record of one period
-    got = float(vp.qoi.evaluate(qoi, ts[period], ys[period], car))
+    # 10 s to 19.99 s: one period of the road.
+    qoi = vp.qoi.WeightedRMS(QuarterCar.body_acceleration, start=10.0, stop=19.995)
+    got = float(vp.qoi.evaluate(qoi, ts, ys, car))
+    # Inside gPC's compiled solve (the QoI bound to the times), c within 1e-3.
+    narrow = vp.Problem(car, {"c": vp.Uniform(1500.0 - 1e-3, 1500.0 + 1e-3)}, ts)
+    pc = vp.gpc(narrow, 1, qoi=qoi)
+    assert float(pc.mean[0, 0]) == pytest.approx(got, rel=1e-6)
     omega = 2 * np.pi * road.speed * road.frequencies
     gain = omega**2 * np.abs(_frequency_response(car, omega))
     wk = np.asarray(vp.qoi.iso2631_wk(omega / (2 * np.pi)))

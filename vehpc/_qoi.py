@@ -47,6 +47,12 @@ class AbstractQoI(eqx.Module):
         """Raise `ValueError` if the QoI does not fit output times `ts` and
         `n_states` states (called with concrete values before compiling)."""
 
+    def bind(self, ts: np.ndarray) -> "AbstractQoI":
+        """This QoI with what it needs of the concrete output times `ts` fixed
+        (static) for the compiled solve, where `ts` is traced; itself by
+        default."""
+        return self
+
     def __add__(self, other):
         return _Combined("+", self, _qoi(other))
 
@@ -115,6 +121,9 @@ class _Combined(AbstractQoI):
         self.left.check(ts, n_states)
         self.right.check(ts, n_states)
 
+    def bind(self, ts):
+        return _Combined(self.op, self.left.bind(ts), self.right.bind(ts))
+
 
 class Function(AbstractQoI):
     """`fn(*(q(ts, ys, model) for q in qois))`: a JAX function of other QoIs'
@@ -138,6 +147,9 @@ class Function(AbstractQoI):
     def check(self, ts, n_states):
         for q in self.qois:
             q.check(ts, n_states)
+
+    def bind(self, ts):
+        return Function(self.fn, *(q.bind(ts) for q in self.qois))
 
 
 def _output(output) -> int | Callable:
@@ -324,8 +336,8 @@ def iso2631_wk(f: Float[ArrayLike, "..."]) -> Float[Array, "..."]:
 class WeightedRMS(_AbstractWindowed):
     """The frequency-weighted RMS of the output over `[start, stop]` (the
     whole run by default), ISO 2631-1's `a_w` for an acceleration output: the
-    output less its mean over the window, zero outside it, weighted in
-    frequency by `iso2631_wk` through the discrete Fourier transform of the
+    output less its mean over the window, weighted in frequency by
+    `iso2631_wk` through the discrete Fourier transform of the window's
     output times, which must be equally spaced. Exact for a window of whole
     periods of each component; otherwise the window's edges leak, as any
     finite record does."""
@@ -333,27 +345,42 @@ class WeightedRMS(_AbstractWindowed):
     output: int | Callable = eqx.field(static=True)
     start: float | None = eqx.field(static=True)
     stop: float | None = eqx.field(static=True)
+    # The window's first index and last + 1 in the output times (`bind`).
+    window: tuple[int, int] | None = eqx.field(static=True)
 
-    def __init__(self, output: int | Callable, start: float | None = None, stop=None):
+    def __init__(
+        self,
+        output: int | Callable,
+        start: float | None = None,
+        stop=None,
+        *,
+        window: tuple[int, int] | None = None,
+    ):
         self._init_window(output, start, stop)
+        self.window = window
+
+    def bind(self, ts):
+        inside = np.flatnonzero(np.asarray(self._inside(np.asarray(ts))))
+        window = (int(inside[0]), int(inside[-1]) + 1)
+        return WeightedRMS(self.output, self.start, self.stop, window=window)
 
     def __call__(self, ts, ys, model=None):
-        inside = self._inside(ts)
-        y = _series(self.output, ts, ys, model)
-        count = jnp.sum(inside, dtype=y.dtype)
-        mean = jnp.sum(jnp.where(inside, y, 0.0)) / count
-        y = jnp.where(inside, y - mean, 0.0)
+        if self.window is None:
+            if isinstance(ts, jax.core.Tracer):
+                raise ValueError(
+                    "WeightedRMS needs concrete output times to cut its window; "
+                    "`bind(ts)` it first (vehpc's methods do)"
+                )
+            return self.bind(ts)(ts, ys, model)
+        y = _series(self.output, ts, ys, model)[self.window[0] : self.window[1]]
         n = y.shape[0]
-        spectrum = jnp.fft.rfft(y)
+        spectrum = jnp.fft.rfft(y - jnp.mean(y))
         f = jnp.arange(spectrum.shape[0], dtype=y.dtype) / (n * (ts[1] - ts[0]))
         power = (iso2631_wk(f) * jnp.abs(spectrum)) ** 2
         # Parseval over the two-sided spectrum: interior bins count twice.
-        twice = jnp.where(
-            (jnp.arange(power.shape[0]) == 0) | (2 * jnp.arange(power.shape[0]) == n),
-            1.0,
-            2.0,
-        )
-        return jnp.sqrt(jnp.sum(twice * power) / (n * count))
+        bins = np.arange(power.shape[0])
+        twice = np.where((bins == 0) | (2 * bins == n), 1.0, 2.0)
+        return jnp.sqrt(jnp.sum(twice * power)) / n
 
     def check(self, ts, n_states):
         super().check(ts, n_states)
@@ -434,10 +461,11 @@ def member_values(
 
 def checked_qoi(qoi, problem) -> AbstractQoI:
     """`qoi` as an `AbstractQoI` checked against `problem`'s output times and
-    state count (before anything is compiled)."""
+    state count (before anything is compiled), and bound to the times."""
     qoi = qoi_of(qoi)
-    qoi.check(np.asarray(problem.ts), int(np.prod(state_shape(problem.model))))
-    return qoi
+    ts = np.asarray(problem.ts)
+    qoi.check(ts, int(np.prod(state_shape(problem.model))))
+    return qoi.bind(ts)
 
 
 def qoi_of(qoi) -> AbstractQoI:
