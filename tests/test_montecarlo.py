@@ -243,3 +243,32 @@ def test_sample_quantiles_from_kept_trajectories():
     streamed = vp.monte_carlo(problem, 100, key=jax.random.key(0))
     with pytest.raises(ValueError, match="keep_trajectories=True"):
         streamed.quantile(0.5)
+
+
+def test_qoi_statistics_equal_those_of_the_kept_trajectories():
+    """`monte_carlo(..., qoi=...)` computes the QoI inside the solve; numpy's
+    moments of the same QoI evaluated on the kept trajectories (same key and
+    chunks, so the same solves) agree to rounding, chunks merged."""
+    key = jax.random.key(4)
+    qoi = vp.qoi.RMS(0, start=0.5) + vp.qoi.Value(0, 1.0)
+    kept = vp.monte_carlo(
+        PROBLEM, n=300, key=key, chunk_size=128, keep_trajectories=True
+    )
+    values = np.asarray(vp.qoi.evaluate(qoi, TS, kept.trajectories))
+    mc = vp.monte_carlo(PROBLEM, n=300, key=key, chunk_size=128, qoi=qoi)
+    assert mc.mean.shape == mc.var.shape == (1, 1) and mc.ts.shape == (1,)
+    assert float(mc.mean[0, 0]) == pytest.approx(values.mean(), rel=1e-12)
+    assert float(mc.var[0, 0]) == pytest.approx(values.var(ddof=1), rel=1e-10)
+    assert float(mc.skewness()[0, 0]) == pytest.approx(
+        scipy.stats.skew(values), rel=1e-8
+    )
+    with_values = vp.monte_carlo(
+        PROBLEM, n=300, key=key, chunk_size=128, qoi=qoi, keep_trajectories=100
+    )
+    np.testing.assert_allclose(
+        with_values.trajectories[:, 0, 0], values[:100], rtol=1e-12
+    )
+    with pytest.raises(ValueError, match="give one"):
+        vp.monte_carlo(PROBLEM, n=8, key=key, qoi=qoi, histogram=(TS[:1], [0.0, 1.0]))
+    with pytest.raises(TypeError, match="qoi"):
+        vp.monte_carlo(PROBLEM, n=8, key=key, qoi=3.0)

@@ -13,6 +13,7 @@ from ._misc import check_int, is_traced, on_device
 from ._model import AbstractModel, state_shape
 from ._problem import Problem, physical_columns
 from ._progress import AbstractProgressMeter, progress_meter_of
+from ._qoi import AbstractQoI, checked_qoi, member_values
 from ._sampling import AbstractSampler, check_key, sampler_of
 from ._statistics import Histogram, Moments, check_levels, safe_sqrt
 
@@ -239,9 +240,19 @@ def _check_memory(problem: Problem, n: int, keep: int) -> None:
         )
 
 
-def _solve_chunks(problem, columns, n, chunk, keep, hist, mesh, meter, bar):
+def _qoi_moments(ys: Float[Array, "batch times states"], args):
+    """The chunk's QoI values `(batch,)` and their `Moments` (shape `(1, 1)`:
+    one time, one state), padding dropped by its weights (a reduction of
+    `solve_ensemble(..., reduce_at_times=False)`)."""
+    weights, qoi_args = args
+    values = member_values(ys, qoi_args)
+    return Moments.of(values[:, None, None], weights, axis=0), values
+
+
+def _solve_chunks(problem, columns, n, chunk, keep, hist, mesh, meter, bar, qoi):
     """This process's chunks of the samples `columns`: merged moments and
-    histogram counts, and the kept trajectories' blocks."""
+    histogram counts, and the kept trajectories' blocks (with `qoi`, its
+    values `(k, 1, 1)`)."""
     processes, rank = jax.process_count(), jax.process_index()
     moments, counts, kept = None, None, []
     # Concrete samples are cut into chunks on the host.
@@ -258,7 +269,21 @@ def _solve_chunks(problem, columns, n, chunk, keep, hist, mesh, meter, bar):
             block = tuple(xp.pad(c, (0, pad), mode="edge") for c in block)
         labels = [f"sample {min(start + k, stop - 1)}" for k in range(chunk)]
         try:
-            if start < keep:
+            if qoi is not None:
+                qoi_args = (qoi, problem.ts, problem.model, problem.names, block)
+                m, values = solve_ensemble(
+                    problem,
+                    block,
+                    labels=labels,
+                    reduce=_qoi_moments,
+                    reduce_args=(weights, qoi_args),
+                    reduce_at_times=False,
+                    across_processes=mesh,
+                )
+                h = None
+                if start < keep:
+                    kept.append(values[: min(stop, keep) - start, None, None])
+            elif start < keep:
                 ys = solve_ensemble(problem, block, labels=labels)
                 m, h = _statistics_of(problem.ts, ys, (weights, hist))
                 kept.append(ys[: min(stop, keep) - start])
@@ -294,6 +319,7 @@ def monte_carlo(
     histogram: tuple | None = None,
     progress: bool | AbstractProgressMeter = False,
     across_processes: str = "chunks",
+    qoi: AbstractQoI | None = None,
 ) -> MonteCarloResult:
     """Monte Carlo estimate of the trajectories' mean and variance.
 
@@ -322,6 +348,11 @@ def monte_carlo(
     - `progress`: a progress meter of the solved samples, e.g.
       `TextProgressMeter()` (also `True`) or `TqdmProgressMeter()`; `False`
       (default) shows nothing.
+    - `qoi`: optional `vehpc.qoi` quantity: the statistics of this scalar of
+      each trajectory instead, computed in the solve (no trajectories kept;
+      `keep_trajectories` keeps its values, `(m, 1, 1)`); the result then has
+      one time (the last) and one state, as `gpc(..., qoi=...)`'s. Not with
+      `histogram`.
     - `across_processes`: how a run spans several processes (after
       `jax.distributed.initialize(...)`; ignored in one process), `"chunks"` or
       `"mesh"`, below.
@@ -356,6 +387,14 @@ def monte_carlo(
         keep = n if keep_trajectories else 0
     else:
         keep = min(check_int("keep_trajectories", keep_trajectories, 0), n)
+    if qoi is not None:
+        if histogram is not None:
+            raise ValueError(
+                "`histogram` bins the trajectories' states, `qoi` replaces them by "
+                "one scalar: give one (keep_trajectories=True keeps the QoI's "
+                "values for `quantile`)"
+            )
+        qoi = checked_qoi(qoi, problem)
     hist = None if histogram is None else _check_histogram(problem, histogram)
     sampler = sampler_of(sampler)
     meter = progress_meter_of(progress)
@@ -384,7 +423,7 @@ def monte_carlo(
     bar = meter.start("monte_carlo", n)
     try:
         moments, counts, kept = _solve_chunks(
-            problem, columns, n, chunk, keep, hist, mesh, meter, bar
+            problem, columns, n, chunk, keep, hist, mesh, meter, bar, qoi
         )
     finally:
         meter.close(bar)
@@ -399,7 +438,7 @@ def monte_carlo(
         samples=samples,
         trajectories=jnp.concatenate(kept) if keep else None,
         histogram=counts,
-        ts=problem.ts,
+        ts=problem.ts if qoi is None else problem.ts[-1:],
         n=n,
         names=problem.names,
         sampler=sampler,
