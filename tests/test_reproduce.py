@@ -128,3 +128,19 @@ def test_rollover_studies_small(tmp_path):
     # FORM converges to 1e-8 in beta: the difference quotient's own error is
     # ~1e-8 / 200 = 5e-11 against a slope of ~3e-5.
     assert exact == pytest.approx(central, rel=1e-3)
+
+
+@pytest.mark.slow
+def test_ride_comfort_study_small(tmp_path):
+    """Six road modes (17 inputs): Monte Carlo's 1000 runs and gPC's least
+    squares agree on the mean weighted acceleration within 2% (Monte Carlo's
+    standard error is about 0.6% of it) and on its std within 10%."""
+    from vehpc.studies import ride_comfort
+
+    report = ride_comfort(tmp_path, n_mc=1000, n_terms=6)
+    rows = _rows(report.markdown, "Weighted RMS")
+    assert [r[0] for r in rows] == ["Monte Carlo", "gPC (35 terms)"]
+    assert int(rows[1][1]) == 70
+    mean_ratio, std_ratio = float(rows[1][4]), float(rows[1][5])
+    assert abs(mean_ratio - 1) < 0.02 and abs(std_ratio - 1) < 0.1
+    assert 0.1 < float(rows[0][2]) < 1.0  # m/s^2: a class C road at 20 m/s

@@ -1,5 +1,5 @@
-"""The paper's studies, the design study and the rollover study, on top of
-`vehpc`.
+"""The paper's studies, the design study, the rollover study and the
+ride-comfort study, on top of `vehpc`.
 
 Each study runs its methods, writes `report.md` and PNG figures (with the `plot`
 extra) into an output folder, and returns a `Report`; `vehpc.studies.cli` is the
@@ -24,6 +24,11 @@ from ._quarter_car import (
     reproduce_quarter_car as reproduce_quarter_car,
 )
 from ._report import Report as Report
+from ._ride import (
+    half_car_ride_problem as half_car_ride_problem,
+    half_car_ride_qoi as half_car_ride_qoi,
+    ride_comfort as ride_comfort,
+)
 from ._roll_yaw import (
     reproduce_roll_yaw as reproduce_roll_yaw,
     roll_yaw_problem as roll_yaw_problem,

@@ -1,5 +1,6 @@
 """The `vehpc` command line: `vehpc reproduce quarter-car|roll-yaw|obstacle`,
-`vehpc design quarter-car|rollover` and `vehpc reliability rollover`, each
+`vehpc design quarter-car|rollover`, `vehpc reliability rollover` and `vehpc
+ride half-car`, each
 writing `report.md` and figures into `--out`."""
 
 import argparse
@@ -13,6 +14,7 @@ from ._design_study import design_quarter_car
 from ._obstacle import reproduce_obstacle
 from ._quarter_car import reproduce_quarter_car
 from ._report import Report
+from ._ride import ride_comfort
 from ._roll_yaw import reproduce_roll_yaw
 from ._rollover import rollover_design, rollover_probability
 
@@ -41,6 +43,7 @@ STUDIES = {
     ("reliability", "rollover"): _Study(
         rollover_probability, 1_000_000, "results/rollover"
     ),
+    ("ride", "half-car"): _Study(ride_comfort, 2000, "results/ride"),
 }
 
 
@@ -126,6 +129,12 @@ def _parser() -> argparse.ArgumentParser:
         "reliability",
         "a failure probability study",
         "direct Monte Carlo solves of the reference (1000000)",
+    )
+    _command(
+        sub,
+        "ride",
+        "ride comfort on a random road (ISO 8608, ISO 2631-1)",
+        "Monte Carlo runs (2000)",
     )
     return parser
 
