@@ -293,3 +293,80 @@ def test_skyhook_lowers_the_body_resonance():
 def test_unknown_damper_law():
     with pytest.raises(ValueError, match="damper"):
         vp.models.QuarterCar(damper="active")
+
+
+def _full_car_matrices(car):
+    """M, C, K of the full car in `(z, theta, phi, zu_fl, zu_fr, zu_rl, zu_rr)`,
+    assembled by hand: each corner's spring acts along `(1, x_i, y_i, -e_i)`."""
+    x = np.array([car.a, car.a, -car.b, -car.b])
+    y = np.array([car.track_f, -car.track_f, car.track_r, -car.track_r]) / 2
+    k = np.array([car.ksf, car.ksf, car.ksr, car.ksr])
+    c = np.array([car.cf, car.cf, car.cr, car.cr])
+    kt = np.array([car.ktf, car.ktf, car.ktr, car.ktr])
+    stiffness, damping = np.zeros((7, 7)), np.zeros((7, 7))
+    for i in range(4):
+        g = np.zeros(7)
+        g[:3] = 1.0, x[i], y[i]
+        g[3 + i] = -1.0
+        stiffness += k[i] * np.outer(g, g)
+        damping += c[i] * np.outer(g, g)
+        stiffness[3 + i, 3 + i] += kt[i]
+    mass = np.diag([car.m, car.iy, car.ix, car.muf, car.muf, car.mur, car.mur])
+    return mass, damping, stiffness
+
+
+def test_full_car_linearisation_and_natural_frequencies():
+    """The Jacobian is the state-space matrix of the hand-assembled M, C, K;
+    the undamped modes are sqrt(eig(M^-1 K)): bounce, pitch and roll near
+    1-2 Hz, four wheel hops near 12 Hz."""
+    flat = vp.models.StepRoad(height=0.0)
+    car = vp.models.FullCar(left=flat, right=flat, speed=20.0)
+    jac = np.asarray(jax.jacfwd(lambda y: car.vector_field(0.5, y))(jnp.zeros(14)))
+    mass, damping, stiffness = _full_car_matrices(car)
+    inv = np.linalg.inv(mass)
+    pos, vel = list(range(0, 14, 2)), list(range(1, 14, 2))
+    np.testing.assert_allclose(jac[np.ix_(pos, vel)], np.eye(7), atol=1e-15)
+    np.testing.assert_allclose(
+        jac[np.ix_(vel, pos)], -inv @ stiffness, rtol=1e-12, atol=1e-9
+    )
+    np.testing.assert_allclose(
+        jac[np.ix_(vel, vel)], -inv @ damping, rtol=1e-12, atol=1e-9
+    )
+    undamped = eqx.tree_at(lambda c: (c.cf, c.cr), car, (0.0, 0.0))
+    jac0 = jax.jacfwd(lambda y: undamped.vector_field(0.5, y))(jnp.zeros(14))
+    omega = np.sort(np.linalg.eigvals(np.asarray(jac0)).imag)[7:]
+    expected = np.sort(np.sqrt(np.linalg.eigvals(inv @ stiffness).real))
+    np.testing.assert_allclose(omega, expected, rtol=1e-9)
+    hz = expected / (2 * np.pi)
+    assert np.all((hz[:3] > 0.8) & (hz[:3] < 2.5)) and np.all(hz[3:] > 10)
+
+
+def test_full_car_on_one_road_twice_is_a_half_car():
+    """Both tracks the same road and a symmetric car: no roll, and heave and
+    pitch those of a half car of half the mass and pitch inertia."""
+    tight = vp.Integrator(rtol=1e-10, atol=1e-12)
+    ts = jnp.linspace(0.0, 3.0, 61)
+    step = vp.models.StepRoad(height=0.05)
+    full = vp.models.FullCar(left=step, right=step, speed=10.0)
+    half = vp.models.HalfCar(road=step, speed=10.0, m=600.0, inertia=800.0)
+    law = {"ktf": vp.Uniform(1e5, 3e5)}
+    y = [
+        np.asarray(
+            vp.solve_ensemble(vp.Problem(car, law, ts, tight), jnp.array([[2e5]]))[0]
+        )
+        for car in (full, half)
+    ]
+    np.testing.assert_allclose(y[0][:, 4], 0.0, atol=1e-12)  # roll
+    np.testing.assert_allclose(y[0][:, [0, 2]], y[1][:, [0, 2]], atol=1e-9)
+    # One-sided bump: the roll moves.
+    bumpy = vp.models.FullCar(left=step, speed=10.0)
+    problem = vp.Problem(bumpy, {"ktf": vp.Uniform(1e5, 3e5)}, ts, tight)
+    roll = np.asarray(vp.solve_ensemble(problem, jnp.array([[2e5]]))[0, :, 4])
+    assert np.abs(roll).max() > 1e-3
+
+
+def test_full_car_bad_parameters():
+    with pytest.raises(ValueError, match="needs `speed`"):
+        vp.models.FullCar()
+    with pytest.raises(ValueError, match="`ix` must be positive"):
+        vp.models.FullCar(speed=10.0, ix=0.0)
