@@ -144,7 +144,8 @@ class ISO8608Road(AbstractRoad):
 
     def variance_captured(self) -> float:
         """The modes' share of the variance of the whole band, `sum sigma_k^2 /
-        int Gd` (1 when they cover it)."""
+        int Gd` (1 when they cover it; wavelengths longer than `length` are
+        not represented)."""
         total = _band_integral(self.gd0, self.waviness, *self.band)
         return float(np.sum(self.sigmas**2) / total)
 
