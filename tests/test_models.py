@@ -207,6 +207,7 @@ def test_bicycle_steady_yaw_rate_gain_of_linear_tyres():
     gain = car.u / (length + float(car.understeer_gradient) * car.u**2)
     assert float(car.understeer_gradient) > 0  # understeering by default
     assert y[-1, 1] == pytest.approx(gain * 1e-3, rel=1e-6)
+    assert float(car.yaw_rate_gain()) == pytest.approx(gain, rel=1e-14)
 
 
 def test_magic_formula_properties():

@@ -69,6 +69,11 @@ class Bicycle(AbstractModel):
         length = self.a + self.b
         return self.m / length * (self.b / self.cf - self.a / self.cr)
 
+    def yaw_rate_gain(self):
+        """The steady yaw-rate gain `r / delta = u / (L + K u^2)` (1/s) of the
+        linear tyres (the magic formula's at small slip)."""
+        return self.u / (self.a + self.b + self.understeer_gradient * self.u**2)
+
     def axle_forces(self, t, y: Float[Array, " 5"]):
         """`(Fyf, Fyr)`, the front and rear lateral forces (N)."""
         vy, r = y[0], y[1]
