@@ -868,3 +868,41 @@ def test_boxes_are_elements():
     assert [e.probability for e in made] == [0.25, 0.25]
     with pytest.raises(ValueError, match="low < high"):
         boxes(low, high[::-1] - 0.5)
+
+
+def test_megpc_qoi_of_a_value_is_the_trajectory_expansion():
+    """`qoi=Value(0, t)` at an output time: each element's QoI at its ECM nodes
+    is its trajectory there, so the expansion and its moments equal the
+    trajectory expansion's at t (to rounding)."""
+    me = _uniform_run(3, "ecm", 4)
+    at = vp.megpc(UNIFORM, 3, elements=4, qoi=vp.qoi.Value(0, float(T[6])))
+    assert at.mean.shape == (1, 1) and at.ts.shape == (1,)
+    np.testing.assert_allclose(at.mean[0, 0], me.mean[6, 0], rtol=1e-12)
+    np.testing.assert_allclose(at.var[0, 0], me.var[6, 0], rtol=1e-10)
+
+
+def test_megpc_qoi_on_one_element_is_gpc_of_the_qoi():
+    """One element of a uniform input is Legendre gPC, whose `qoi=` computes the
+    QoI inside the solve from the nodes' own trajectories: the same expansion
+    of a nonlinear QoI (an RMS over a window)."""
+    qoi = vp.qoi.RMS(0, start=1.0) * vp.qoi.Peak(0, start=2.0)
+    me = vp.megpc(UNIFORM, 3, elements=1, qoi=qoi)
+    pc = vp.gpc(UNIFORM, 3, qoi=qoi)
+    np.testing.assert_allclose(
+        me.coefficients[0, :, 0, 0], pc.coefficients[:, 0, 0], rtol=1e-9, atol=1e-12
+    )
+
+
+def test_adaptive_megpc_of_a_qoi():
+    """Adaptive splitting on the trajectories, then the QoI y(5) expanded per
+    element: E[exp(-5 k)], k ~ U(-1, 1), is sinh(5) / 5 (measured: 2.2e-5 off
+    on 128 elements), and the same as the trajectory expansion's mean there."""
+    problem = vp.Problem(
+        Decay(), {"k": vp.Uniform(-1.0, 1.0)}, jnp.linspace(0.0, 5.0, 51), TIGHT
+    )
+    split = vp.AdaptiveSplitting(theta1=1e-4)
+    me = vp.megpc(problem, 2, split, qoi=vp.qoi.Value(0, 5.0))
+    trajectories = vp.megpc(problem, 2, split)
+    assert len(me.elements) == len(trajectories.elements) > 1
+    np.testing.assert_allclose(me.mean[0, 0], trajectories.mean[-1, 0], rtol=1e-12)
+    assert float(me.mean[0, 0]) == pytest.approx(np.sinh(5.0) / 5.0, rel=1e-4)

@@ -2,6 +2,7 @@
 
 from collections.abc import Sequence
 
+import equinox as eqx
 import jax
 import jax.numpy as jnp
 import numpy as np
@@ -15,9 +16,10 @@ from .._model import AbstractHostModel
 from .._polynomials import Legendre
 from .._problem import Problem
 from .._progress import AbstractProgressMeter, progress_meter_of
+from .._qoi import AbstractQoI, checked_qoi, member_values
 from ._adaptive import adaptive
 from ._element import Element, boxes, partition
-from ._local import LocalBuilder
+from ._local import Local, LocalBuilder, element_basis
 from ._result import MEgPCResult
 from ._splitting import AdaptiveSplitting
 
@@ -70,6 +72,23 @@ def _project(ys: Float[Array, "nodes times states"], projection):
     return jnp.einsum("kjn,knts->kjts", projection, ys)
 
 
+@eqx.filter_jit
+def _qoi_coefficients(problem: Problem, qoi, local: Local, coefficients, order: int):
+    """Each element's expansion of `qoi`, `(K, terms, 1, 1)`: the QoI of the
+    element's expansion at its own nodes (with each node's model), projected
+    as the trajectories were."""
+    columns = problem.from_standard_columns(local.standard().reshape(-1, problem.dim))
+
+    def nodal(a, b, z, c):
+        return jnp.tensordot(element_basis(a, b, order)(z), c, axes=1)
+
+    ys = jax.vmap(nodal)(local.a, local.b, local.nodes, coefficients)
+    ys = ys.reshape((-1,) + ys.shape[2:])
+    values = member_values(ys, (qoi, problem.ts, problem.model, problem.names, columns))
+    values = values.reshape(local.nodes.shape[:2])
+    return jnp.einsum("kjn,kn->kj", local.projection, values)[:, :, None, None]
+
+
 def megpc(
     problem: Problem,
     order: int,
@@ -78,6 +97,7 @@ def megpc(
     elements: Sequence[Element] | int | tuple[int, ...] = 1,
     nodes: AbstractCollocation | str = "ecm",
     progress: bool | AbstractProgressMeter = False,
+    qoi: AbstractQoI | None = None,
 ) -> MEgPCResult:
     """Multi-element gPC of `problem`'s trajectories (paper section 3.2).
 
@@ -106,6 +126,12 @@ def megpc(
       updated between compiled calls of the window loop (every few windows,
       about a quarter second apart): the same program, and the same results,
       as without it.
+    - `qoi`: optional `vehpc.qoi` quantity: expand this scalar of the
+      trajectories instead, element by element: the QoI of each element's
+      expansion at its own nodes (with ECM, the nodes' trajectories
+      themselves), projected as the trajectories were. The partition is the
+      trajectories' (adaptive splitting judges them); the result has one time
+      (the last) and one state, as `gpc(..., qoi=...)`'s.
 
     **Returns:** a `MEgPCResult`.
 
@@ -134,6 +160,8 @@ def megpc(
     """
     if not isinstance(problem, Problem):
         raise TypeError(f"`problem` must be a vehpc.Problem, got {type(problem)}")
+    if qoi is not None:
+        qoi = checked_qoi(qoi, problem)
     rule = _local_rule(nodes)
     split = _splitting(splitting)
     meter = progress_meter_of(progress)
@@ -172,6 +200,11 @@ def megpc(
     born, nodes, a, b, shift, scale = jax.device_put(
         (born, local.nodes, local.a, local.b, local.shift, local.scale)
     )
+    ts = problem.ts
+    if qoi is not None:
+        on = Local(a, b, shift, scale, nodes, on_device(local.projection))
+        coefficients = _qoi_coefficients(problem, qoi, on, coefficients, order)
+        ts, n_active = ts[-1:], n_active[-1:]
     return MEgPCResult(
         coefficients=coefficients,
         elements=elements,
@@ -182,7 +215,7 @@ def megpc(
         local_shift=shift,
         local_scale=scale,
         distributions=problem.germs,
-        ts=problem.ts,
+        ts=ts,
         born=born,
         n_elements=n_active,
         split_times=split_times,
