@@ -906,3 +906,32 @@ def test_adaptive_megpc_of_a_qoi():
     assert len(me.elements) == len(trajectories.elements) > 1
     np.testing.assert_allclose(me.mean[0, 0], trajectories.mean[-1, 0], rtol=1e-12)
     assert float(me.mean[0, 0]) == pytest.approx(np.sinh(5.0) / 5.0, rel=1e-4)
+
+
+@pytest.mark.slow
+def test_megpc_dgsm_of_decay_in_closed_form():
+    """y = y0 exp(-k t), y0 ~ U(1, 2), k ~ U(0.5, 1.5), order 4: E[(dy/dk)^2] =
+    E[y0^2] t^2 E[exp(-2 k t)] and E[(dy/dy0)^2] = E[exp(-2 k t)]. The
+    derivative of an element's interpolant errs as h^p: measured 2.9e-4 and
+    1.2e-4 on 3 x 2 elements, 16x less (2.6e-5, 7.7e-6) on 6 x 4. One
+    element equals GPCResult.dgsm."""
+    ts = jnp.linspace(0.0, 2.0, 11)
+    laws = {"y0": vp.Uniform(1.0, 2.0), "k": vp.Uniform(0.5, 1.5)}
+    problem = vp.Problem(Decay(), laws, ts, TIGHT)
+    t = np.asarray(ts)[1:]
+    m2 = (np.exp(-t) - np.exp(-3 * t)) / (2 * t)
+    errors = []
+    for elements in ((3, 2), (6, 4)):
+        nu = vp.megpc(problem, 4, elements=elements).dgsm()
+        errors.append(
+            [
+                np.abs(nu["y0"][1:, 0] / m2 - 1).max(),
+                np.abs(nu["k"][1:, 0] / (7 / 3 * t**2 * m2) - 1).max(),
+            ]
+        )
+    coarse, fine = np.asarray(errors)
+    assert np.all(coarse < 5e-4) and np.all(fine < 5e-5)
+    assert np.all(fine < coarse / 8)
+    one, pc = vp.megpc(problem, 3).dgsm(), vp.gpc(problem, 3).dgsm()
+    for name in laws:
+        np.testing.assert_allclose(one[name], pc[name], rtol=1e-9, atol=1e-14)

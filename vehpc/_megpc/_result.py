@@ -131,6 +131,22 @@ class MEgPCResult(eqx.Module):
         output is deterministic."""
         return _standardised(self, 4)
 
+    def dgsm(self) -> dict[str, Float[Array, "times states"]]:
+        """Derivative-based global sensitivity measures of the piecewise
+        expansion, `nu_i = E[(dy / dx_i)^2]` per input, time and state, with
+        `x_i = loc_i + scale_i xi_i` each germ's eq 9 map, as
+        `GPCResult.dgsm`: eq 18's sum over the elements of their probability
+        times the element's mean squared derivative, exact by its conditional
+        tensor Gauss rule with `p` points a dimension. The expansion's jumps
+        across element faces are not derivatives and are left out.
+
+        **Raises:** `ValueError` beyond 2^20 quadrature points in all."""
+        points, weights = _element_rules(self, max(self.basis.order, 1))
+        scale = jnp.stack([jnp.asarray(d.scale, float) for d in self.distributions])
+        inputs = map(on_device, (self._probabilities(), points, weights))
+        nu = _element_dgsm(self, *inputs, scale)
+        return {name: nu[i] for i, name in enumerate(self.names)}
+
     def sobol(self) -> SobolIndices:
         """First-order, second-order and total Sobol indices of the piecewise
         expansion at every time and state, exact: `Var(E[f | u_A])` integrated
@@ -263,6 +279,25 @@ def _central(result: MEgPCResult, probabilities, points, weights, power: int):
     positive = var > DETERMINISTIC**2 * square
     scale = jnp.where(positive, var, 1.0) ** (power / 2)
     return jnp.where(positive, moment / scale, 0.0)
+
+
+@eqx.filter_jit
+def _element_dgsm(result: MEgPCResult, probabilities, points, weights, scale):
+    """`sum_k V_k E_k[(dy / dxi_i)^2] / scale_i^2`, elements one at a time:
+    `(dim, times, states)`."""
+    order = result.basis.order
+
+    def add(total, k):
+        z = (points[k] - result.local_shift[k][None]) / result.local_scale[k][None]
+        basis = element_basis(result.local_a[k], result.local_b[k], order)
+        slopes = jax.vmap(jax.jacfwd(basis))(z) / result.local_scale[k][None, None]
+        dy = jnp.einsum("ptd,tks->pdks", slopes, result.coefficients[k])
+        return total + probabilities[k] * jnp.tensordot(weights[k], dy**2, 1), None
+
+    shape = (points.shape[2],) + result.coefficients.shape[2:]
+    steps = jnp.arange(probabilities.shape[0])
+    total, _ = jax.lax.scan(add, jnp.zeros(shape, weights.dtype), steps)
+    return total / (scale**2)[:, None, None]
 
 
 @eqx.filter_jit
