@@ -935,3 +935,32 @@ def test_megpc_dgsm_of_decay_in_closed_form():
     one, pc = vp.megpc(problem, 3).dgsm(), vp.gpc(problem, 3).dgsm()
     for name in laws:
         np.testing.assert_allclose(one[name], pc[name], rtol=1e-9, atol=1e-14)
+
+
+def test_megpc_windowed_sobol_equals_gpc_on_one_element():
+    """Aggregated over a time window: one element's indices equal
+    `GPCResult.sobol(window=...)`'s on the same tensor Gauss rule (independent
+    code: the coefficients' sums there, conditional variances over cells
+    here), and on 3 x 2 elements they
+    are the window's integrated shares of the closed form (as in
+    `test_megpc_sobol_of_decay_in_closed_form`)."""
+    ts = jnp.linspace(0.0, 2.0, 21)
+    laws = {"y0": vp.Uniform(1.0, 2.0), "k": vp.Uniform(0.5, 1.5)}
+    problem = vp.Problem(Decay(), laws, ts, TIGHT)
+    window = (0.5, 1.5)
+    one = vp.megpc(problem, 4, nodes="gauss").sobol(window=window)
+    pc = vp.gpc(problem, 4, nodes="gauss").sobol(window=window)
+    assert one.first["k"].shape == (1, 1)
+    for name in laws:
+        np.testing.assert_allclose(one.first[name], pc.first[name], atol=1e-10)
+        np.testing.assert_allclose(one.total[name], pc.total[name], atol=1e-10)
+    s = vp.megpc(problem, 4, elements=(3, 2)).sobol(window=window)
+    t = np.asarray(ts)
+    m1 = np.where(
+        t > 0, (np.exp(-0.5 * t) - np.exp(-1.5 * t)) / np.maximum(t, 1e-300), 1.0
+    )
+    m2 = np.where(t > 0, (np.exp(-t) - np.exp(-3 * t)) / np.maximum(2 * t, 1e-300), 1.0)
+    w = vp._statistics.window_weights(t, window)
+    v_k = np.sum(w * 2.25 * (m2 - m1**2))
+    var = np.sum(w * ((7 / 3) * m2 - (1.5 * m1) ** 2))
+    assert float(s.first["k"][0, 0]) == pytest.approx(v_k / var, abs=2e-5)

@@ -29,6 +29,7 @@ from ._statistics import (
     quantiles_by_time,
     safe_sqrt,
     surrogate_density,
+    window_weights,
 )
 
 
@@ -94,7 +95,7 @@ class GPCResult(eqx.Module):
         index = self.basis.multiindex
         sq = self.coefficients**2
         if window is not None:
-            weights = _window_weights(np.asarray(self.ts), window)
+            weights = window_weights(np.asarray(self.ts), window)
             sq = jnp.tensordot(sq, on_device(weights), axes=((1,), (0,)))[:, None]
         var = jnp.sum(sq[1:], axis=0)
         # Below this the output is deterministic up to rounding in the projection.
@@ -299,29 +300,6 @@ def _standardised(result: "GPCResult", power: int) -> Float[Array, "times states
     # 2p + 1 points a dimension: exact for degree 4p >= power * p.
     points, weights = _tensor_gauss(result, 2 * result.basis.order + 1)
     return _central(result, points, weights, power)
-
-
-def _window_weights(ts: np.ndarray, window) -> np.ndarray:
-    """Trapezoidal weights on the output times inside `window = (start,
-    stop)`, or a `ValueError` if it holds fewer than two."""
-    try:
-        start, stop = (float(t) for t in window)
-    except (TypeError, ValueError):
-        raise ValueError(
-            f"`window` must be (start, stop) times, got {window!r}"
-        ) from None
-    inside = (ts >= start) & (ts <= stop)
-    if stop <= start or inside.sum() < 2:
-        raise ValueError(
-            f"`window` {window!r} must hold at least two output times of "
-            f"[{ts[0]:g}, {ts[-1]:g}]"
-        )
-    both = inside[1:] & inside[:-1]
-    dt = np.where(both, np.diff(ts), 0.0)
-    weights = np.zeros_like(ts)
-    weights[1:] += 0.5 * dt
-    weights[:-1] += 0.5 * dt
-    return weights
 
 
 @eqx.filter_jit

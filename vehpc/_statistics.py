@@ -206,3 +206,26 @@ def surrogate_density(result, points, time_index: int, state: int, x) -> np.ndar
     values = np.asarray(_block(result, points, jnp.asarray(time_index), 1))
     kde = jax.scipy.stats.gaussian_kde(jnp.asarray(values[:, 0, state])[None])
     return np.asarray(kde.evaluate(jnp.atleast_1d(jnp.asarray(x, float))[None]))
+
+
+def window_weights(ts: np.ndarray, window) -> np.ndarray:
+    """Trapezoidal weights on the output times inside `window = (start,
+    stop)`, or a `ValueError` if it holds fewer than two."""
+    try:
+        start, stop = (float(t) for t in window)
+    except (TypeError, ValueError):
+        raise ValueError(
+            f"`window` must be (start, stop) times, got {window!r}"
+        ) from None
+    inside = (ts >= start) & (ts <= stop)
+    if stop <= start or inside.sum() < 2:
+        raise ValueError(
+            f"`window` {window!r} must hold at least two output times of "
+            f"[{ts[0]:g}, {ts[-1]:g}]"
+        )
+    both = inside[1:] & inside[:-1]
+    dt = np.where(both, np.diff(ts), 0.0)
+    weights = np.zeros_like(ts)
+    weights[1:] += 0.5 * dt
+    weights[:-1] += 0.5 * dt
+    return weights

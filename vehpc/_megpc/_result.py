@@ -147,16 +147,18 @@ class MEgPCResult(eqx.Module):
         nu = _element_dgsm(self, *inputs, scale)
         return {name: nu[i] for i, name in enumerate(self.names)}
 
-    def sobol(self) -> SobolIndices:
+    def sobol(self, window: tuple[float, float] | None = None) -> SobolIndices:
         """First-order, second-order and total Sobol indices of the piecewise
         expansion at every time and state, exact: `Var(E[f | u_A])` integrated
         cell by cell over the partition's grid in the dimensions `A` with the
-        inputs' conditional Gauss rules (`vehpc._megpc._sobol`). The cost grows
-        with the number of cells: total indices in `d` dimensions integrate
-        over `d - 1` of them (a `ValueError` beyond 2^16 points)."""
+        inputs' conditional Gauss rules (`vehpc._megpc._sobol`); with `window
+        = (start, stop)`, aggregated over that time window as
+        `GPCResult.sobol`'s, `(1, states)`. The cost grows with the number of
+        cells: total indices in `d` dimensions integrate over `d - 1` of them
+        (a `ValueError` beyond 2^16 points)."""
         from ._sobol import sobol
 
-        return sobol(self)
+        return sobol(self, window)
 
     def quantile(
         self,

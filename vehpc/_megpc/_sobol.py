@@ -20,7 +20,7 @@ import numpy as np
 
 from .._collocation import TensorGauss
 from .._misc import on_device
-from .._statistics import DETERMINISTIC, SobolIndices
+from .._statistics import DETERMINISTIC, SobolIndices, window_weights
 from ._local import LocalBuilder, axis_rules, element_basis
 
 # The most quadrature points of one conditional variance (`A`'s cells times
@@ -92,15 +92,29 @@ def _conditional_variance(result, points, weights, holds, terms, mean):
     return jnp.tensordot(weights, (conditional - mean[None]) ** 2, axes=1)
 
 
-def sobol(result):
+def sobol(result, window=None):
     """First-order, closed second-order and total indices of `result` (a
-    `MEgPCResult`) at every time and state, as `vehpc.SobolIndices`."""
+    `MEgPCResult`) at every time and state, or aggregated over the time
+    `window` (`(1, states)`), as `vehpc.SobolIndices`."""
     dim = result.basis.dim
     builder = LocalBuilder(result.distributions, result.basis.order, TensorGauss())
     index = result.basis.multiindex
-    mean, var = result.mean, result.var
-    total_sq = jnp.tensordot(
-        on_device(result._probabilities()), jnp.sum(result.coefficients**2, 1), 1
+    if window is None:
+
+        def aggregate(x):
+            return x
+
+    else:
+        weights = on_device(window_weights(np.asarray(result.ts), window))
+
+        def aggregate(x):
+            return jnp.tensordot(weights, x, axes=1)[None]
+
+    mean, var = result.mean, aggregate(result.var)
+    total_sq = aggregate(
+        jnp.tensordot(
+            on_device(result._probabilities()), jnp.sum(result.coefficients**2, 1), 1
+        )
     )
     positive = var > DETERMINISTIC**2 * total_sq
     denom = jnp.where(positive, var, 1.0)
@@ -111,8 +125,10 @@ def sobol(result):
         others = [i for i in range(dim) if i not in subset]
         terms = on_device(np.all(index[:, others] == 0, axis=1).astype(float))
         points, weights, holds = _cells(result, subset, builder)
-        return _conditional_variance(
-            result, *map(on_device, (points, weights, holds)), terms, mean
+        return aggregate(
+            _conditional_variance(
+                result, *map(on_device, (points, weights, holds)), terms, mean
+            )
         )
 
     def share(v):
