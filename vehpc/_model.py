@@ -16,10 +16,10 @@ class AbstractModel(eqx.Module):
     """A deterministic dynamical system `dy/dt = vector_field(t, y)`.
 
     Its parameters are the module's fields: uncertain parameters are named by
-    field (dotted paths reach nested modules, e.g. `"road.height"`) and are
-    substituted per sample or collocation node (`"road.xi[3]"` names entry 3 of
-    a tuple field), so uncertain initial conditions
-    work when `initial_state` reads fields too. Fields are differentiable.
+    field (dotted paths reach nested modules, e.g. `"road.height"`, and
+    `"road.xi[3]"` entry 3 of a tuple field) and are substituted per sample or
+    collocation node, so uncertain initial conditions work when
+    `initial_state` reads fields too. Fields are differentiable.
 
     Subclasses implement `vector_field` and `initial_state`, and may set
     `state_names`.

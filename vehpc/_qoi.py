@@ -19,7 +19,7 @@ import jax.numpy as jnp
 import numpy as np
 from jaxtyping import Array, ArrayLike, Float
 
-from ._misc import check_int
+from ._misc import check_int, is_traced
 from ._model import AbstractModel, state_shape, substitute
 
 
@@ -361,12 +361,17 @@ class WeightedRMS(_AbstractWindowed):
 
     def bind(self, ts):
         inside = np.flatnonzero(np.asarray(self._inside(np.asarray(ts))))
+        if inside.size < 2:
+            raise ValueError(
+                f"the window [{self.start}, {self.stop}] holds {inside.size} "
+                "output time(s); it needs at least 2"
+            )
         window = (int(inside[0]), int(inside[-1]) + 1)
         return WeightedRMS(self.output, self.start, self.stop, window=window)
 
     def __call__(self, ts, ys, model=None):
         if self.window is None:
-            if isinstance(ts, jax.core.Tracer):
+            if is_traced(ts):
                 raise ValueError(
                     "WeightedRMS needs concrete output times to cut its window; "
                     "`bind(ts)` it first (vehpc's methods do)"

@@ -228,7 +228,8 @@ def _moments(probabilities, coefficients):
     return mean, var, safe_sqrt(var)
 
 
-# The most points of the elements' rules `skewness` and `kurtosis` sum over.
+# The most points of the elements' rules `skewness`, `kurtosis` and `dgsm` sum
+# over.
 _MAX_MOMENT_POINTS = 2**20
 
 
@@ -241,7 +242,7 @@ def _element_rules(result: MEgPCResult, per_axis: int):
     n_el, dim = low.shape
     if n_el * per_axis**dim > _MAX_MOMENT_POINTS:
         raise ValueError(
-            f"the exact moments of an order-{result.basis.order} expansion on "
+            f"the exact integrals of an order-{result.basis.order} expansion on "
             f"{n_el} elements in {dim} dimensions need {n_el} x {per_axis}^{dim} "
             f"quadrature points (more than {_MAX_MOMENT_POINTS}); estimate them "
             "from the surrogate at sampled points instead"

@@ -15,7 +15,6 @@ max_interaction=1)`), two points a term; Monte Carlo streams it (`qoi=`).
 """
 
 import pathlib
-import time
 
 import jax
 import jax.numpy as jnp
@@ -23,7 +22,7 @@ import jax.numpy as jnp
 from .. import Hyperbolic, Problem, Regression, Uniform, gpc, monte_carlo
 from ..models import HalfCar, ISO8608Road
 from ..qoi import WeightedRMS
-from ._report import Report, finish_report, log, start_study
+from ._report import Report, finish_report, log, start_study, timed
 
 SPEED = 20.0  # m/s
 LENGTH = 100.0  # m: the road's period
@@ -51,12 +50,6 @@ def half_car_ride_qoi() -> WeightedRMS:
     return WeightedRMS(HalfCar.body_acceleration, start=LENGTH / SPEED)
 
 
-def _timed(fn):
-    t0 = time.perf_counter()
-    result = jax.block_until_ready(fn())
-    return result, time.perf_counter() - t0
-
-
 def ride_comfort(
     out: str | pathlib.Path, n_mc: int = 2000, *, n_terms: int = 20
 ) -> Report:
@@ -69,13 +62,14 @@ def ride_comfort(
     road = problem.model.road
     log(f"Ride comfort: half car, class C road, {problem.dim} inputs")
     log(f"Monte Carlo ({n_mc} runs)")
-    mc, mc_time = _timed(
-        lambda: monte_carlo(problem, n_mc, key=jax.random.key(0), qoi=qoi)
+    mc, mc_time, _ = timed(
+        lambda: monte_carlo(problem, n_mc, key=jax.random.key(0), qoi=qoi), 0
     )
     log("gPC (total degree 2, no interactions, least squares)")
     basis = Hyperbolic(2, max_interaction=1)
-    pc, pc_time = _timed(
-        lambda: gpc(problem, basis, nodes=Regression(), qoi=qoi, key=jax.random.key(1))
+    pc, pc_time, _ = timed(
+        lambda: gpc(problem, basis, nodes=Regression(), qoi=qoi, key=jax.random.key(1)),
+        0,
     )
     rows = [
         ("Monte Carlo", n_mc, mc, mc_time),
