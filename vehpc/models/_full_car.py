@@ -1,11 +1,10 @@
 """The seven-degree-of-freedom full-vehicle ride model."""
 
 import jax.numpy as jnp
-import numpy as np
 from jaxtyping import Array, Float
 
-from .._misc import is_traced
 from .._model import AbstractModel
+from ._axles import check_positive, check_speed, rear_delay
 from ._quarter_car import AbstractRoad, StepRoad
 
 # Corners in the order front left, front right, rear left, rear right.
@@ -64,25 +63,16 @@ class FullCar(AbstractModel):
     )  # fmt: skip
 
     def __check_init__(self):
-        own = getattr(self.left, "speed", None)
-        if self.speed is None and own is None:
-            raise ValueError(
-                "FullCar needs `speed` (the rear wheels meet the roads (a + b) / "
-                f"speed later): its left road {type(self.left).__name__} has none"
-            )
-        for name in ("m", "ix", "iy", "a", "b", "track_f", "track_r", "muf", "mur"):
-            value = getattr(self, name)
-            if not is_traced(value) and not np.all(np.asarray(value, float) > 0):
-                raise ValueError(f"`{name}` must be positive, got {value!r}")
-        if self.speed is not None and not is_traced(self.speed):
-            if not float(self.speed) > 0:
-                raise ValueError(f"`speed` must be positive, got {self.speed!r}")
+        check_speed(self, self.left, "left road")
+        check_positive(
+            self,
+            ("m", "ix", "iy", "a", "b", "track_f", "track_r", "muf", "mur", "speed"),
+        )
 
     @property
     def delay(self):
         """The rear wheels' delay `(a + b) / speed` (s)."""
-        speed = self.left.speed if self.speed is None else self.speed
-        return (self.a + self.b) / speed
+        return rear_delay(self, self.left)
 
     def corners(self):
         """Per corner (`CORNERS`' order): `x_i`, `y_i`, spring, damper, wheel

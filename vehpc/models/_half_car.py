@@ -1,11 +1,10 @@
 """The half car: the pitch-plane ride model of bounce and pitch."""
 
 import jax.numpy as jnp
-import numpy as np
 from jaxtyping import Array, Float
 
-from .._misc import is_traced
 from .._model import AbstractModel
+from ._axles import check_positive, check_speed, rear_delay
 from ._quarter_car import AbstractRoad, StepRoad
 
 
@@ -54,32 +53,13 @@ class HalfCar(AbstractModel):
     )  # fmt: skip
 
     def __check_init__(self):
-        own = getattr(self.road, "speed", None)
-        if self.speed is None and own is None:
-            raise ValueError(
-                "HalfCar needs `speed` (the rear wheel meets the road (a + b) / "
-                f"speed later): its road {type(self.road).__name__} has none"
-            )
-        for name in ("m", "inertia", "a", "b", "muf", "mur", "speed"):
-            value = getattr(self, name)
-            if value is not None and not is_traced(value):
-                if not np.all(np.asarray(value, float) > 0):
-                    raise ValueError(f"`{name}` must be positive, got {value!r}")
-        if (
-            self.speed is not None
-            and own is not None
-            and not (is_traced(self.speed) or is_traced(own))
-            and float(self.speed) != float(own)
-        ):
-            raise ValueError(
-                f"`speed` {self.speed!r} differs from the road's {own!r}: give one"
-            )
+        check_speed(self, self.road, "road")
+        check_positive(self, ("m", "inertia", "a", "b", "muf", "mur", "speed"))
 
     @property
     def delay(self):
         """The rear wheel's delay `(a + b) / speed` (s)."""
-        speed = self.road.speed if self.speed is None else self.speed
-        return (self.a + self.b) / speed
+        return rear_delay(self, self.road)
 
     def suspension_forces(self, t, y: Float[Array, " 8"]):
         """`(Ff, Fr)`, the front and rear suspension forces (N, positive in
