@@ -371,3 +371,30 @@ def test_full_car_bad_parameters():
         vp.models.FullCar()
     with pytest.raises(ValueError, match="`ix` must be positive"):
         vp.models.FullCar(speed=10.0, ix=0.0)
+
+
+def test_tyre_loads_balance_the_momentum_of_half_and_full_cars():
+    """At random states the tyres are the only vertical forces (displacements
+    from static equilibrium): their dynamic loads sum to the rate of change of
+    the total vertical momentum, and each suspension travel is its corner's
+    body point less its wheel."""
+    road = vp.models.SineRoad(amplitude=0.02, period=0.7)
+    half = vp.models.HalfCar(road=road, speed=15.0)
+    full = vp.models.FullCar(left=road, right=vp.models.StepRoad(0.03), speed=15.0)
+    rng = np.random.default_rng(2)
+    for car, n, masses, wheels in (
+        (half, 8, lambda c: [c.m, c.muf, c.mur], [4, 6]),
+        (full, 14, lambda c: [c.m] + [c.muf] * 2 + [c.mur] * 2, [6, 8, 10, 12]),
+    ):
+        for _ in range(5):
+            t, y = float(rng.uniform(0, 5)), jnp.asarray(rng.normal(size=n) * 0.05)
+            rates = np.asarray(car.vector_field(t, y))
+            momentum = np.dot(masses(car), rates[[1] + [w + 1 for w in wheels]])
+            loads = float(sum(car.tyre_forces(t, y)))
+            assert loads == pytest.approx(momentum, rel=1e-10, abs=1e-8)
+            travel = np.asarray(car.suspension_travels(t, y))
+            assert travel.shape == (len(wheels),)
+    y = jnp.asarray(rng.normal(size=8))
+    front, rear = half.suspension_travels(0.0, y)
+    assert float(front) == pytest.approx(float(y[0] + half.a * y[2] - y[4]))
+    assert float(rear) == pytest.approx(float(y[0] - half.b * y[2] - y[6]))

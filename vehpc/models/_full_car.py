@@ -85,15 +85,35 @@ class FullCar(AbstractModel):
         per_axle = (front, front, rear, rear)
         return tuple((x[i], y[i], *per_axle[i]) for i in range(4))
 
+    def suspension_travels(self, t, y: Float[Array, " 14"]) -> tuple:
+        """The four suspensions' extensions from their static lengths (m): the
+        working space they use."""
+        z, th, ph = y[0], y[2], y[4]
+        return tuple(
+            z + xi * th + yi * ph - y[6 + 2 * i]
+            for i, (xi, yi, *_) in enumerate(self.corners())
+        )
+
     def suspension_forces(self, t, y: Float[Array, " 14"]) -> tuple:
         """The four suspension forces (N, positive in compression)."""
-        z, vz, th, vth, ph, vph = (y[i] for i in range(6))
+        vz, vth, vph = y[1], y[3], y[5]
         forces = []
+        travels = self.suspension_travels(t, y)
         for i, (xi, yi, k, c, _, _) in enumerate(self.corners()):
-            travel = z + xi * th + yi * ph - y[6 + 2 * i]
             rate = vz + xi * vth + yi * vph - y[7 + 2 * i]
-            forces.append(k * travel + c * rate)
+            forces.append(k * travels[i] + c * rate)
         return tuple(forces)
+
+    def tyre_forces(self, t, y: Float[Array, " 14"]) -> tuple:
+        """The four tyres' dynamic loads `kt_i (road_i - zu_i)` (N, positive in
+        compression, static load excluded), the rear ones on the roads a
+        wheelbase later."""
+        late = t - self.delay
+        roads = (self.left(t), self.right(t), self.left(late), self.right(late))
+        return tuple(
+            corner[5] * (roads[i] - y[6 + 2 * i])
+            for i, corner in enumerate(self.corners())
+        )
 
     def body_acceleration(self, t, y: Float[Array, " 14"]) -> Float[Array, ""]:
         """`z''` at the centre of mass (m/s^2)."""
@@ -101,17 +121,16 @@ class FullCar(AbstractModel):
 
     def vector_field(self, t, y):
         forces = self.suspension_forces(t, y)
+        tyres = self.tyre_forces(t, y)
         corners = self.corners()
-        late = t - self.delay
-        roads = (self.left(t), self.right(t), self.left(late), self.right(late))
         heave = -sum(forces) / self.m
         pitch = -sum(c[0] * f for c, f in zip(corners, forces, strict=True)) / self.iy
         roll = -sum(c[1] * f for c, f in zip(corners, forces, strict=True)) / self.ix
         out = [y[1], heave, y[3], pitch, y[5], roll]
-        for i, ((_, _, _, _, mass, tyre), force) in enumerate(
-            zip(corners, forces, strict=True)
+        for i, (corner, force, tyre) in enumerate(
+            zip(corners, forces, tyres, strict=True)
         ):
-            out += [y[7 + 2 * i], (force + tyre * (roads[i] - y[6 + 2 * i])) / mass]
+            out += [y[7 + 2 * i], (force + tyre) / corner[4]]
         return jnp.stack(out)
 
     def initial_state(self):

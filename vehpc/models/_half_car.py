@@ -69,14 +69,26 @@ class HalfCar(AbstractModel):
         rear = self.ksr * (z - self.b * th - zr) + self.cr * (vz - self.b * vth - vr)
         return front, rear
 
+    def suspension_travels(self, t, y: Float[Array, " 8"]):
+        """`(z + a theta - zf, z - b theta - zr)`, each suspension's extension
+        from its static length (m): the working space it uses."""
+        return y[0] + self.a * y[2] - y[4], y[0] - self.b * y[2] - y[6]
+
+    def tyre_forces(self, t, y: Float[Array, " 8"]):
+        """`(ktf (road(t) - zf), ktr (road(t - delay) - zr))`, the tyres'
+        dynamic loads (N, positive in compression, static load excluded)."""
+        return (
+            self.ktf * (self.road(t) - y[4]),
+            self.ktr * (self.road(t - self.delay) - y[6]),
+        )
+
     def body_acceleration(self, t, y: Float[Array, " 8"]) -> Float[Array, ""]:
         """`z''` at the centre of mass (m/s^2)."""
         return self.vector_field(t, y)[1]
 
     def vector_field(self, t, y):
         front, rear = self.suspension_forces(t, y)
-        tyre_f = self.ktf * (self.road(t) - y[4])
-        tyre_r = self.ktr * (self.road(t - self.delay) - y[6])
+        tyre_f, tyre_r = self.tyre_forces(t, y)
         return jnp.stack(
             [
                 y[1],
