@@ -28,6 +28,7 @@ from ._statistics import (
     check_levels,
     quantiles_by_time,
     safe_sqrt,
+    standardised_moment,
     surrogate_density,
     window_weights,
 )
@@ -340,9 +341,8 @@ def _central(result: "GPCResult", points, weights, power: int):
 
     blocks = (points.reshape(-1, chunk, points.shape[1]), weights.reshape(-1, chunk))
     moment, _ = jax.lax.scan(add, jnp.zeros_like(mean), blocks)
-    positive = var > DETERMINISTIC**2 * jnp.sum(result.coefficients**2, axis=0)
-    scale = jnp.where(positive, var, 1.0) ** (power / 2)
-    return jnp.where(positive, moment / scale, 0.0)
+    square = jnp.sum(result.coefficients**2, axis=0)
+    return standardised_moment(moment, var, square, power)
 
 
 class Exceedance(eqx.Module):

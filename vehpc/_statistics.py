@@ -100,15 +100,23 @@ class Moments(eqx.Module):
     def standardised(self) -> tuple[Float[Array, "*shape"], Float[Array, "*shape"]]:
         """The sample skewness `sqrt(n) M3 / M2^1.5` and kurtosis `n M4 / M2^2`
         (the moment estimators, `scipy.stats.skew` and `kurtosis(fisher=False)`
-        by default); 0 where the samples are constant (`M2` not above
-        `DETERMINISTIC^2` of the sum of squares, as for the expansions)."""
-        square = self.m2 + self.count * self.mean**2
-        positive = (self.m2 > DETERMINISTIC**2 * square) & (self.m2 > 0)
-        m2 = jnp.where(positive, self.m2, 1.0)
-        n = self.count
-        skew = jnp.sqrt(n) * self.m3 / m2**1.5
-        kurt = n * self.m4 / m2**2
-        return jnp.where(positive, skew, 0.0), jnp.where(positive, kurt, 0.0)
+        by default); 0 where the samples are constant (`standardised_moment`)."""
+        var = self.m2 / self.count
+        square = var + self.mean**2
+        return tuple(
+            standardised_moment(m / self.count, var, square, power)
+            for m, power in ((self.m3, 3), (self.m4, 4))
+        )
+
+
+def standardised_moment(moment, var, square, power: int):
+    """`moment / var^(power / 2)`, the standardised central moment of order
+    `power`; 0 where the output is deterministic: `var` not above
+    `DETERMINISTIC^2` of the mean square `square` (gPC, MEgPC and Monte Carlo
+    alike)."""
+    positive = var > DETERMINISTIC**2 * square
+    scale = jnp.where(positive, var, 1.0) ** (power / 2)
+    return jnp.where(positive, moment / scale, 0.0)
 
 
 class Histogram(eqx.Module):

@@ -18,6 +18,7 @@ from .._statistics import (
     check_levels,
     quantiles_by_time,
     safe_sqrt,
+    standardised_moment,
     surrogate_density,
 )
 from ._element import Element
@@ -279,9 +280,7 @@ def _central(result: MEgPCResult, probabilities, points, weights, power: int):
     steps = jnp.arange(probabilities.shape[0])
     moment, _ = jax.lax.scan(add, jnp.zeros_like(mean), steps)
     square = jnp.tensordot(probabilities, jnp.sum(result.coefficients**2, 1), 1)
-    positive = var > DETERMINISTIC**2 * square
-    scale = jnp.where(positive, var, 1.0) ** (power / 2)
-    return jnp.where(positive, moment / scale, 0.0)
+    return standardised_moment(moment, var, square, power)
 
 
 @eqx.filter_jit
