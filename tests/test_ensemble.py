@@ -119,9 +119,9 @@ def test_failed_collocation_node_and_sample_are_named():
         jnp.linspace(0.0, 2.0, 5),
         vp.Integrator(max_steps=2000),
     )
-    # Nodes above a = 0.5 blow up before t = 2. Three samples share the three
-    # nodes' compiled solve.
-    with pytest.raises(vp.SolveError, match="collocation node"):
+    # Nodes above a = 0.5 blow up before t = 2.
+    # The three nodes are solved in a padded batch; its copies are not counted.
+    with pytest.raises(vp.SolveError, match=r"of 3 members: collocation node 2"):
         vp.gpc(problem, order=2)
     with pytest.raises(vp.SolveError, match="sample"):
         vp.monte_carlo(problem, n=3, key=jax.random.key(0), sampler="lhs")

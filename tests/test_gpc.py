@@ -198,6 +198,24 @@ def test_ecm_interpolates_its_nodes():
     assert pc.mean.shape == pc.std.shape == (len(TS), 1)
 
 
+@pytest.mark.parametrize("order", [1, 3])
+def test_padded_design_changes_nothing(order):
+    # gPC solves its nodes padded to 16 members with copies of the last one;
+    # an unpadded solve of the same nodes (a batch of their own) gives the same
+    # trajectories and coefficients: the copies neither move the shared steps
+    # nor enter the projection.
+    problem = vp.Problem(
+        Decay(), {"k": vp.Uniform(0.5, 1.5), "y0": vp.Normal(1.0, 0.1)}, TS
+    )
+    pc = vp.gpc(problem, order)
+    _, design = vp.gpc_design(problem, order)
+    ys = vp.solve_ensemble(problem, problem.from_standard(jnp.asarray(design.nodes)))
+    assert pc.evaluations.shape == ys.shape == (design.nodes.shape[0], 21, 1)
+    np.testing.assert_allclose(pc.evaluations, ys, rtol=1e-13, atol=1e-15)
+    coefficients = np.tensordot(design.projection, np.asarray(ys), axes=1)
+    np.testing.assert_allclose(pc.coefficients, coefficients, rtol=1e-12, atol=1e-15)
+
+
 def test_surrogate_sampling_matches_moments():
     problem = vp.Problem(Decay(), {"k": vp.Uniform(0.5, 1.5)}, TS, TIGHT)
     pc = vp.gpc(problem, order=6)

@@ -313,12 +313,17 @@ def _describe(names, columns, index, labels) -> str:
 
 def failure_report(problem: Problem, columns: Columns, ok: np.ndarray, labels) -> str:
     """`"k of n members: <the first five, named, with their values>"` (a value
-    traced by `jax.grad` is shown as `traced`)."""
-    bad = np.flatnonzero(~ok)
+    traced by `jax.grad` is shown as `traced`). Members that share a label are
+    copies padding a batch: each is counted once."""
+    bad, total = np.flatnonzero(~ok), len(ok)
+    if labels is not None:
+        first = {label: i for i, label in reversed(list(enumerate(labels)))}
+        bad = [i for i in bad if first[labels[i]] == i]
+        total = len(first)
     columns = [None if is_traced(c) else np.asarray(c) for c in columns]
     shown = "; ".join(_describe(problem.names, columns, i, labels) for i in bad[:5])
     more = f" and {len(bad) - 5} more" if len(bad) > 5 else ""
-    return f"{len(bad)} of {len(ok)} members: {shown}{more}"
+    return f"{len(bad)} of {total} members: {shown}{more}"
 
 
 STACKED_FAILED = (
@@ -339,8 +344,8 @@ def check_solved(problem: Problem, columns: Columns, ok, ys, *, labels=None):
     if is_traced(ok):
         # The message names the first failed member (labels are static; the
         # parameter values are not, so they need an eager rerun).
-        n = ok.shape[0]
-        if n > _MAX_NAMED:
+        n = ok.shape[0] if labels is None else len(set(labels))  # copies once
+        if ok.shape[0] > _MAX_NAMED:
             return eqx.error_if(
                 ys,
                 ~jnp.all(ok),
@@ -348,6 +353,7 @@ def check_solved(problem: Problem, columns: Columns, ok, ys, *, labels=None):
                 "jax transformations to see which member",
             )
         names = labels if labels is not None else [f"member {i}" for i in range(n)]
+        # The first failed member is a real one: copies follow what they copy.
         messages = tuple(
             f"vehpc: ODE solve failed for {name} (the first failed member of "
             f"{n}); rerun outside jax transformations for its parameter values"
@@ -544,6 +550,18 @@ def solve_ensemble(
             if np.asarray(ok).all():
                 warnings.warn(STACKED_FAILED, RuntimeWarning, stacklevel=2)
     return check_solved(problem, columns, ok, ys, labels=labels)
+
+
+def padded_size(n: int) -> int:
+    """The batch size a collocation solve of `n` members is padded to: at least
+    16, the next power of two up to 256, then the next multiple of 64. Designs
+    of nearby sizes (orders 1 to 3 of two inputs; tensor Gauss orders 13 and
+    15) then share one compiled program. The padding repeats a real member,
+    which changes no result: the stacked solve's shared step follows the
+    largest member error (`_member_norms`), which a copy leaves as it is."""
+    if n <= 256:
+        return max(16, 1 << (n - 1).bit_length())
+    return -(-n // 64) * 64
 
 
 def solve_at_nodes(

@@ -15,8 +15,9 @@ from ._collocation import (
     collocation_of,
     rule_of,
 )
-from ._ensemble import solve_at_nodes, solve_ensemble
-from ._misc import check_index, check_int, is_traced, on_device
+from ._ensemble import padded_size, solve_at_nodes, solve_ensemble
+from ._misc import check_index, check_int, is_traced, leading, on_device
+from ._model import AbstractHostModel
 from ._multiindex import AbstractTruncation, AdaptiveDegree
 from ._problem import Problem
 from ._qoi import AbstractQoI, checked_qoi, member_values
@@ -444,6 +445,36 @@ def _project_qoi(ys: Float[Array, "nodes times states"], args):
     return values, jnp.tensordot(projection, values, axes=1)
 
 
+def _solve_design(problem: Problem, nodes, projection, qoi):
+    """The solutions at the standard `nodes` `(n, dim)` (with `qoi`, its values
+    `(n, 1, 1)`) and their coefficients by `projection` `(terms, n)`, from one
+    compiled solve. The nodes are padded with copies of the last one, and the
+    projection with zeros, to `padded_size`s, so that designs of nearby sizes
+    share the program; the copies get no weight."""
+    n, terms = nodes.shape[0], projection.shape[0]
+    size, rows = padded_size(n), padded_size(terms)
+    if isinstance(problem.model, AbstractHostModel):
+        size, rows = n, terms  # a host simulation of a copy is not free
+    padded = np.zeros((rows, size), np.result_type(projection))
+    padded[:terms, :n] = projection
+    xi = on_device(np.concatenate([nodes, np.repeat(nodes[-1:], size - n, axis=0)]))
+    labels = [f"collocation node {min(k, n - 1)}" for k in range(size)]
+    if qoi is None:
+        ys, coefficients = solve_at_nodes(problem, xi, _project, padded, labels=labels)
+    else:
+        columns = problem.from_standard_columns(xi)
+        qoi_args = (qoi, problem.ts, problem.model, problem.names, columns)
+        ys, coefficients = solve_ensemble(
+            problem,
+            columns,
+            labels=labels,
+            reduce=_project_qoi,
+            reduce_args=(on_device(padded), qoi_args),
+            reduce_at_times=False,
+        )
+    return leading(ys, n), leading(coefficients, terms)
+
+
 def gpc(
     problem: Problem,
     order: int | AbstractTruncation | AdaptiveDegree,
@@ -493,24 +524,8 @@ def gpc(
     basis, des = gpc_design(problem, order, nodes, key=key)
     rule = collocation_of(nodes)
     xi = on_device(des.nodes)
-    labels = [f"collocation node {k}" for k in range(xi.shape[0])]
-    if qoi is None:
-        ys, coefficients = solve_at_nodes(
-            problem, xi, _project, des.projection, labels=labels
-        )
-        ts = problem.ts
-    else:
-        columns = problem.from_standard_columns(xi)
-        qoi_args = (qoi, problem.ts, problem.model, problem.names, columns)
-        ys, coefficients = solve_ensemble(
-            problem,
-            columns,
-            labels=labels,
-            reduce=_project_qoi,
-            reduce_args=(on_device(des.projection), qoi_args),
-            reduce_at_times=False,
-        )
-        ts = problem.ts[-1:]
+    ys, coefficients = _solve_design(problem, des.nodes, des.projection, qoi)
+    ts = problem.ts if qoi is None else problem.ts[-1:]
     loo_by_order = cv_by_terms = None
     if adaptive is not None:
         basis, coefficients, loo_by_order = _select_order(

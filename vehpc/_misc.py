@@ -137,6 +137,14 @@ def on_device(x: ArrayLike, dtype=None) -> Array:
     return jax.device_put(host.astype(jax.dtypes.canonicalize_dtype(host.dtype)))
 
 
+def leading(x: Array, n: int) -> Array:
+    """The first `n` rows of `x`: sliced on the host when `x` is concrete (an
+    eager slice of a device array compiles a program for every shape)."""
+    if is_traced(x):
+        return x[:n]
+    return x if x.shape[0] == n else on_device(np.asarray(x)[:n])
+
+
 def real_array(x: ArrayLike) -> Array:
     """`x` as a JAX array, an integer or boolean array converted to the default
     float dtype: what arithmetic with the float parameters promotes it to,
