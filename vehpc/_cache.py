@@ -27,6 +27,7 @@ imported before that.
 import contextlib
 import functools
 import os
+import threading
 
 import equinox as eqx
 import jax
@@ -149,6 +150,11 @@ def _nan_jit(impl):
     return eqx.filter_jit(nan_mode)
 
 
+# Held while equinox's global mode is NaN, so that threads tracing solves at
+# once set and restore it one at a time.
+_NAN_MODE = threading.RLock()
+
+
 @contextlib.contextmanager
 def checks_as_nan():
     """While tracing `diffeqsolve`: equinox's runtime checks give NaNs instead
@@ -156,7 +162,16 @@ def checks_as_nan():
     its checks through one compiled function, cached by its messages and
     shapes; inside, a copy of it with a cache of its own is used, so that no
     trace made here serves a check made elsewhere, or the reverse. A mode other
-    than the default `"raise"` (e.g. `EQX_ON_ERROR=breakpoint`) is kept."""
+    than the default `"raise"` (e.g. `EQX_ON_ERROR=breakpoint`) is kept.
+
+    equinox's mode is one for the process: threads that trace solves at once
+    take turns (`_NAN_MODE`), and an equinox check another thread traces
+    meanwhile gives NaNs too."""
+    with _NAN_MODE:
+        yield from _nan_mode()
+
+
+def _nan_mode():
     try:
         from equinox import _errors
 

@@ -15,7 +15,7 @@ from ._collocation import (
     collocation_of,
     rule_of,
 )
-from ._ensemble import padded_size, solve_at_nodes, solve_ensemble
+from ._ensemble import padded_size, solve_ensemble
 from ._misc import check_index, check_int, is_traced, leading, on_device
 from ._model import AbstractHostModel
 from ._multiindex import AbstractTruncation, AdaptiveDegree
@@ -432,47 +432,41 @@ def _moments(coefficients: Float[Array, "terms times states"]):
     return coefficients[0], var, safe_sqrt(var)
 
 
-def _project(ys: Float[Array, "nodes times states"], projection):
-    """The trajectories and their gPC coefficients (projection onto the basis),
-    in the compiled solve."""
-    return ys, jnp.tensordot(projection, ys, axes=1)
-
-
-def _project_qoi(ys: Float[Array, "nodes times states"], args):
-    """Each node's QoI as a `(nodes, 1, 1)` evaluation, and its coefficients."""
-    projection, qoi_args = args
-    values = member_values(ys, qoi_args)[:, None, None]
-    return values, jnp.tensordot(projection, values, axes=1)
+def _qoi_values(ys: Float[Array, "nodes times states"], qoi_args):
+    """Each node's QoI as a `(nodes, 1, 1)` evaluation, in the compiled solve."""
+    return member_values(ys, qoi_args)[:, None, None]
 
 
 def _solve_design(problem: Problem, nodes, projection, qoi):
     """The solutions at the standard `nodes` `(n, dim)` (with `qoi`, its values
-    `(n, 1, 1)`) and their coefficients by `projection` `(terms, n)`, from one
-    compiled solve. The nodes are padded with copies of the last one, and the
-    projection with zeros, to `padded_size`s, so that designs of nearby sizes
-    share the program; the copies get no weight."""
-    n, terms = nodes.shape[0], projection.shape[0]
-    size, rows = padded_size(n), padded_size(terms)
-    if isinstance(problem.model, AbstractHostModel):
-        size, rows = n, terms  # a host simulation of a copy is not free
-    padded = np.zeros((rows, size), np.result_type(projection))
-    padded[:terms, :n] = projection
+    `(n, 1, 1)`) and their coefficients by `projection` `(terms, n)`.
+
+    The nodes are solved in a batch padded with copies of the last one to
+    `padded_size`, so that designs of nearby sizes share one compiled program,
+    and the projection is applied outside it (on the host for concrete
+    solutions: a product of a few numbers, no program of its own)."""
+    n = nodes.shape[0]
+    size = n if isinstance(problem.model, AbstractHostModel) else padded_size(n)
+    # (A host simulation of a copy is not free.)
     xi = on_device(np.concatenate([nodes, np.repeat(nodes[-1:], size - n, axis=0)]))
     labels = [f"collocation node {min(k, n - 1)}" for k in range(size)]
+    columns = problem.from_standard_columns(xi)
     if qoi is None:
-        ys, coefficients = solve_at_nodes(problem, xi, _project, padded, labels=labels)
+        ys = solve_ensemble(problem, columns, labels=labels)
     else:
-        columns = problem.from_standard_columns(xi)
         qoi_args = (qoi, problem.ts, problem.model, problem.names, columns)
-        ys, coefficients = solve_ensemble(
+        ys = solve_ensemble(
             problem,
             columns,
             labels=labels,
-            reduce=_project_qoi,
-            reduce_args=(on_device(padded), qoi_args),
+            reduce=_qoi_values,
+            reduce_args=qoi_args,
             reduce_at_times=False,
         )
-    return leading(ys, n), leading(coefficients, terms)
+    ys = leading(ys, n)
+    if is_traced(ys):
+        return ys, jnp.tensordot(on_device(projection), ys, axes=1)
+    return ys, on_device(np.tensordot(projection, np.asarray(ys), axes=1))
 
 
 def gpc(
