@@ -16,8 +16,8 @@ A stiffer spring alone does not change that (measured: S_ks < 0.01 for ks up to
 takes ks = 40,000 +- 4,000 N/m^3 (100x) and c = 120 N s/m (1/5).
 """
 
+import concurrent.futures
 import pathlib
-import time
 
 import jax
 import jax.numpy as jnp
@@ -28,12 +28,12 @@ from ..models import QuarterCar, SineRoad, StepRoad
 from ._report import (
     Report,
     at,
+    best_of,
     draw_figures,
     finish_report,
     log,
     save_figure,
     start_study,
-    timed,
 )
 
 ROADS = {
@@ -53,7 +53,8 @@ PAPER_MEGPC_RATIO = {"step": 1.585, "sine": 2.33}
 MEGPC = AdaptiveSplitting(theta1=1e-3, alpha=0.5, theta2=0.5)
 RESOLVED = AdaptiveSplitting(theta1=1e-3, alpha=0.5, theta2=0.5, restart="deferred")
 REFERENCE_ORDER = 15
-FAN_SAMPLES = 30
+# As many as gPC's padded batch of nodes: the fan reuses its compiled solve.
+FAN_SAMPLES = 16
 
 
 def quarter_car_problem(
@@ -77,26 +78,20 @@ def _max_error(std, ref):
 
 
 def _study(variant: str, road: str, distribution: str, n_mc: int, log) -> dict:
+    """One case's results (each method's first call: the calls that compile)."""
     problem = quarter_car_problem(road, distribution, variant)
-    key = jax.random.key(0)
     name = f"{variant}/{road}/{distribution}"
     log(f"{name}: Monte Carlo ({n_mc} samples)")
-    mc, mc_cold, mc_warm = timed(
-        lambda: monte_carlo(problem, n=n_mc, sampler="random", key=key)
-    )
+    mc = monte_carlo(problem, n=n_mc, sampler="random", key=jax.random.key(0))
     fan = monte_carlo(
         problem, n=FAN_SAMPLES, key=jax.random.key(1), keep_trajectories=True
     )
     log(f"{name}: gPC P=3 (ECM)")
-    pc, pc_cold, pc_warm = timed(lambda: gpc(problem, order=3))
+    pc = gpc(problem, order=3)
     log(f"{name}: MEgPC P=3 (theta1=1e-3, alpha=0.5), children projected (eqs 25-27)")
-    me, me_cold, me_warm = timed(
-        lambda: megpc(problem, 3, MEGPC, progress=True), repeats=1
-    )
+    me = megpc(problem, 3, MEGPC)
     log(f"{name}: MEgPC P=3, final nodes solved again")
-    t0 = time.perf_counter()
-    again = megpc(problem, 3, RESOLVED, progress=True)
-    again_time = time.perf_counter() - t0
+    again = megpc(problem, 3, RESOLVED)
     log(f"{name}: reference (tensor Gauss P={REFERENCE_ORDER})")
     ref = gpc(problem, order=REFERENCE_ORDER, nodes="gauss")
     ref_std = np.asarray(ref.std[:, 0])
@@ -112,6 +107,7 @@ def _study(variant: str, road: str, distribution: str, n_mc: int, log) -> dict:
         "variant": variant,
         "road": road,
         "distribution": distribution,
+        "problem": problem,
         "ts": np.asarray(problem.ts),
         "std": std,
         "ref_std": ref_std,
@@ -120,15 +116,40 @@ def _study(variant: str, road: str, distribution: str, n_mc: int, log) -> dict:
         "fan": np.asarray(fan.trajectories[:, :, 0]),
         "elements": (len(me.elements), len(again.elements)),
         "n_elements": np.asarray(me.n_elements),
-        "times": {
-            "SMC": (mc_cold, mc_warm),
-            "gPC": (pc_cold, pc_warm),
-            "MEgPC": (me_cold, me_warm),
-            "MEgPC re-solved": (again_time, again_time),
-        },
         "sobol_first": {k: np.asarray(v[:, 0]) for k, v in ref.sobol().first.items()},
         "n_mc": n_mc,
     }
+
+
+def _times(result: dict) -> dict:
+    """Warm wall times of a case already run: SMC and gPC the best of 3 calls,
+    MEgPC one call each."""
+    problem, n_mc = result["problem"], result["n_mc"]
+    key = jax.random.key(0)
+    calls = {
+        "SMC": (lambda: monte_carlo(problem, n=n_mc, sampler="random", key=key), 3),
+        "gPC": (lambda: gpc(problem, order=3), 3),
+        "MEgPC": (lambda: megpc(problem, 3, MEGPC), 1),
+        "MEgPC re-solved": (lambda: megpc(problem, 3, RESOLVED), 1),
+    }
+    return {k: best_of(fn, repeats) for k, (fn, repeats) in calls.items()}
+
+
+def _run(cases, n_mc: int, log) -> list[dict]:
+    """`_study` of every case, the cases of each road in a thread of their own:
+    their programs differ, so one thread's compilations run while the other
+    traces (on two or more cores). The results come in the order of `cases`."""
+    roads = list(dict.fromkeys(road for _, road, _ in cases))
+    with concurrent.futures.ThreadPoolExecutor(len(roads)) as pool:
+        futures = {
+            road: pool.submit(
+                lambda road: [_study(*c, n_mc, log) for c in cases if c[1] == road],
+                road,
+            )
+            for road in roads
+        }
+        by_road = {road: iter(f.result()) for road, f in futures.items()}
+    return [next(by_road[road]) for _, road, _ in cases]
 
 
 def _tables(results: list[dict]) -> str:
@@ -166,21 +187,21 @@ def _tables(results: list[dict]) -> str:
         "",
         "### Wall time (analogue of Tables 3 and 4)",
         "",
-        "Seconds; SMC and gPC warm = best of 3 after a first, compiling call; "
-        "MEgPC warm = a second call.",
+        "Seconds, warm (every case was run once before, which compiles): SMC "
+        "and gPC the best of 3 calls, MEgPC one call. First calls in a fresh "
+        "process are in `benchmarks/bench_megpc.py`.",
         "",
-        "| road | inputs | SMC | gPC | MEgPC | SMC/gPC | paper | MEgPC/gPC | paper |"
-        " first calls (SMC, gPC, MEgPC) |",
+        "| road | inputs | SMC | gPC | MEgPC | MEgPC re-solved | SMC/gPC | paper | "
+        "MEgPC/gPC | paper |",
         "|---|---|---|---|---|---|---|---|---|---|",
     ]
     for r in results:
-        t = {k: v[1] for k, v in r["times"].items()}
-        cold = ", ".join(f"{r['times'][k][0]:.2f}" for k in ("SMC", "gPC", "MEgPC"))
+        t = r["times"]
         lines.append(
             f"| {r['road']} | {r['distribution']} | {t['SMC']:.3f} | "
-            f"{t['gPC']:.4f} | {t['MEgPC']:.2f} | {t['SMC'] / t['gPC']:.1f} | "
-            f"{PAPER_SMC_RATIO[r['road']]} | {t['MEgPC'] / t['gPC']:.1f} | "
-            f"{PAPER_MEGPC_RATIO[r['road']]} | {cold} |"
+            f"{t['gPC']:.4f} | {t['MEgPC']:.3f} | {t['MEgPC re-solved']:.3f} | "
+            f"{t['SMC'] / t['gPC']:.1f} | {PAPER_SMC_RATIO[r['road']]} | "
+            f"{t['MEgPC'] / t['gPC']:.1f} | {PAPER_MEGPC_RATIO[r['road']]} |"
         )
     lines += [
         "",
@@ -284,12 +305,11 @@ def reproduce_quarter_car(
     """
     out = start_study(out)
 
-    results = [
-        _study(variant, road, law, n_mc, log)
-        for variant in variants
-        for road in roads
-        for law in laws
-    ]
+    cases = [(v, r, law) for v in variants for r in roads for law in laws]
+    results = _run(cases, n_mc, log)
+    log("timing the warm calls, one case at a time")
+    for r in results:
+        r["times"] = _times(r)
     figures = draw_figures(_figures, results, out)
     sections = [
         "# Quarter car under uncertainty (paper section 4.1)",

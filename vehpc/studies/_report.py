@@ -79,12 +79,18 @@ def timed(fn: Callable[[], Any], repeats: int = 3) -> tuple[Any, float, float]:
     t0 = time.perf_counter()
     result = jax.block_until_ready(fn())
     first = time.perf_counter() - t0
-    warm = np.inf
+    return result, first, best_of(fn, repeats)
+
+
+def best_of(fn: Callable[[], Any], repeats: int) -> float:
+    """The least of `repeats` calls' seconds, each until its result is ready
+    (`inf` when `repeats` is 0)."""
+    best = np.inf
     for _ in range(repeats):
         t0 = time.perf_counter()
-        result = jax.block_until_ready(fn())
-        warm = min(warm, time.perf_counter() - t0)
-    return result, first, warm
+        jax.block_until_ready(fn())
+        best = min(best, time.perf_counter() - t0)
+    return best
 
 
 def at(ts, values, t: float) -> float:
