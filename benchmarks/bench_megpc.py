@@ -15,10 +15,12 @@ compiling call):
   1.585 for the step road, 2.33 for the sine);
 - a fresh process's first call (imports excluded, compiles included) of MEgPC
   and of SMC on every case, without the persistent compilation cache and from
-  a filled one;
+  a filled one: medians of `--rounds` rounds, each an SMC process then a
+  MEgPC one (alternated, so that both see the same machine);
 - MEgPC on a 4-input quarter car (ks, ku, c, ms uniform) for theta2 = 0.5 and 1.
 
-    python benchmarks/bench_megpc.py [--quick] [--repeats N]
+    python benchmarks/bench_megpc.py [--quick] [--repeats N] [--rounds N]
+        [--first-only]
 """
 
 import argparse
@@ -106,6 +108,10 @@ def main():
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--quick", action="store_true", help="Table 2 step only")
     parser.add_argument("--repeats", type=int, default=3)
+    parser.add_argument("--rounds", type=int, default=3, help="of first calls")
+    parser.add_argument(
+        "--first-only", action="store_true", help="only the first-call table"
+    )
     args = parser.parse_args()
     cases = [
         (road, law, variant)
@@ -115,6 +121,14 @@ def main():
     ]
     if args.quick:
         cases = cases[:2]
+    if not args.first_only:
+        _warm(cases, args.repeats)
+    _first_calls(cases, args.rounds)
+    if not args.first_only:
+        _four()
+
+
+def _warm(cases, repeats: int):
     rows = []
     for case in cases:
         problem = quarter_car_problem(*case)
@@ -134,7 +148,7 @@ def main():
         for name, fn in runs.items():
             results[name] = fn()
             seconds[name] = best_of(
-                lambda fn=fn: jax.block_until_ready(fn().std), args.repeats
+                lambda fn=fn: jax.block_until_ready(fn().std), repeats
             )
         gpc_steps = _gpc_member_steps(problem)
         for name in runs:
@@ -170,10 +184,15 @@ def main():
             [[r[2], r[0], r[1], *r[3:]] for r in rows],
         )
     )
+
+
+def _first_calls(cases, rounds: int):
     print(
         "\n## First call in a fresh process (imports excluded, seconds)\n\n"
         "Compiles included: without the persistent compilation cache, and from a "
-        "cache the first of two runs filled (one folder per case).\n"
+        "cache a first run of each filled (one folder per case). Medians of "
+        f"{rounds} rounds of an SMC process then a MEgPC one; the ratios are "
+        "the medians of each round's.\n"
     )
     calls = (
         "vp.monte_carlo(p, 2000, key=jax.random.key(0))",
@@ -182,14 +201,18 @@ def main():
     first_rows = []
     for case in cases:
         with tempfile.TemporaryDirectory() as folder:
-            cold = [_first_call(case, call, "0") for call in calls]
+            cold = [[_first_call(case, c, "0") for c in calls] for _ in range(rounds)]
             for call in calls:
                 _first_call(case, call, folder)  # fills the cache
-            cached = [_first_call(case, call, folder) for call in calls]
-        first_rows.append(
-            [case[2], case[0], case[1], *cold, cold[1] / cold[0]]
-            + [*cached, cached[1] / cached[0]]
-        )
+            cached = [
+                [_first_call(case, c, folder) for c in calls] for _ in range(rounds)
+            ]
+        row = [case[2], case[0], case[1]]
+        for times in (cold, cached):
+            smc, me = np.median(np.asarray(times), axis=0)
+            ratio = np.median([t[1] / t[0] for t in times])
+            row += [smc, me, ratio]
+        first_rows.append(row)
     print(
         table(
             ["variant", "road", "inputs", "SMC", "MEgPC", "MEgPC / SMC"]
@@ -197,6 +220,9 @@ def main():
             first_rows,
         )
     )
+
+
+def _four():
     print("\n## Four uniform inputs (ks, ku, c, ms), step road\n")
     problem = _four_inputs()
     four = []
