@@ -36,6 +36,7 @@ from ._gpc import (
     gpc as gpc,
     gpc_design as gpc_design,
 )
+from ._io import load as load, save as save
 from ._marginals import (
     Empirical as Empirical,
     Exponential as Exponential,

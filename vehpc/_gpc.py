@@ -1,5 +1,7 @@
 """Generalised polynomial chaos by collocation (paper section 3.1)."""
 
+import pathlib
+
 import equinox as eqx
 import jax
 import jax.numpy as jnp
@@ -16,6 +18,7 @@ from ._collocation import (
     rule_of,
 )
 from ._ensemble import padded_size, solve_ensemble
+from ._io import save
 from ._misc import check_index, check_int, is_traced, leading, on_device
 from ._model import AbstractHostModel
 from ._multiindex import AbstractTruncation, AdaptiveDegree
@@ -86,6 +89,11 @@ class GPCResult(eqx.Module):
     @property
     def std(self) -> Float[Array, "times states"]:
         return _moments(self.coefficients)[2]
+
+    def save(self, path) -> pathlib.Path:
+        """Write this result to `path`, a `.npz` file that `vehpc.load` reads
+        back (`vehpc.save`)."""
+        return save(path, self)
 
     def sobol(self, window: tuple[float, float] | None = None) -> SobolIndices:
         """First-order, second-order and total Sobol indices at every time and

@@ -1,6 +1,7 @@
 """Monte Carlo with random and structured sampling (paper section 2)."""
 
 import os
+import pathlib
 
 import equinox as eqx
 import jax
@@ -9,6 +10,7 @@ import numpy as np
 from jaxtyping import Array, ArrayLike, Float, PRNGKeyArray
 
 from ._ensemble import SolveError, save_each, solve_ensemble
+from ._io import save
 from ._misc import check_int, is_traced, on_device
 from ._model import AbstractModel, state_shape
 from ._problem import Problem, physical_columns
@@ -56,6 +58,11 @@ class MonteCarloResult(eqx.Module):
     @property
     def sem(self) -> Float[Array, "times states"]:
         return self.std / np.sqrt(self.n)
+
+    def save(self, path) -> pathlib.Path:
+        """Write this result to `path`, a `.npz` file that `vehpc.load` reads
+        back (`vehpc.save`)."""
+        return save(path, self)
 
     def skewness(self) -> Float[Array, "times states"]:
         """The sample skewness `sqrt(n) M3 / M2^1.5` per time and state."""

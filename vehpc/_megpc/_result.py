@@ -1,6 +1,7 @@
 """The result of MEgPC: a piecewise gPC expansion and its moments (eqs 18-21)."""
 
 import itertools
+import pathlib
 
 import equinox as eqx
 import jax
@@ -10,6 +11,7 @@ from jaxtyping import Array, ArrayLike, Float, Int, PRNGKeyArray
 
 from .._basis import PolynomialBasis
 from .._collocation import AbstractCollocation, TensorGauss
+from .._io import save
 from .._misc import check_int, on_device
 from .._sampling import AbstractSampler, sample_unit
 from .._statistics import (
@@ -113,6 +115,11 @@ class MEgPCResult(eqx.Module):
         positive = var > DETERMINISTIC**2 * jnp.sum(sq, axis=1)
         denom = jnp.where(positive, var, 1.0)
         return jnp.where(positive, jnp.sum(sq[:, top], axis=1) / denom, 0.0)
+
+    def save(self, path) -> pathlib.Path:
+        """Write this result to `path`, a `.npz` file that `vehpc.load` reads
+        back (`vehpc.save`)."""
+        return save(path, self)
 
     def skewness(self) -> Float[Array, "times states"]:
         """The piecewise expansion's skewness `E[(y - mean)^3] / std^3`, exact:
