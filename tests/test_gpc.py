@@ -58,14 +58,17 @@ LAWS = {
 
 
 @pytest.mark.parametrize("law", list(LAWS))
-@pytest.mark.parametrize("nodes", ["ecm", "gauss", "regression"])
+@pytest.mark.parametrize("nodes", ["ecm", "gauss", "regression", "christoffel"])
 def test_decay_moments_one_input(law, nodes):
     if (law, nodes) == ("gamma", "regression"):
         # Unweighted least squares on a finite sample leaves a degree-8 Laguerre
         # expansion uncontrolled in the Gamma tail beyond the sampled range, so
         # its L2 norm (the variance) is wrong by 20-60% at any oversampling; a
-        # known limitation of plain regression for unbounded laws.
+        # known limitation of plain regression for unbounded laws, which the
+        # Christoffel-weighted fit of the induced measure's points removes.
         pytest.skip("plain regression does not control the Gamma tail")
+    if nodes == "christoffel":
+        nodes = vp.Regression(weighting="christoffel")
     ref, dist = LAWS[law]
     problem = vp.Problem(Decay(), {"k": dist}, TS, TIGHT)
     pc = vp.gpc(problem, order=8, nodes=nodes, key=jax.random.key(1))
@@ -73,8 +76,16 @@ def test_decay_moments_one_input(law, nodes):
     # Order 8 on |k t| spreads <= 2: truncation error ~ spread^9 / (2^9 9!) < 1e-6
     # relative for the bounded laws; the unbounded laws' tails cost more.
     tol = 1e-6 if law in ("uniform", "beta") else 1e-4
+    var_tol = 50 * tol
+    if law == "gamma" and isinstance(nodes, vp.Regression):
+        # A least-squares mean errs by up to the expansion's own L2 tail (ECM
+        # and Gauss integrate the mean exactly to higher degree): for exp(-2 k)
+        # the degree-8 Laguerre tail is 8.1e-4 of the mean (200-point
+        # Gauss-Laguerre); measured over four keys: at most 2.6e-4, and 9e-4 on
+        # the variance (plain regression: 6e-3 and 1.2).
+        tol = 1e-3
     np.testing.assert_allclose(pc.mean[:, 0], m1, rtol=tol)
-    np.testing.assert_allclose(pc.var[:, 0], m2 - m1**2, rtol=50 * tol, atol=1e-12)
+    np.testing.assert_allclose(pc.var[:, 0], m2 - m1**2, rtol=var_tol, atol=1e-12)
 
 
 def test_decay_two_inputs_moments_and_sobol():
@@ -307,6 +318,66 @@ def test_leave_one_out_error_against_refits():
     assert float(jnp.max(exact.loo())) < 1e-20
     with pytest.raises(ValueError, match="needs a least-squares fit"):
         vp.gpc(problem, 2).loo()
+
+
+def test_weighted_leave_one_out_against_refits():
+    """The Christoffel-weighted fit's leave-one-out error against weighted refits
+    without each point (numpy least squares), the means over the points
+    weighted as the fit is."""
+    from helpers import Polynomial
+
+    uncertain = {"a": vp.Normal(0.0, 1.0), "b": vp.Gamma(3.0, 0.5)}
+    problem = vp.Problem(Polynomial(), uncertain, jnp.asarray([0.0, 1.0]))
+    rule = vp.Regression(oversampling=3.0, weighting="christoffel")
+    pc = vp.gpc(problem, 2, rule, key=jax.random.key(2))
+    psi = np.asarray(pc.basis(pc.nodes))
+    y = np.asarray(pc.evaluations)[:, 0, 0]
+    n, p = psi.shape
+    w = p / np.sum(psi**2, axis=1)
+    root = np.sqrt(w)
+    left_out = []
+    for i in range(n):
+        keep = np.arange(n) != i
+        c, *_ = np.linalg.lstsq(psi[keep] * root[keep, None], y[keep] * root[keep])
+        left_out.append(y[i] - psi[i] @ c)
+    mean = np.sum(w * y) / np.sum(w)
+    var = np.sum(w * (y - mean) ** 2) / np.sum(w)
+    plain = np.sum(w * np.square(left_out)) / np.sum(w) / var
+    np.testing.assert_allclose(pc.loo(corrected=False)[:, 0], plain, rtol=1e-9)
+    assert plain > 1e-3  # order 2 misses the cubic
+
+
+def test_induced_points_follow_the_induced_measure():
+    """Each block of `induced_points` follows `phi_k^2` times the law: for a
+    standard normal and the Hermite polynomial of degree 3, the points' moments
+    against the density's by quadrature (scipy), and the fit's weights are
+    Christoffel's."""
+    import scipy.integrate
+    import scipy.stats
+
+    from vehpc._collocation import christoffel_weights, induced_points
+
+    basis = vp.PolynomialBasis([vp.Hermite()], 3)
+    u = np.asarray(jax.random.uniform(jax.random.key(0), (40_000, 1)))
+    x = induced_points(basis, lambda q: scipy.stats.norm.ppf(q), u)[:, 0]
+    block = x[3 * 10_000 :]  # the last of four blocks: degree 3
+
+    def hermite3(t):  # orthonormal He_3
+        return (t**3 - 3 * t) / np.sqrt(6.0)
+
+    for power in (2, 4):
+        exact, _ = scipy.integrate.quad(
+            lambda t, k=power: t**k * hermite3(t) ** 2 * scipy.stats.norm.pdf(t),
+            -12,
+            12,
+        )
+        sample = np.mean(block**power)
+        se = np.std(block**power) / np.sqrt(block.size)
+        assert abs(sample - exact) < 4 * se, (power, sample, exact, se)
+    matrix = np.asarray(basis(x[:, None]))
+    np.testing.assert_allclose(
+        christoffel_weights(matrix), 4 / np.sum(matrix**2, axis=1), rtol=1e-14
+    )
 
 
 def _decay_uniform_k():

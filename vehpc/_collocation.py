@@ -492,10 +492,18 @@ class Regression(AbstractCollocation):
     - `oversampling`: points per basis term, a finite number >= 1 (2.0).
     - `sampler`: the `vehpc.AbstractSampler` of the points in the unit cube, or
       its string shorthand (`vehpc.Sobol()`).
+    - `weighting`: `"none"` (default): points of the input laws, plain least
+      squares. `"christoffel"`: points of the basis' induced measure (the laws
+      times the mean of the basis terms' squares, drawn a block of points per
+      term) and each row weighted by the Christoffel function `P / sum_j
+      phi_j(x)^2` (Cohen & Migliorati 2017). For unbounded laws (normal,
+      Gamma), whose tails plain sampling leaves uncontrolled, the weighted fit
+      is the stable one.
     """
 
     oversampling: float = eqx.field(default=2.0, static=True)
     sampler: AbstractSampler = eqx.field(default=Sobol(), converter=sampler_of)
+    weighting: str = eqx.field(default="none", static=True)
 
     def __check_init__(self):
         x = self.oversampling
@@ -505,12 +513,91 @@ class Regression(AbstractCollocation):
             raise TypeError(f"`oversampling` must be a number >= 1, got {x!r}")
         if not 1.0 <= x < np.inf:
             raise ValueError(f"`oversampling` must be a finite number >= 1, got {x!r}")
+        if self.weighting not in WEIGHTINGS:
+            raise ValueError(
+                f"`weighting` must be one of {WEIGHTINGS}, got {self.weighting!r}"
+            )
 
     def design(
         self, basis: PolynomialBasis, standard_icdf: Icdf, key: PRNGKeyArray | None
     ) -> Design:
         n = int(np.ceil(self.oversampling * basis.n_terms))
+        if self.weighting == "christoffel":
+            return induced_design(basis, standard_icdf, key, n, self.sampler)
         return sampled_design(basis, standard_icdf, key, n, self.sampler, "regression")
+
+
+WEIGHTINGS = ("none", "christoffel")
+# The induced measure's CDFs are tabulated at these normal scores of the laws'
+# probabilities: beyond |z| = 8 the laws hold less than 1.3e-15.
+_SCORES = np.linspace(-8.0, 8.0, 4001)
+
+
+def christoffel_weights(matrix: np.ndarray) -> np.ndarray:
+    """`P / sum_j phi_j(x_i)^2` of each row of a design matrix `(n, P)` of an
+    orthonormal basis: the weights of `Regression(weighting="christoffel")`."""
+    return matrix.shape[1] / np.sum(matrix**2, axis=1)
+
+
+def induced_points(
+    basis: PolynomialBasis, standard_icdf: Icdf, u: np.ndarray
+) -> np.ndarray:
+    """Points `(n, d)` of the basis' induced measure from the unit points `u`:
+    the `n` points in `P` consecutive blocks, block `j` drawn from `phi_j^2`
+    times the laws (a product over the dimensions, each coordinate by the
+    inverse of its CDF, tabulated on the laws' quantiles at `_SCORES`)."""
+    import scipy.special
+
+    n, dim = u.shape
+    terms = basis.multiindex[np.arange(n) * basis.n_terms // n]
+    probabilities = np.repeat(scipy.special.ndtr(_SCORES)[:, None], dim, axis=1)
+    grid = np.asarray(standard_icdf(probabilities), np.float64)
+    normal = np.exp(-0.5 * _SCORES**2)
+    nodes = np.empty((n, dim))
+    for i, family in enumerate(basis.families):
+        a, b = family.numpy_recurrence(basis.order + 1)
+        values = orthonormal_values(a, b, grid[:, i], basis.order)
+        for k in np.unique(terms[:, i]):
+            density = values[:, k] ** 2 * normal
+            steps = (density[1:] + density[:-1]) / 2 * np.diff(_SCORES)
+            cdf = np.concatenate([[0.0], np.cumsum(steps)])
+            at = terms[:, i] == k
+            nodes[at, i] = np.interp(u[at, i] * cdf[-1], cdf, grid[:, i])
+    return nodes
+
+
+def _check_key(key, rule: str) -> None:
+    if key is None:
+        raise ValueError(
+            f"nodes={rule!r} needs a `key` to draw its points, e.g. "
+            "key=jax.random.key(0)"
+        )
+    check_key(key)
+    if is_traced(key):
+        raise TypeError(
+            f"nodes={rule!r} builds its design on the host from the points of "
+            "`key`, so `key` cannot be traced under jax.jit or jax.vmap; close "
+            "over a concrete key"
+        )
+
+
+def induced_design(
+    basis: PolynomialBasis,
+    standard_icdf: Icdf,
+    key: PRNGKeyArray | None,
+    n: int,
+    sampler: AbstractSampler,
+) -> Design:
+    """`Regression(weighting="christoffel")`'s design: `n` points of the induced
+    measure (`induced_points`) and the weighted least-squares projection
+    `pinv(W^1/2 Psi) W^1/2`, `W` the Christoffel weights."""
+    _check_key(key, "regression")
+    check_size(basis, n, "regression")
+    nodes = induced_points(basis, standard_icdf, np.asarray(sampler(key, n, basis.dim)))
+    matrix = _basis_matrix(basis, nodes)
+    root = np.sqrt(christoffel_weights(matrix))[:, None]
+    cond = _check_condition(matrix * root, "regression")
+    return Design(nodes, np.linalg.pinv(matrix * root) * root.T, "regression", cond)
 
 
 def sampled_design(
@@ -524,18 +611,7 @@ def sampled_design(
     """`n` points drawn by `sampler` from `key` and the least-squares
     projection (pseudo-inverse) of `basis` on them: the design of the rules
     that sample (`Regression`, `SparseRegression`)."""
-    if key is None:
-        raise ValueError(
-            f"nodes={rule!r} needs a `key` to draw its points, e.g. "
-            "key=jax.random.key(0)"
-        )
-    check_key(key)
-    if is_traced(key):
-        raise TypeError(
-            f"nodes={rule!r} builds its design on the host from the points of "
-            "`key`, so `key` cannot be traced under jax.jit or jax.vmap; close "
-            "over a concrete key"
-        )
+    _check_key(key, rule)
     check_size(basis, n, rule)
     u = sampler(key, n, basis.dim)
     nodes = np.asarray(standard_icdf(u), dtype=np.float64)

@@ -14,6 +14,7 @@ from ._collocation import (
     AbstractCollocation,
     Design,
     Regression,
+    christoffel_weights,
     collocation_of,
     rule_of,
 )
@@ -227,9 +228,9 @@ class GPCResult(eqx.Module):
                 "vehpc.Regression() or vehpc.SparseRegression(n)); this expansion "
                 f"used {self.rule!r}"
             )
-        return _loo(
-            self.basis(self.nodes), self.evaluations, self.coefficients, corrected
-        )
+        psi = self.basis(self.nodes)
+        weights = _weights(self.rule, psi)
+        return _loo(psi, self.evaluations, self.coefficients, corrected, weights)
 
     def __call__(
         self, xi: Float[ArrayLike, "*batch dim"]
@@ -413,17 +414,32 @@ def gpc_design(
 
 
 @eqx.filter_jit
-def _loo(psi, ys, coefficients, corrected: bool):
-    """`GPCResult.loo` from the design matrix `psi` `(n, P)` at the nodes."""
+def _weights(rule, psi):
+    """The rows' weights of `rule`'s least-squares fit (Christoffel's, from the
+    design matrix `psi`), `None` for a plain fit."""
+    if getattr(rule, "weighting", "none") != "christoffel":
+        return None
+    psi = jnp.asarray(psi)
+    return psi.shape[1] / jnp.sum(psi**2, axis=1)  # `christoffel_weights`
+
+
+def _loo(psi, ys, coefficients, corrected: bool, weights=None):
+    """`GPCResult.loo` from the design matrix `psi` `(n, P)` at the nodes, of
+    the fit weighted by `weights` `(n,)` if given: the leave-one-out residuals
+    come from the weighted hat matrix, and the means over the points are
+    weighted as well (the points of a weighted fit follow the induced measure,
+    which the weights take back to the laws')."""
     n, p = psi.shape
-    q, r = jnp.linalg.qr(psi)
+    w = jnp.ones(n, psi.dtype) if weights is None else weights
+    q, r = jnp.linalg.qr(psi * jnp.sqrt(w)[:, None])
     leverage = jnp.sum(q**2, axis=1)
     fitted = jnp.tensordot(psi, coefficients, axes=1)
     loo = (ys - fitted) / (1 - leverage)[:, None, None]
-    mean = jnp.mean(ys, axis=0, keepdims=True)
-    var = jnp.mean((ys - mean) ** 2, axis=0)
-    positive = var > DETERMINISTIC**2 * jnp.mean(ys**2, axis=0)
-    error = jnp.mean(loo**2, axis=0) / jnp.where(positive, var, 1.0)
+    share = (w / jnp.sum(w))[:, None, None]
+    mean = jnp.sum(share * ys, axis=0, keepdims=True)
+    var = jnp.sum(share * (ys - mean) ** 2, axis=0)
+    positive = var > DETERMINISTIC**2 * jnp.sum(share * ys**2, axis=0)
+    error = jnp.sum(share * loo**2, axis=0) / jnp.where(positive, var, 1.0)
     if corrected:
         # tr(C^-1) / n with C = psi^T psi / n = R^T R / n: |R^-1|_F^2.
         r_inv = jax.scipy.linalg.solve_triangular(r, jnp.eye(p), lower=False)
@@ -531,7 +547,7 @@ def gpc(
     loo_by_order = cv_by_terms = None
     if adaptive is not None:
         basis, coefficients, loo_by_order = _select_order(
-            adaptive, problem, basis, xi, ys
+            adaptive, rule, problem, basis, xi, ys
         )
     if isinstance(rule, SparseRegression):
         basis, coefficients, cv_by_terms = sparse_fit(rule, basis, xi, ys)
@@ -550,7 +566,7 @@ def gpc(
     )
 
 
-def _select_order(adaptive, problem: Problem, largest: PolynomialBasis, xi, ys):
+def _select_order(adaptive, rule, problem: Problem, largest: PolynomialBasis, xi, ys):
     """The basis and coefficients of `adaptive`'s chosen order, and every
     candidate's variance-weighted LOO error, fitted on the solutions `ys` at
     the points `xi` of the largest basis."""
@@ -563,13 +579,19 @@ def _select_order(adaptive, problem: Problem, largest: PolynomialBasis, xi, ys):
         )
     rows = [tuple(r) for r in largest.multiindex.tolist()]
     psi = np.asarray(largest(xi), np.float64)
+    # A weighted fit keeps the weights of the points' measure, the largest
+    # basis' induced one.
+    weights = None if _weights(rule, psi) is None else christoffel_weights(psi)
+    root = np.ones((len(psi), 1)) if weights is None else np.sqrt(weights)[:, None]
+    on_weights = None if weights is None else on_device(weights)
     errors, fits = {}, {}
     for p in range(adaptive.min_order, adaptive.max_order + 1):
         basis = PolynomialBasis(problem.polynomials(), adaptive.truncation(p))
         columns = [rows.index(tuple(r)) for r in basis.multiindex.tolist()]
         sub = psi[:, columns]
-        coefficients = jnp.tensordot(on_device(np.linalg.pinv(sub)), ys, axes=1)
-        loo = _loo(on_device(sub), ys, coefficients, True)
+        projection = np.linalg.pinv(sub * root) * root.T
+        coefficients = jnp.tensordot(on_device(projection), ys, axes=1)
+        loo = _loo(on_device(sub), ys, coefficients, True, on_weights)
         var = jnp.var(ys, axis=0)
         weight = float(jnp.sum(var))
         errors[p] = float(jnp.sum(var * loo)) / weight if weight > 0 else 0.0

@@ -65,8 +65,10 @@ def start_study(out: str | pathlib.Path) -> pathlib.Path:
 
 
 def log(msg: str) -> None:
-    """A progress line of a study, on stderr."""
-    print(msg, file=sys.stderr, flush=True)
+    """A progress line of a study, on stderr (one write: the lines of studies
+    run in threads do not interleave)."""
+    sys.stderr.write(f"{msg}\n")
+    sys.stderr.flush()
 
 
 def timed(fn: Callable[[], Any], repeats: int = 3) -> tuple[Any, float, float]:
