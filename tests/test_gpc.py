@@ -523,6 +523,21 @@ def test_adaptive_degree_by_loo():
         vp.AdaptiveDegree(2, min_order=3)
 
 
+def test_adaptive_degree_of_a_weighted_fit():
+    """Order selection on a Christoffel-weighted fit of a Gamma input: each
+    candidate is refitted with the points' weights, the cubic is exact from
+    order 3 (chosen, its LOO error at rounding) and its mean is E[1 + 2a + 3ab +
+    b^3] in closed form."""
+    laws = {"a": vp.Normal(0.0, 1.0), "b": vp.Gamma(3.0, 0.5)}
+    problem = vp.Problem(Polynomial(), laws, jnp.linspace(0, 1, 2))
+    rule = vp.Regression(weighting="christoffel")
+    pc = vp.gpc(problem, vp.AdaptiveDegree(5), rule, key=jax.random.key(0))
+    errors = dict(pc.loo_by_order)
+    assert pc.basis.order == 3 and errors[2] > 1e-4 and errors[3] < 1e-20
+    # E[b^3] of Gamma(k, theta): k (k + 1) (k + 2) theta^3 = 60 / 8.
+    assert float(pc.mean[0, 0]) == pytest.approx(1.0 + 7.5, rel=1e-10)
+
+
 class _Six(vp.AbstractModel):
     """A constant state: a polynomial of five orthonormal Legendre terms in six
     inputs on [-1, 1], written out by hand."""
