@@ -39,6 +39,18 @@ _RUN = _TEMPLATE.replace(
     "vp.megpc(p, 2, vp.AdaptiveSplitting(theta1=1e-2)).std",
 )
 _SMALL = _TEMPLATE.replace("CALLS", "vp.gpc(p, 2).std")
+# FORM through the solve, its gradient included (x1 at t = 2 above its mean
+# plus two std, normal inputs), and importance sampling around its design
+# point.
+_FORM = _TEMPLATE.replace('"uniform"', '"normal"').replace(
+    "out = [CALLS]",
+    "pc = vp.gpc(p, 2)\n"
+    "limit = float(pc.mean[100, 0] + 2 * pc.std[100, 0])\n"
+    "e = vp.Event(p, vp.qoi.Value(0, 2.0), limit)\n"
+    "r = vp.form(e, tol=1e-6)\n"
+    "s = vp.importance_sampling(e, r, key=jax.random.key(0), n=64)\n"
+    "out = [r.beta, s.probability]",
+)
 
 
 def _env(**extra):
@@ -73,6 +85,19 @@ def test_a_second_process_takes_every_program_from_the_cache(tmp_path):
     # never writes to the cache), diffrax's input checks included.
     assert second.get("cache_misses", 0) == 0
     assert second["cache_hits"] == second["compile_requests_use_cache"]
+    assert second["cache_hits"] == first["compile_requests_use_cache"]
+    assert second["digest"] == first["digest"]
+
+
+@pytest.mark.slow
+def test_form_programs_are_cached(tmp_path):
+    # FORM's compiled limit states return their solves' flags for the host to
+    # check (a staged check is a host callback, which JAX does not cache).
+    env = _env(VEHPC_COMPILATION_CACHE=str(tmp_path / "cache"))
+    first = _run(_FORM, env)
+    second = _run(_FORM, env)
+    assert first.get("cache_misses", 0) > 3
+    assert second.get("cache_misses", 0) == 0
     assert second["cache_hits"] == first["compile_requests_use_cache"]
     assert second["digest"] == first["digest"]
 

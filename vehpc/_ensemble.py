@@ -458,6 +458,7 @@ def solve_ensemble(
     y0: Float[Array, "batch states"] | None = None,
     ts: Float[Array, " times"] | None = None,
     across_processes: bool = False,
+    checked: bool = True,
 ) -> Float[Array, "batch times states"] | PyTree:
     """Solve `problem.model` for every row of physical parameter values `params`.
 
@@ -493,6 +494,12 @@ def solve_ensemble(
       over the global mesh of all processes' devices (every process passes the
       same `params`); `reduce` should then return what every process needs
       whole (e.g. moments: XLA's collectives sum over the processes).
+    - `checked`: `False` returns `(out, ok)`, the members' success flags
+      `(batch,)` beside the solution, unchecked, for a caller that compiles
+      the solve into a program of its own and checks the flags on the host
+      (`raise_failed`): a check staged under a transformation is a host
+      callback, which keeps a program out of the persistent compilation
+      cache. Host models are always checked.
 
     **Returns:** trajectories of shape `(batch, len(ts), n_states)`, or what
     `reduce` returns (stacked along a leading axis of `len(ts)` when
@@ -516,7 +523,8 @@ def solve_ensemble(
             reduce_args=reduce_args,
             at_times=reduce_at_times,
         )
-        return _solve_host(problem, _stack(columns), **kwargs, y0=y0, ts=ts)
+        out = _solve_host(problem, _stack(columns), **kwargs, y0=y0, ts=ts)
+        return out if checked else (out, np.ones(len(columns[0]), bool))
     # Integer values of the (float) uncertain parameters, as floats.
     columns = tuple(real_array(c) for c in columns)
     batch = columns[0].shape[0]
@@ -549,7 +557,21 @@ def solve_ensemble(
             ys, ok = solve(dataclasses.replace(integrator, layout="vmap"))
             if np.asarray(ok).all():
                 warnings.warn(STACKED_FAILED, RuntimeWarning, stacklevel=2)
+    if not checked:
+        return ys, ok
     return check_solved(problem, columns, ok, ys, labels=labels)
+
+
+def raise_failed(problem: Problem, columns, ok, what: str) -> None:
+    """Raise `SolveError` if any of the concrete flags `ok` (from
+    `solve_ensemble(..., checked=False)`) is false, naming the members of
+    `columns` that failed and `what` they were."""
+    ok = np.asarray(ok)
+    if not ok.all():
+        raise SolveError(
+            f"ODE solve failed for {failure_report(problem, columns, ok, None)} "
+            f"({what})"
+        )
 
 
 def padded_size(n: int) -> int:

@@ -21,10 +21,10 @@ from jaxtyping import Array, Float, PRNGKeyArray
 
 from ._dependence import GaussianCopula
 from ._distributions import AbstractDistribution
-from ._ensemble import solve_ensemble
+from ._ensemble import raise_failed, solve_ensemble
 from ._gpc import GPCResult
 from ._megpc import MEgPCResult
-from ._misc import check_int, on_device
+from ._misc import check_int, is_traced, on_device
 from ._problem import Problem, normal_columns
 from ._qoi import AbstractQoI, checked_qoi, member_values
 from ._sampling import AbstractSampler, check_key, sample_unit
@@ -169,7 +169,14 @@ class Event(eqx.Module):
 
     def limit_state(self, u: Float[Array, "n dim"]) -> Float[Array, " n"]:
         """`g(u) = limit - q(X(u))`; the event is `g <= 0`."""
+        return self._limit_state(u, True)[0]
+
+    def _limit_state(self, u, checked: bool):
+        """`g(u)` and whether each point's solve succeeded: checked (raising,
+        or staged under a transformation) if `checked`, else returned for the
+        host to check (`raise_failed`)."""
         columns = normal_columns(self.distributions, self.dependence, u)
+        ok = jnp.ones(u.shape[:1], bool)
         if self.problem is None:
             x = dict(zip(self.names, columns, strict=True))
             q = jnp.asarray(self.function(x))
@@ -198,8 +205,17 @@ class Event(eqx.Module):
                     columns,
                 ),
                 reduce_at_times=False,
+                checked=checked,
             )
-        return self.limit - q
+            if not checked:
+                q, ok = q
+        return self.limit - q, ok
+
+    def check(self, u, ok) -> None:
+        """`SolveError` naming the points `u` whose solve failed (`ok` false)."""
+        if self.problem is not None and not np.asarray(ok).all():
+            columns = normal_columns(self.distributions, self.dependence, on_device(u))
+            raise_failed(self.problem, columns, ok, "points of the limit state")
 
 
 def _surrogate_trajectories(result, z: Float[Array, "n dim"]):
@@ -217,28 +233,32 @@ def _surrogate_trajectories(result, z: Float[Array, "n dim"]):
     return result(jsp.ndtr(z))
 
 
+# The compiled limit states return their solves' flags instead of checking
+# them inside (a host callback, which keeps a program out of the persistent
+# compilation cache): the host checks them (`Event.check`).
 @eqx.filter_jit
 def _limit_state(event: Event, u):
-    return event.limit_state(u)
+    return event._limit_state(u, False)
 
 
 @eqx.filter_jit
 def _value_and_gradient(event: Event, u: Float[Array, " dim"]):
-    """`g(u)` and its gradient: reverse mode, or forward mode (one tangent per
-    input) when the problem's integrator asks for `diffrax.ForwardMode()`."""
+    """`g(u)`, its gradient and whether the solve succeeded: reverse mode, or
+    forward mode (one tangent per input) when the problem's integrator asks for
+    `diffrax.ForwardMode()`."""
 
     def g(v):
-        value = event.limit_state(v[None])[0]
-        return value, value
+        value, ok = event._limit_state(v[None], False)
+        return value[0], (value[0], ok[0])
 
     forward = event.problem is not None and isinstance(
         event.problem.integrator.adjoint, diffrax.ForwardMode
     )
     if forward:
-        gradient, value = jax.jacfwd(g, has_aux=True)(u)
+        gradient, (value, ok) = jax.jacfwd(g, has_aux=True)(u)
     else:
-        gradient, value = jax.grad(g, has_aux=True)(u)
-    return value, gradient
+        gradient, (value, ok) = jax.grad(g, has_aux=True)(u)
+    return value, gradient, ok
 
 
 @eqx.filter_jit
@@ -265,12 +285,12 @@ def _values(event: Event, u, chunk: int, unit: bool = False) -> np.ndarray:
         z = np.asarray(jsp.ndtri(u) if unit else u)
         pad = -n % chunk
         rows = np.concatenate([z, np.zeros((pad, dim))]) if pad else z
-        out = np.concatenate(
-            [
-                np.asarray(_limit_state(event, on_device(rows[i : i + chunk])))
-                for i in range(0, rows.shape[0], chunk)
-            ]
-        )[:n]
+        parts = []
+        for i in range(0, rows.shape[0], chunk):
+            g, ok = _limit_state(event, on_device(rows[i : i + chunk]))
+            event.check(rows[i : i + chunk], ok)
+            parts.append(np.asarray(g))
+        out = np.concatenate(parts)[:n]
     bad = np.flatnonzero(~np.isfinite(out))
     if bad.size:
         first = on_device(np.asarray(u[bad[0] : bad[0] + 1]))
@@ -347,7 +367,8 @@ def form(
     def evaluate(v):
         nonlocal evaluations
         evaluations += 1
-        value, gradient = _value_and_gradient(event, on_device(v))
+        value, gradient, ok = _value_and_gradient(event, on_device(v))
+        event.check(v[None], ok[None])
         value, gradient = float(value), np.asarray(gradient)
         if not (np.isfinite(value) and np.all(np.isfinite(gradient))):
             x = {k: float(c[0]) for k, c in event.inputs(on_device(v[None])).items()}
@@ -428,7 +449,12 @@ def reliability_index(event: Event, result: FORMResult) -> Float[Array, ""]:
             f"`result` must be a vehpc.FORMResult, got {type(result).__name__}"
         )
     u = jax.lax.stop_gradient(result.design_point)
-    g = _limit_state(event, u[None])[0]
+    g, ok = _limit_state(event, u[None])
+    if is_traced(ok):  # under the caller's transformation: a staged check
+        g = eqx.error_if(g, ~jnp.all(ok), "vehpc: ODE solve failed at u*")
+    else:
+        event.check(u[None], ok)
+    g = g[0]
     norm = jax.lax.stop_gradient(jnp.linalg.norm(result.gradient))
     return jax.lax.stop_gradient(result.beta) + (g - jax.lax.stop_gradient(g)) / norm
 
