@@ -1,5 +1,6 @@
 """Generalised polynomial chaos by collocation (paper section 3.1)."""
 
+import dataclasses
 import pathlib
 
 import equinox as eqx
@@ -34,6 +35,7 @@ from ._statistics import (
     quantiles_by_time,
     safe_sqrt,
     standardised_moment,
+    state_positions,
     surrogate_density,
     window_weights,
 )
@@ -78,6 +80,7 @@ class GPCResult(eqx.Module):
     cv_by_terms: tuple[tuple[int, float], ...] | None = eqx.field(
         default=None, static=True
     )
+    state_names: tuple[str, ...] | None = eqx.field(default=None, static=True)
 
     @property
     def mean(self) -> Float[Array, "times states"]:
@@ -90,6 +93,18 @@ class GPCResult(eqx.Module):
     @property
     def std(self) -> Float[Array, "times states"]:
         return _moments(self.coefficients)[2]
+
+    def sel(self, state) -> "GPCResult":
+        """The expansion of `state` alone: a name of `state_names` (the model's,
+        e.g. `"x1"`), an integer index, or a sequence of them; the states axis
+        is kept (`sel("x1").std` is `(times, 1)`)."""
+        i, names = state_positions(self.state_names, state, self.coefficients.shape[-1])
+        return dataclasses.replace(
+            self,
+            coefficients=self.coefficients[..., i],
+            evaluations=self.evaluations[..., i],
+            state_names=names,
+        )
 
     def save(self, path) -> pathlib.Path:
         """Write this result to `path`, a `.npz` file that `vehpc.load` reads
@@ -563,6 +578,7 @@ def gpc(
         qoi=qoi,
         loo_by_order=loo_by_order,
         cv_by_terms=cv_by_terms,
+        state_names=problem.state_names if qoi is None else None,
     )
 
 

@@ -1,5 +1,6 @@
 """Monte Carlo with random and structured sampling (paper section 2)."""
 
+import dataclasses
 import os
 import pathlib
 
@@ -17,7 +18,13 @@ from ._problem import Problem, physical_columns
 from ._progress import AbstractProgressMeter, progress_meter_of
 from ._qoi import AbstractQoI, checked_qoi, member_values
 from ._sampling import AbstractSampler, check_key, sampler_of
-from ._statistics import Histogram, Moments, check_levels, safe_sqrt
+from ._statistics import (
+    Histogram,
+    Moments,
+    check_levels,
+    safe_sqrt,
+    state_positions,
+)
 
 
 class MonteCarloResult(eqx.Module):
@@ -50,6 +57,7 @@ class MonteCarloResult(eqx.Module):
     n: int = eqx.field(static=True)
     names: tuple[str, ...] = eqx.field(static=True)
     sampler: AbstractSampler = eqx.field(static=True)
+    state_names: tuple[str, ...] | None = eqx.field(default=None, static=True)
 
     @property
     def std(self) -> Float[Array, "times states"]:
@@ -58,6 +66,26 @@ class MonteCarloResult(eqx.Module):
     @property
     def sem(self) -> Float[Array, "times states"]:
         return self.std / np.sqrt(self.n)
+
+    def sel(self, state) -> "MonteCarloResult":
+        """The statistics of `state` alone: a name of `state_names` (the
+        model's, e.g. `"x1"`), an integer index, or a sequence of them; the
+        states axis is kept."""
+        i, names = state_positions(self.state_names, state, self.mean.shape[-1])
+        h = self.histogram
+        if h is not None:
+            h = Histogram(h.times, h.edges[i], h.counts[:, i])
+        kept = self.trajectories
+        return dataclasses.replace(
+            self,
+            mean=self.mean[..., i],
+            var=self.var[..., i],
+            _skewness=self._skewness[..., i],
+            _kurtosis=self._kurtosis[..., i],
+            trajectories=None if kept is None else kept[..., i],
+            histogram=h,
+            state_names=names,
+        )
 
     def save(self, path) -> pathlib.Path:
         """Write this result to `path`, a `.npz` file that `vehpc.load` reads
@@ -449,4 +477,5 @@ def monte_carlo(
         n=n,
         names=problem.names,
         sampler=sampler,
+        state_names=problem.state_names if qoi is None else None,
     )

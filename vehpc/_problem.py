@@ -392,6 +392,13 @@ class Problem(eqx.Module):
         return len(self.names)
 
     @property
+    def state_names(self) -> tuple[str, ...] | None:
+        """The model's names of its states (`state_names`; a host model's
+        `output_names`), `None` where it declares none."""
+        names = getattr(self.model, "state_names", None)
+        return getattr(self.model, "output_names", None) if names is None else names
+
+    @property
     def germs(self) -> tuple[AbstractDistribution, ...]:
         """The laws of the independent variables the methods work in: the inputs'
         own laws, standard normals under a `GaussianCopula`, or for a chain of

@@ -237,3 +237,37 @@ def window_weights(ts: np.ndarray, window) -> np.ndarray:
     weights[1:] += 0.5 * dt
     weights[:-1] += 0.5 * dt
     return weights
+
+
+def state_positions(
+    names: tuple[str, ...] | None, state, n_states: int
+) -> tuple[np.ndarray, tuple[str, ...] | None]:
+    """The positions of `state` along a states axis of `n_states`, and their
+    names: `state` is a name of `names` (the model's `state_names`), an
+    integer index (negative from the end), or a sequence of them."""
+    many = isinstance(state, (list, tuple))
+    picks = list(state) if many else [state]
+    if not picks:
+        raise ValueError("`state` names no state")
+    out = []
+    for s in picks:
+        if isinstance(s, str):
+            if names is None or s not in names:
+                known = (
+                    "the model declares no state_names"
+                    if names is None
+                    else (f"the states are {names}")
+                )
+                raise ValueError(f"`state` {s!r} is not a state's name: {known}")
+            out.append(names.index(s))
+        elif isinstance(s, (int, np.integer)) and not isinstance(s, bool):
+            if not -n_states <= s < n_states:
+                raise ValueError(f"`state` {s} is out of range for {n_states} states")
+            out.append(int(s) % n_states)
+        else:
+            raise TypeError(
+                f"`state` must be a state's name, an integer or a sequence of "
+                f"them, got {s!r}"
+            )
+    positions = np.asarray(out)
+    return positions, None if names is None else tuple(names[i] for i in out)

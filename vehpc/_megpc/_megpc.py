@@ -222,4 +222,5 @@ def megpc(
         member_steps=steps,
         names=problem.names,
         rule=rule,
+        state_names=problem.state_names if qoi is None else None,
     )

@@ -1,5 +1,6 @@
 """The result of MEgPC: a piecewise gPC expansion and its moments (eqs 18-21)."""
 
+import dataclasses
 import itertools
 import pathlib
 
@@ -21,6 +22,7 @@ from .._statistics import (
     quantiles_by_time,
     safe_sqrt,
     standardised_moment,
+    state_positions,
     surrogate_density,
 )
 from ._element import Element
@@ -77,6 +79,7 @@ class MEgPCResult(eqx.Module):
     member_steps: int | None
     names: tuple[str, ...] = eqx.field(static=True)
     rule: AbstractCollocation = eqx.field(static=True)
+    state_names: tuple[str, ...] | None = eqx.field(default=None, static=True)
 
     @property
     def probabilities(self) -> Float[Array, " elements"]:
@@ -115,6 +118,15 @@ class MEgPCResult(eqx.Module):
         positive = var > DETERMINISTIC**2 * jnp.sum(sq, axis=1)
         denom = jnp.where(positive, var, 1.0)
         return jnp.where(positive, jnp.sum(sq[:, top], axis=1) / denom, 0.0)
+
+    def sel(self, state) -> "MEgPCResult":
+        """The expansion of `state` alone: a name of `state_names` (the model's,
+        e.g. `"x1"`), an integer index, or a sequence of them; the states axis
+        is kept."""
+        i, names = state_positions(self.state_names, state, self.coefficients.shape[-1])
+        return dataclasses.replace(
+            self, coefficients=self.coefficients[..., i], state_names=names
+        )
 
     def save(self, path) -> pathlib.Path:
         """Write this result to `path`, a `.npz` file that `vehpc.load` reads
