@@ -55,3 +55,25 @@ def test_a_model_without_names():
     np.testing.assert_array_equal(pc.sel(0).std, pc.std)
     with pytest.raises(ValueError, match="declares no state_names"):
         pc.sel("y")
+
+
+def test_labelled_arrays_and_tidy_tables():
+    pytest.importorskip("xarray")
+    pc = vp.gpc(PROBLEM, 2)
+    ds = pc.to_xarray()
+    assert ds["std"].dims == ("time", "state")
+    np.testing.assert_array_equal(ds["std"].sel(state="x1").values, pc.std[:, 0])
+    np.testing.assert_array_equal(ds["time"].values, PROBLEM.ts)
+    assert list(ds["term"].values) == ["1", "ku^1", "ku^2"]
+    np.testing.assert_array_equal(
+        ds["coefficients"].sel(term="ku^1").values, pc.coefficients[1]
+    )
+    mc = vp.monte_carlo(PROBLEM, 32, key=jax.random.key(0))
+    assert mc.to_xarray().attrs["samples"] == 32
+    table = mc.to_dataframe()
+    assert list(table.columns) == ["time", "state", "mean", "var", "std"]
+    assert len(table) == 21 * 4
+    row = table[(table.state == "x2") & (table.time == PROBLEM.ts[10])]
+    assert float(row["mean"].iloc[0]) == float(mc.mean[10, 2])
+    me = vp.megpc(PROBLEM, 2, elements=2)
+    assert me.to_xarray().attrs["elements"] == 2

@@ -1,7 +1,6 @@
 """Generalised polynomial chaos by collocation (paper section 3.1)."""
 
 import dataclasses
-import pathlib
 
 import equinox as eqx
 import jax
@@ -20,7 +19,7 @@ from ._collocation import (
     rule_of,
 )
 from ._ensemble import padded_size, solve_ensemble
-from ._io import save
+from ._io import AbstractResult
 from ._misc import check_index, check_int, is_traced, leading, on_device
 from ._model import AbstractHostModel
 from ._multiindex import AbstractTruncation, AdaptiveDegree
@@ -41,7 +40,7 @@ from ._statistics import (
 )
 
 
-class GPCResult(eqx.Module):
+class GPCResult(AbstractResult):
     """A gPC expansion of the trajectories: `y(t, xi) = sum_j c_j(t) Phi_j(xi)`.
 
     - `coefficients`: `(n_terms, times, states)`, in the basis's graded order.
@@ -105,11 +104,6 @@ class GPCResult(eqx.Module):
             evaluations=self.evaluations[..., i],
             state_names=names,
         )
-
-    def save(self, path) -> pathlib.Path:
-        """Write this result to `path`, a `.npz` file that `vehpc.load` reads
-        back (`vehpc.save`)."""
-        return save(path, self)
 
     def sobol(self, window: tuple[float, float] | None = None) -> SobolIndices:
         """First-order, second-order and total Sobol indices at every time and

@@ -205,3 +205,28 @@ def load(path: str | os.PathLike):
             f"{header.get('vehpc')}): upgrade vehpc to load it"
         )
     return reader.decode(header.get("tree"))
+
+
+class AbstractResult(eqx.Module):
+    """What every result of vehpc's methods can do beyond its statistics: be
+    saved (`save`, read back by `vehpc.load`) and labelled (`to_xarray`,
+    `to_dataframe`, with the `labelled` extra)."""
+
+    def save(self, path) -> pathlib.Path:
+        """Write this result to `path`, a `.npz` file that `vehpc.load` reads
+        back (`vehpc.save`)."""
+        return save(path, self)
+
+    def to_xarray(self):
+        """The statistics as an `xarray.Dataset`: dims `time` and `state` (the
+        model's `state_names`), a gPC result's coefficients along `term`."""
+        from ._labelled import to_xarray
+
+        return to_xarray(self)
+
+    def to_dataframe(self):
+        """The statistics as a tidy `pandas.DataFrame`: one row per time and
+        state, columns `time`, `state`, `mean`, `var`, `std`."""
+        from ._labelled import to_dataframe
+
+        return to_dataframe(self)

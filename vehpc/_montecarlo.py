@@ -2,7 +2,6 @@
 
 import dataclasses
 import os
-import pathlib
 
 import equinox as eqx
 import jax
@@ -11,7 +10,7 @@ import numpy as np
 from jaxtyping import Array, ArrayLike, Float, PRNGKeyArray
 
 from ._ensemble import SolveError, save_each, solve_ensemble
-from ._io import save
+from ._io import AbstractResult
 from ._misc import check_int, is_traced, on_device
 from ._model import AbstractModel, state_shape
 from ._problem import Problem, physical_columns
@@ -27,7 +26,7 @@ from ._statistics import (
 )
 
 
-class MonteCarloResult(eqx.Module):
+class MonteCarloResult(AbstractResult):
     """Sample statistics of the trajectories.
 
     - `mean`, `var`, `std`: `(times, states)`; `var` is the unbiased estimator
@@ -86,11 +85,6 @@ class MonteCarloResult(eqx.Module):
             histogram=h,
             state_names=names,
         )
-
-    def save(self, path) -> pathlib.Path:
-        """Write this result to `path`, a `.npz` file that `vehpc.load` reads
-        back (`vehpc.save`)."""
-        return save(path, self)
 
     def skewness(self) -> Float[Array, "times states"]:
         """The sample skewness `sqrt(n) M3 / M2^1.5` per time and state."""

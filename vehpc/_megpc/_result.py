@@ -2,7 +2,6 @@
 
 import dataclasses
 import itertools
-import pathlib
 
 import equinox as eqx
 import jax
@@ -12,7 +11,7 @@ from jaxtyping import Array, ArrayLike, Float, Int, PRNGKeyArray
 
 from .._basis import PolynomialBasis
 from .._collocation import AbstractCollocation, TensorGauss
-from .._io import save
+from .._io import AbstractResult
 from .._misc import check_int, on_device
 from .._sampling import AbstractSampler, sample_unit
 from .._statistics import (
@@ -29,7 +28,7 @@ from ._element import Element
 from ._local import LocalBuilder, axis_rules, element_basis
 
 
-class MEgPCResult(eqx.Module):
+class MEgPCResult(AbstractResult):
     """A piecewise gPC expansion over a partition of the unit cube of `u`.
 
     - `coefficients`: `(n_elements, n_terms, times, states)`, element `k`'s
@@ -127,11 +126,6 @@ class MEgPCResult(eqx.Module):
         return dataclasses.replace(
             self, coefficients=self.coefficients[..., i], state_names=names
         )
-
-    def save(self, path) -> pathlib.Path:
-        """Write this result to `path`, a `.npz` file that `vehpc.load` reads
-        back (`vehpc.save`)."""
-        return save(path, self)
 
     def skewness(self) -> Float[Array, "times states"]:
         """The piecewise expansion's skewness `E[(y - mean)^3] / std^3`, exact:
