@@ -30,6 +30,18 @@ class Decay(vp.AbstractModel):
         return jnp.stack([jnp.asarray(self.y0, dtype=float)])
 
 
+class BlowUp(vp.AbstractModel):
+    """dy/dt = k y^2, y(0) = 1: y = 1 / (1 - k t), infinite at t = 1/k."""
+
+    k: float | jax.Array = 0.5
+
+    def vector_field(self, t, y):
+        return self.k * y**2
+
+    def initial_state(self):
+        return jnp.ones(1)
+
+
 class Constant(vp.AbstractModel):
     """A constant state `f(a, b, c)` of the model's fields."""
 

@@ -5,7 +5,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
-from helpers import Decay, quarter_car_rhs, scipy_solve, sine_road
+from helpers import BlowUp, Decay, quarter_car_rhs, scipy_solve, sine_road
 
 import vehpc as vp
 
@@ -87,39 +87,27 @@ def test_params_of_the_wrong_shape_are_refused():
         vp.solve_ensemble(problem, (jnp.ones(3),))
 
 
-class Blowup(vp.AbstractModel):
-    """dy/dt = a y^2, y(0) = 1: finite-time blow-up at t = 1/a."""
-
-    a: float | jax.Array = 0.1
-
-    def vector_field(self, t, y):
-        return self.a * y**2
-
-    def initial_state(self):
-        return jnp.ones(1)
-
-
 @pytest.mark.parametrize("layout", ["stacked", "vmap"])
 def test_failed_member_is_reported(layout):
     problem = vp.Problem(
-        Blowup(),
-        {"a": vp.Uniform(0.1, 1.0)},
+        BlowUp(),
+        {"k": vp.Uniform(0.1, 1.0)},
         jnp.linspace(0.0, 2.0, 5),
         vp.Integrator(layout=layout, max_steps=2000),
     )
-    params = jnp.array([[0.1], [0.2], [0.9], [0.3]])  # only a = 0.9 blows up
-    with pytest.raises(vp.SolveError, match=r"1 of 4 members: member 2 \(a=0\.9\)"):
+    params = jnp.array([[0.1], [0.2], [0.9], [0.3]])  # only k = 0.9 blows up
+    with pytest.raises(vp.SolveError, match=r"1 of 4 members: member 2 \(k=0\.9\)"):
         vp.solve_ensemble(problem, params)
 
 
 def test_failed_collocation_node_and_sample_are_named():
     problem = vp.Problem(
-        Blowup(),
-        {"a": vp.Uniform(0.2, 0.8)},
+        BlowUp(),
+        {"k": vp.Uniform(0.2, 0.8)},
         jnp.linspace(0.0, 2.0, 5),
         vp.Integrator(max_steps=2000),
     )
-    # Nodes above a = 0.5 blow up before t = 2.
+    # Nodes above k = 0.5 blow up before t = 2.
     # The three nodes are solved in a padded batch; its copies are not counted.
     with pytest.raises(vp.SolveError, match=r"of 3 members: collocation node 2"):
         vp.gpc(problem, order=2)

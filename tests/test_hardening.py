@@ -22,6 +22,7 @@ import numpy as np
 import pytest
 import scipy.integrate as si
 import scipy.stats as st
+from helpers import BlowUp
 
 import vehpc as vp
 from vehpc import _collocation
@@ -270,7 +271,7 @@ def test_jit_of_every_method_in_a_fresh_process():
 def test_chunked_monte_carlo_failure_says_where_it_stopped():
     # k > 1 blows up before t = 1: about 2 in 7 of the samples fail.
     problem = vp.Problem(
-        _BlowUp(),
+        BlowUp(),
         {"k": vp.Uniform(0.1, 1.5)},
         jnp.linspace(0.0, 1.0, 3),
         vp.Integrator(max_steps=2000),
@@ -321,20 +322,8 @@ class _Twice(Mapping):
         return 2
 
 
-class _BlowUp(vp.AbstractModel):
-    """dy/dt = k y^2, y(0) = 1: y = 1 / (1 - k t), infinite at t = 1/k."""
-
-    k: float = 0.5
-
-    def vector_field(self, t, y):
-        return self.k * y**2
-
-    def initial_state(self):
-        return jnp.ones(1)
-
-
 BLOW_UP = vp.Problem(
-    _BlowUp(), {"k": vp.Uniform(0.5, 2.5)}, TS5, vp.Integrator(max_steps=500)
+    BlowUp(), {"k": vp.Uniform(0.5, 2.5)}, TS5, vp.Integrator(max_steps=500)
 )
 
 BAD = {
@@ -346,7 +335,7 @@ BAD = {
     "failed solve under vmap": (
         lambda: jax.vmap(
             lambda lo: (
-                vp.gpc(vp.Problem(_BlowUp(), {"k": vp.Uniform(lo, 2.5)}, TS5), 2).std
+                vp.gpc(vp.Problem(BlowUp(), {"k": vp.Uniform(lo, 2.5)}, TS5), 2).std
             )
         )(jnp.array([0.5, 0.6])),
         Exception,
@@ -355,7 +344,7 @@ BAD = {
     "failed solve under grad": (
         lambda: jax.grad(
             lambda lo: vp.gpc(
-                vp.Problem(_BlowUp(), {"k": vp.Uniform(lo, 2.5)}, TS5), 2
+                vp.Problem(BlowUp(), {"k": vp.Uniform(lo, 2.5)}, TS5), 2
             ).std.sum()
         )(0.5),
         vp.SolveError,

@@ -11,6 +11,7 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 from helpers import (
+    BlowUp,
     Constant,
     Decay,
     KraichnanOrszag,
@@ -827,31 +828,19 @@ def test_gamma_input():
     assert errors[-1, 0] < 0.015 and errors[-1, 1] < 0.08
 
 
-class _Blowup(vp.AbstractModel):
-    """y' = a y^2, y(0) = 1: infinite at t = 1 / a."""
-
-    a: float | jnp.ndarray = 0.5
-
-    def vector_field(self, t, y):
-        return self.a * y**2
-
-    def initial_state(self):
-        return jnp.ones(1)
-
-
 @pytest.mark.parametrize("layout", ["stacked", "vmap"])
 def test_adaptive_failed_node_is_named(layout):
-    # Nodes above a = 0.5 blow up before t = 2, inside the window that holds
-    # 1 / a: the error names the element, node, window and parameter value.
+    # Nodes above k = 0.5 blow up before t = 2, inside the window that holds
+    # 1 / k: the error names the element, node, window and parameter value.
     problem = vp.Problem(
-        _Blowup(),
-        {"a": vp.Uniform(0.2, 0.8)},
+        BlowUp(),
+        {"k": vp.Uniform(0.2, 0.8)},
         jnp.linspace(0.0, 2.0, 21),
         vp.Integrator(layout=layout, max_steps=2000),
     )
     with pytest.raises(
         vp.SolveError,
-        match=r"element \d+ node \d+ \(window t = [\d.]+ to [\d.]+\) \(a=0\.[5-8]",
+        match=r"element \d+ node \d+ \(window t = [\d.]+ to [\d.]+\) \(k=0\.[5-8]",
     ):
         vp.megpc(problem, 2, vp.AdaptiveSplitting(check_every=2))
 

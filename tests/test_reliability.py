@@ -7,7 +7,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
-from helpers import Decay
+from helpers import BlowUp, Decay
 from scipy.stats import norm
 
 import vehpc as vp
@@ -67,24 +67,12 @@ def test_form_through_the_ode_solve():
     assert abs(checked.probability / norm.sf(beta) - 1) < 3 * checked.cov
 
 
-class _BlowUp(vp.AbstractModel):
-    """dy/dt = k y^2, y(0) = 1: y = 1 / (1 - k t) blows up at t = 1 / k."""
-
-    k: float | jax.Array = 0.3
-
-    def vector_field(self, t, y):
-        return self.k * y**2
-
-    def initial_state(self):
-        return jnp.ones(1)
-
-
 def test_failed_solve_in_form_is_named():
     # FORM walks from k = 0.3 towards larger y(2), hence larger k; past k = 0.5
     # the solve cannot reach t = 2. Its compiled limit state returns the flags
     # and the host names the point.
     problem = vp.Problem(
-        _BlowUp(),
+        BlowUp(),
         {"k": vp.Normal(0.3, 0.05)},
         jnp.linspace(0.0, 2.0, 5),
         vp.Integrator(max_steps=500),
