@@ -238,7 +238,9 @@ class GPCResult(AbstractResult):
                 f"used {self.rule!r}"
             )
         psi = self.basis(self.nodes)
-        weights = _weights(self.rule, psi)
+        weights = None
+        if _weighted(self.rule):  # `christoffel_weights`, in JAX
+            weights = psi.shape[1] / jnp.sum(psi**2, axis=1)
         return _loo(psi, self.evaluations, self.coefficients, corrected, weights)
 
     def __call__(
@@ -422,16 +424,12 @@ def gpc_design(
         return basis, rule.design(basis, problem.standard_icdf, key)
 
 
+def _weighted(rule) -> bool:
+    """Whether `rule`'s least-squares fit weights its rows (Christoffel's)."""
+    return getattr(rule, "weighting", "none") == "christoffel"
+
+
 @eqx.filter_jit
-def _weights(rule, psi):
-    """The rows' weights of `rule`'s least-squares fit (Christoffel's, from the
-    design matrix `psi`), `None` for a plain fit."""
-    if getattr(rule, "weighting", "none") != "christoffel":
-        return None
-    psi = jnp.asarray(psi)
-    return psi.shape[1] / jnp.sum(psi**2, axis=1)  # `christoffel_weights`
-
-
 def _loo(psi, ys, coefficients, corrected: bool, weights=None):
     """`GPCResult.loo` from the design matrix `psi` `(n, P)` at the nodes, of
     the fit weighted by `weights` `(n,)` if given: the leave-one-out residuals
@@ -591,7 +589,7 @@ def _select_order(adaptive, rule, problem: Problem, largest: PolynomialBasis, xi
     psi = np.asarray(largest(xi), np.float64)
     # A weighted fit keeps the weights of the points' measure, the largest
     # basis' induced one.
-    weights = None if _weights(rule, psi) is None else christoffel_weights(psi)
+    weights = christoffel_weights(psi) if _weighted(rule) else None
     root = np.ones((len(psi), 1)) if weights is None else np.sqrt(weights)[:, None]
     on_weights = None if weights is None else on_device(weights)
     errors, fits = {}, {}

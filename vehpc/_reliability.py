@@ -211,7 +211,7 @@ class Event(eqx.Module):
                 q, ok = q
         return self.limit - q, ok
 
-    def check(self, u, ok) -> None:
+    def _check(self, u, ok) -> None:
         """`SolveError` naming the points `u` whose solve failed (`ok` false)."""
         if self.problem is not None and not np.asarray(ok).all():
             columns = normal_columns(self.distributions, self.dependence, on_device(u))
@@ -235,7 +235,7 @@ def _surrogate_trajectories(result, z: Float[Array, "n dim"]):
 
 # The compiled limit states return their solves' flags instead of checking
 # them inside (a host callback, which keeps a program out of the persistent
-# compilation cache): the host checks them (`Event.check`).
+# compilation cache): the host checks them (`Event._check`).
 @eqx.filter_jit
 def _limit_state(event: Event, u):
     return event._limit_state(u, False)
@@ -288,7 +288,7 @@ def _values(event: Event, u, chunk: int, unit: bool = False) -> np.ndarray:
         parts = []
         for i in range(0, rows.shape[0], chunk):
             g, ok = _limit_state(event, on_device(rows[i : i + chunk]))
-            event.check(rows[i : i + chunk], ok)
+            event._check(rows[i : i + chunk], ok)
             parts.append(np.asarray(g))
         out = np.concatenate(parts)[:n]
     bad = np.flatnonzero(~np.isfinite(out))
@@ -368,7 +368,7 @@ def form(
         nonlocal evaluations
         evaluations += 1
         value, gradient, ok = _value_and_gradient(event, on_device(v))
-        event.check(v[None], ok[None])
+        event._check(v[None], ok[None])
         value, gradient = float(value), np.asarray(gradient)
         if not (np.isfinite(value) and np.all(np.isfinite(gradient))):
             x = {k: float(c[0]) for k, c in event.inputs(on_device(v[None])).items()}
@@ -453,7 +453,7 @@ def reliability_index(event: Event, result: FORMResult) -> Float[Array, ""]:
     if is_traced(ok):  # under the caller's transformation: a staged check
         g = eqx.error_if(g, ~jnp.all(ok), "vehpc: ODE solve failed at u*")
     else:
-        event.check(u[None], ok)
+        event._check(u[None], ok)
     g = g[0]
     norm = jax.lax.stop_gradient(jnp.linalg.norm(result.gradient))
     return jax.lax.stop_gradient(result.beta) + (g - jax.lax.stop_gradient(g)) / norm
