@@ -7,7 +7,13 @@ jitted diffrax ensemble solve, differentiable end to end.
 
 import importlib.metadata
 
-from . import models as models, physics as physics, qoi as qoi, terrain as terrain
+from . import (
+    models as models,
+    physics as physics,
+    plot as plot,
+    qoi as qoi,
+    terrain as terrain,
+)
 from ._basis import PolynomialBasis as PolynomialBasis
 from ._collocation import (
     ECM as ECM,

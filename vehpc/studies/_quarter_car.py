@@ -23,7 +23,15 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from .. import AdaptiveSplitting, Problem, from_sigma_u, gpc, megpc, monte_carlo
+from .. import (
+    AdaptiveSplitting,
+    Problem,
+    from_sigma_u,
+    gpc,
+    megpc,
+    monte_carlo,
+    plot,
+)
 from ..models import QuarterCar, SineRoad, StepRoad
 from ._report import (
     Report,
@@ -113,9 +121,14 @@ def _study(variant: str, road: str, distribution: str, n_mc: int, log) -> dict:
         "ref_std": ref_std,
         "errors": {k: _max_error(v, ref_std) for k, v in std.items()},
         "ref_error": _max_error(np.asarray(lower.std[:, 0]), ref_std),
-        "fan": np.asarray(fan.trajectories[:, :, 0]),
+        "results": {
+            "SMC": mc,
+            "gPC": pc,
+            "MEgPC": me,
+            "reference": ref,
+            "fan": fan,
+        },
         "elements": (len(me.elements), len(again.elements)),
-        "n_elements": np.asarray(me.n_elements),
         "sobol_first": {k: np.asarray(v[:, 0]) for k, v in ref.sobol().first.items()},
         "n_mc": n_mc,
     }
@@ -228,7 +241,7 @@ def _figures(plt, results: list[dict], out: pathlib.Path) -> list[pathlib.Path]:
         fans = [r for r in rows if r["distribution"] == "uniform"] or rows[:1]
         fig, axes = plt.subplots(1, len(fans), figsize=(6 * len(fans), 3.5))
         for ax, r in zip(np.atleast_1d(axes), fans, strict=True):
-            ax.plot(r["ts"], r["fan"].T, lw=0.6, color="C0", alpha=0.6)
+            plot.fan(r["results"]["fan"], "x1", ax=ax)
             ax.set_xlabel("t [s]")
             ax.set_ylabel("x1 [m]")
             ax.set_title(f"{r['road']} road: x1 for {FAN_SAMPLES} sampled (ks, ku)")
@@ -238,15 +251,17 @@ def _figures(plt, results: list[dict], out: pathlib.Path) -> list[pathlib.Path]:
             fig, (ax, bx) = plt.subplots(
                 2, 1, figsize=(7, 4.5), sharex=True, height_ratios=(3, 1)
             )
-            ax.plot(r["ts"], r["std"]["SMC"], label=f"SMC ({r['n_mc']} runs)")
-            ax.plot(r["ts"], r["std"]["gPC"], "--", label="gPC P=3")
-            ax.plot(r["ts"], r["std"]["MEgPC"], "-.", label="MEgPC P=3")
-            ax.plot(r["ts"], r["ref_std"], ":", color="k", label="reference")
+            got = r["results"]
+            runs = {
+                f"SMC ({r['n_mc']} runs)": got["SMC"],
+                "gPC P=3": got["gPC"],
+                "MEgPC P=3": got["MEgPC"],
+            }
+            plot.compare(runs, "x1", reference=got["reference"], ax=ax)
             ax.set_ylabel("std(x1) [m]")
             ax.set_title(f"{variant}: {r['road']} road, {r['distribution']} inputs")
             ax.legend(fontsize=8)
-            bx.step(r["ts"], r["n_elements"], where="post", color="C2")
-            bx.set_ylabel("elements")
+            plot.elements(got["MEgPC"], ax=bx, color="C2")
             bx.set_xlabel("t [s]")
             names.append(
                 save_figure(
