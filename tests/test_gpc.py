@@ -63,7 +63,8 @@ def test_decay_moments_one_input(law, nodes):
     if (law, nodes) == ("gamma", "regression"):
         # Unweighted least squares on a finite sample leaves a degree-8 Laguerre
         # expansion uncontrolled in the Gamma tail beyond the sampled range, so
-        # its L2 norm (the variance) is wrong by 20-60% at any oversampling; a
+        # its L2 norm (the variance) is wrong by 13-120% (four keys, 2 to 5
+        # points a term); a
         # known limitation of plain regression for unbounded laws, which the
         # Christoffel-weighted fit of the induced measure's points removes.
         pytest.skip("plain regression does not control the Gamma tail")
