@@ -78,7 +78,7 @@ def test_failed_solve_in_form_is_named():
         vp.Integrator(max_steps=500),
     )
     event = vp.Event(problem, qoi.Value(0, 2.0), 1e6)
-    named = r"1 of 1 members: member 0 \(k=[0-9.e+]+\) \(points of the limit state\)"
+    named = r"1 of 1 members: limit-state point 0 \(k=[0-9.e+]+\)"
     with pytest.raises(vp.SolveError, match=named):
         vp.form(event)
 

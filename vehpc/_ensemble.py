@@ -497,7 +497,7 @@ def solve_ensemble(
     - `checked`: `False` returns `(out, ok)`, the members' success flags
       `(batch,)` beside the solution, unchecked, for a caller that compiles
       the solve into a program of its own and checks the flags on the host
-      (`raise_failed`): a check staged under a transformation is a host
+      (`check_solved`): a check staged under a transformation is a host
       callback, which keeps a program out of the persistent compilation
       cache. Host models are always checked.
 
@@ -560,18 +560,6 @@ def solve_ensemble(
     if not checked:
         return ys, ok
     return check_solved(problem, columns, ok, ys, labels=labels)
-
-
-def raise_failed(problem: Problem, columns, ok, what: str) -> None:
-    """Raise `SolveError` if any of the concrete flags `ok` (from
-    `solve_ensemble(..., checked=False)`) is false, naming the members of
-    `columns` that failed and `what` they were."""
-    ok = np.asarray(ok)
-    if not ok.all():
-        raise SolveError(
-            f"ODE solve failed for {failure_report(problem, columns, ok, None)} "
-            f"({what})"
-        )
 
 
 def padded_size(n: int) -> int:

@@ -21,7 +21,7 @@ from jaxtyping import Array, Float, PRNGKeyArray
 
 from ._dependence import GaussianCopula
 from ._distributions import AbstractDistribution
-from ._ensemble import raise_failed, solve_ensemble
+from ._ensemble import check_solved, solve_ensemble
 from ._gpc import GPCResult
 from ._megpc import MEgPCResult
 from ._misc import check_int, is_traced, on_device
@@ -174,7 +174,7 @@ class Event(eqx.Module):
     def _limit_state(self, u, checked: bool):
         """`g(u)` and whether each point's solve succeeded: checked (raising,
         or staged under a transformation) if `checked`, else returned for the
-        host to check (`raise_failed`)."""
+        host to check (`_check`)."""
         columns = normal_columns(self.distributions, self.dependence, u)
         ok = jnp.ones(u.shape[:1], bool)
         if self.problem is None:
@@ -215,7 +215,8 @@ class Event(eqx.Module):
         """`SolveError` naming the points `u` whose solve failed (`ok` false)."""
         if self.problem is not None and not np.asarray(ok).all():
             columns = normal_columns(self.distributions, self.dependence, on_device(u))
-            raise_failed(self.problem, columns, ok, "points of the limit state")
+            labels = [f"limit-state point {i}" for i in range(len(ok))]
+            check_solved(self.problem, columns, np.asarray(ok), None, labels=labels)
 
 
 def _surrogate_trajectories(result, z: Float[Array, "n dim"]):
