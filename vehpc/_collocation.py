@@ -533,10 +533,11 @@ WEIGHTINGS = ("none", "christoffel")
 _SCORES = np.linspace(-8.0, 8.0, 4001)
 
 
-def christoffel_weights(matrix: np.ndarray) -> np.ndarray:
+def christoffel_weights(matrix):
     """`P / sum_j phi_j(x_i)^2` of each row of a design matrix `(n, P)` of an
-    orthonormal basis: the weights of `Regression(weighting="christoffel")`."""
-    return matrix.shape[1] / np.sum(matrix**2, axis=1)
+    orthonormal basis (a numpy or a JAX array): the weights of
+    `Regression(weighting="christoffel")`."""
+    return matrix.shape[1] / (matrix**2).sum(axis=1)
 
 
 def induced_points(

@@ -238,9 +238,7 @@ class GPCResult(AbstractResult):
                 f"used {self.rule!r}"
             )
         psi = self.basis(self.nodes)
-        weights = None
-        if _weighted(self.rule):  # `christoffel_weights`, in JAX
-            weights = psi.shape[1] / jnp.sum(psi**2, axis=1)
+        weights = christoffel_weights(psi) if _weighted(self.rule) else None
         return _loo(psi, self.evaluations, self.coefficients, corrected, weights)
 
     def __call__(

@@ -47,14 +47,14 @@ def to_xarray(result):
         "std": (dims, np.asarray(result.std)),
     }
     attrs = {"method": type(result).__name__, "inputs": list(result.names)}
-    if hasattr(result, "coefficients") and hasattr(result.basis, "multiindex"):
-        if np.ndim(result.coefficients) == 3:  # gPC: (terms, times, states)
-            coords["term"] = _terms(result)
-            data["coefficients"] = (("term", *dims), np.asarray(result.coefficients))
-        else:
-            attrs["elements"] = int(np.shape(result.coefficients)[0])
-    if hasattr(result, "n") and isinstance(result.n, int):
+    coefficients = getattr(result, "coefficients", None)  # none for Monte Carlo
+    if coefficients is None:
         attrs["samples"] = result.n
+    elif np.ndim(coefficients) == 3:  # gPC: (terms, times, states)
+        coords["term"] = _terms(result)
+        data["coefficients"] = (("term", *dims), np.asarray(coefficients))
+    else:  # MEgPC: (elements, terms, times, states)
+        attrs["elements"] = int(np.shape(coefficients)[0])
     return xr.Dataset(data, coords=coords, attrs=attrs)
 
 

@@ -41,9 +41,9 @@ def _column(result, state) -> int:
     return int(state_positions(result.state_names, state, result.mean.shape[-1])[0][0])
 
 
-def _label(result, state) -> str:
+def _label(result, column: int) -> str:
     names = result.state_names
-    return names[_column(result, state)] if names is not None else f"state {state}"
+    return names[column] if names is not None else f"state {column}"
 
 
 _STATISTICS = ("mean", "std", "var")
@@ -84,7 +84,7 @@ def bands(
     (line,) = ax.plot(ts, mean, label=label or "mean", **style)
     ax.fill_between(ts, low, high, color=line.get_color(), alpha=0.25, label=band)
     ax.set_xlabel("t")
-    ax.set_ylabel(_label(result, state))
+    ax.set_ylabel(_label(result, j))
     return ax
 
 
@@ -103,7 +103,7 @@ def compare(results: dict, state=0, *, stat: str = "std", reference=None, ax=Non
         ax.plot(np.asarray(reference.ts), values, ":", color="k", label="reference")
     first = reference if reference is not None else next(iter(results.values()))
     ax.set_xlabel("t")
-    ax.set_ylabel(f"{stat}({_label(first, state)})")
+    ax.set_ylabel(f"{stat}({_label(first, _column(first, state))})")
     ax.legend()
     return ax
 
@@ -119,7 +119,7 @@ def fan(result, state=0, *, ax=None, **style):
     style = {"lw": 0.6, "alpha": 0.6, "color": "C0", **style}
     ax.plot(np.asarray(result.ts), np.asarray(result.trajectories)[:, :, j].T, **style)
     ax.set_xlabel("t")
-    ax.set_ylabel(_label(result, state))
+    ax.set_ylabel(_label(result, j))
     return ax
 
 
@@ -136,7 +136,7 @@ def sobol(result, state=0, *, kind: str = "first", ax=None):
     values = np.stack([np.asarray(indices[n])[:, j] for n in names])
     ax.stackplot(np.asarray(result.ts), values, labels=names, alpha=0.8)
     ax.set_xlabel("t")
-    ax.set_ylabel(f"{kind}-order Sobol index of {_label(result, state)}")
+    ax.set_ylabel(f"{kind}-order Sobol index of {_label(result, j)}")
     ax.legend(loc="upper left")
     return ax
 

@@ -85,32 +85,43 @@ def _max_error(std, ref):
     return float(np.max(np.abs(std - ref)) / np.max(ref))
 
 
+# The methods each case times, as the log names them.
+TITLES = {
+    "SMC": "Monte Carlo ({n_mc} samples)",
+    "gPC": "gPC P=3 (ECM)",
+    "MEgPC": "MEgPC P=3 (theta1=1e-3, alpha=0.5), children projected (eqs 25-27)",
+    "MEgPC re-solved": "MEgPC P=3, final nodes solved again",
+}
+
+
+def _timed_calls(problem: Problem, n_mc: int) -> dict:
+    """The methods a case times: name -> (call, warm calls timed)."""
+    key = jax.random.key(0)
+    return {
+        "SMC": (lambda: monte_carlo(problem, n=n_mc, sampler="random", key=key), 3),
+        "gPC": (lambda: gpc(problem, order=3), 3),
+        "MEgPC": (lambda: megpc(problem, 3, MEGPC), 1),
+        "MEgPC re-solved": (lambda: megpc(problem, 3, RESOLVED), 1),
+    }
+
+
 def _study(variant: str, road: str, distribution: str, n_mc: int, log) -> dict:
     """One case's results (each method's first call: the calls that compile)."""
     problem = quarter_car_problem(road, distribution, variant)
     name = f"{variant}/{road}/{distribution}"
-    log(f"{name}: Monte Carlo ({n_mc} samples)")
-    mc = monte_carlo(problem, n=n_mc, sampler="random", key=jax.random.key(0))
+    runs = {}
+    for method, (call, _) in _timed_calls(problem, n_mc).items():
+        log(f"{name}: {TITLES[method].format(n_mc=n_mc)}")
+        runs[method] = call()
     fan = monte_carlo(
         problem, n=FAN_SAMPLES, key=jax.random.key(1), keep_trajectories=True
     )
-    log(f"{name}: gPC P=3 (ECM)")
-    pc = gpc(problem, order=3)
-    log(f"{name}: MEgPC P=3 (theta1=1e-3, alpha=0.5), children projected (eqs 25-27)")
-    me = megpc(problem, 3, MEGPC)
-    log(f"{name}: MEgPC P=3, final nodes solved again")
-    again = megpc(problem, 3, RESOLVED)
     log(f"{name}: reference (tensor Gauss P={REFERENCE_ORDER})")
     ref = gpc(problem, order=REFERENCE_ORDER, nodes="gauss")
     ref_std = np.asarray(ref.std[:, 0])
     # The reference's own accuracy: its distance from two orders lower.
     lower = gpc(problem, order=REFERENCE_ORDER - 2, nodes="gauss")
-    std = {
-        "SMC": np.asarray(mc.std[:, 0]),
-        "gPC": np.asarray(pc.std[:, 0]),
-        "MEgPC": np.asarray(me.std[:, 0]),
-        "MEgPC re-solved": np.asarray(again.std[:, 0]),
-    }
+    std = {k: np.asarray(r.std[:, 0]) for k, r in runs.items()}
     return {
         "variant": variant,
         "road": road,
@@ -121,14 +132,8 @@ def _study(variant: str, road: str, distribution: str, n_mc: int, log) -> dict:
         "ref_std": ref_std,
         "errors": {k: _max_error(v, ref_std) for k, v in std.items()},
         "ref_error": _max_error(np.asarray(lower.std[:, 0]), ref_std),
-        "results": {
-            "SMC": mc,
-            "gPC": pc,
-            "MEgPC": me,
-            "reference": ref,
-            "fan": fan,
-        },
-        "elements": (len(me.elements), len(again.elements)),
+        "results": {**runs, "reference": ref, "fan": fan},
+        "elements": tuple(len(runs[k].elements) for k in ("MEgPC", "MEgPC re-solved")),
         "sobol_first": {k: np.asarray(v[:, 0]) for k, v in ref.sobol().first.items()},
         "n_mc": n_mc,
     }
@@ -137,14 +142,7 @@ def _study(variant: str, road: str, distribution: str, n_mc: int, log) -> dict:
 def _times(result: dict) -> dict:
     """Warm wall times of a case already run: SMC and gPC the best of 3 calls,
     MEgPC one call each."""
-    problem, n_mc = result["problem"], result["n_mc"]
-    key = jax.random.key(0)
-    calls = {
-        "SMC": (lambda: monte_carlo(problem, n=n_mc, sampler="random", key=key), 3),
-        "gPC": (lambda: gpc(problem, order=3), 3),
-        "MEgPC": (lambda: megpc(problem, 3, MEGPC), 1),
-        "MEgPC re-solved": (lambda: megpc(problem, 3, RESOLVED), 1),
-    }
+    calls = _timed_calls(result["problem"], result["n_mc"])
     return {k: best_of(fn, repeats) for k, (fn, repeats) in calls.items()}
 
 
