@@ -59,19 +59,35 @@ LAWS = {
 
 @pytest.mark.parametrize("law", list(LAWS))
 @pytest.mark.parametrize(
-    "nodes", ["ecm", "gauss", "regression", "christoffel", "sparse-grid", "leja"]
+    "nodes",
+    [
+        "ecm",
+        "gauss",
+        "regression",
+        "christoffel",
+        "sparse-grid",
+        "leja",
+        "sparse-christoffel",
+    ],
 )
-def test_decay_moments_one_input(law, nodes):
+def test_decay_moments_one_input(law, nodes, request):
     if (law, nodes) == ("gamma", "regression"):
         # Unweighted least squares on a finite sample leaves a degree-8 Laguerre
         # expansion uncontrolled in the Gamma tail beyond the sampled range, so
         # its L2 norm (the variance) is wrong by 13-120% (four keys, 2 to 5
-        # points a term); a
-        # known limitation of plain regression for unbounded laws, which the
-        # Christoffel-weighted fit of the induced measure's points removes.
-        pytest.skip("plain regression does not control the Gamma tail")
+        # points a term): the known limitation of plain regression for
+        # unbounded laws, which the Christoffel-weighted fits of the induced
+        # measure's points (the "christoffel" cases) remove.
+        request.applymarker(
+            pytest.mark.xfail(strict=True, reason="plain regression, Gamma tail")
+        )
     if nodes == "christoffel":
         nodes = vp.Regression(weighting="christoffel")
+    if nodes == "sparse-christoffel":
+        # 30 points for the 9 terms (measured over four keys: mean within
+        # 1.5e-4 and variance within 4e-4 for the Gamma law, where unweighted
+        # sparse regression errs by 0.3 on the variance).
+        nodes = vp.SparseRegression(30, weighting="christoffel")
     if nodes == "leja":
         nodes = vp.SparseGrid("leja")
     ref, dist = LAWS[law]
@@ -82,7 +98,7 @@ def test_decay_moments_one_input(law, nodes):
     # relative for the bounded laws; the unbounded laws' tails cost more.
     tol = 1e-6 if law in ("uniform", "beta") else 1e-4
     var_tol = 50 * tol
-    if law == "gamma" and isinstance(nodes, vp.Regression):
+    if law == "gamma" and isinstance(nodes, (vp.Regression, vp.SparseRegression)):
         # A least-squares mean errs by up to the expansion's own L2 tail (ECM
         # and Gauss integrate the mean exactly to higher degree): for exp(-2 k)
         # the degree-8 Laguerre tail is 8.1e-4 of the mean (200-point
@@ -358,6 +374,45 @@ def test_weighted_leave_one_out_against_refits():
     assert plain > 1e-3  # order 2 misses the cubic
 
 
+@pytest.mark.parametrize(
+    "fit",
+    [
+        (vp.AdaptiveDegree(4, target=1e-2), vp.Regression(weighting="christoffel")),
+        (4, vp.SparseRegression(40, weighting="christoffel")),
+    ],
+    ids=["adaptive-degree", "sparse"],
+)
+def test_weighted_fit_of_a_sub_basis_keeps_its_points_weights(fit):
+    """A weighted fit on fewer terms than its points were drawn for (a lower
+    order chosen, or a selected support) keeps the weights of the basis the
+    points follow, the order-4 basis': its coefficients are numpy's weighted
+    least squares with them, and `loo()` is that fit's leave-one-out error
+    against weighted refits."""
+    order, rule = fit
+    laws = {"y0": vp.Normal(1.0, 0.1), "k": vp.Gamma(4.0, 0.25)}
+    problem = vp.Problem(Decay(), laws, TS, TIGHT)
+    pc = vp.gpc(problem, order, rule, key=jax.random.key(0))
+    full = vp.PolynomialBasis(problem.polynomials(), 4)
+    w = 15 / np.sum(np.asarray(full(pc.nodes)) ** 2, axis=1)
+    psi = np.asarray(pc.basis(pc.nodes))
+    assert psi.shape[1] < 15  # a sub-basis: its own Christoffel weights differ
+    np.testing.assert_allclose(pc.weights, w, rtol=1e-12)
+    y = np.asarray(pc.evaluations)[:, -1, 0]
+    root = np.sqrt(w)
+    c, *_ = np.linalg.lstsq(psi * root[:, None], y * root, rcond=None)
+    np.testing.assert_allclose(pc.coefficients[:, -1, 0], c, rtol=1e-9)
+    n = psi.shape[0]
+    left_out = []
+    for i in range(n):
+        keep = np.arange(n) != i
+        c, *_ = np.linalg.lstsq(psi[keep] * root[keep, None], y[keep] * root[keep])
+        left_out.append(y[i] - psi[i] @ c)
+    mean = np.sum(w * y) / np.sum(w)
+    var = np.sum(w * (y - mean) ** 2) / np.sum(w)
+    plain = np.sum(w * np.square(left_out)) / np.sum(w) / var
+    np.testing.assert_allclose(pc.loo()[-1, 0], plain, rtol=1e-9)
+
+
 def test_induced_points_follow_the_induced_measure():
     """Each block of `induced_points` follows `phi_k^2` times the law: for a
     standard normal and the Hermite polynomial of degree 3, the points' moments
@@ -572,15 +627,21 @@ class _Six(vp.AbstractModel):
         return jnp.stack([2 + 3 * p1 + 0.5 * p2 + 1.5 * p1b * p1c - p3])
 
 
-def test_sparse_regression_recovers_a_sparse_support():
-    """Five terms of the 84 of order 3 in six inputs, from 40 solves: OMP finds
-    exactly them and their coefficients (its LOO error falls to rounding once
-    the support is complete)."""
+@pytest.mark.parametrize("method, n", [("omp", 40), ("lars", 60)])
+def test_sparse_regression_recovers_a_sparse_support(method, n):
+    """Five terms of the 84 of order 3 in six inputs: OMP from 40 solves and
+    LARS from 60 find exactly them and their coefficients (the
+    cross-validation error falls to rounding once the support is complete).
+    With 40, LARS's path takes in a term outside the support, (1, 0, 0, 1, 0,
+    1), before the last of the five: the least-angle step moves all active
+    coefficients at once and, on so few rows, that column correlates with the
+    residual as strongly as the ones left."""
     law = vp.Uniform(-1.0, 1.0)
     problem = vp.Problem(
         _Six(), {f"x{i}": law for i in range(6)}, jnp.linspace(0, 1, 2)
     )
-    pc = vp.gpc(problem, 3, vp.SparseRegression(40), key=jax.random.key(0))
+    rule = vp.SparseRegression(n, method=method)
+    pc = vp.gpc(problem, 3, rule, key=jax.random.key(0))
     support = {
         tuple(r): float(c)
         for r, c in zip(
@@ -600,6 +661,45 @@ def test_sparse_regression_recovers_a_sparse_support():
     errors = dict(pc.cv_by_terms)
     assert errors[4] > 1e-3 and errors[5] < 1e-25
     assert float(pc.loo()[0, 0]) < 1e-25
+
+
+def test_lars_path_is_least_angle():
+    """`lars_path` against its definition and scikit-learn's. For one output
+    and more rows than columns, the order the columns enter is
+    `sklearn.linear_model.lars_path(method="lar")`'s on the centred, unit
+    columns. For four outputs, at every knot the active columns' correlation
+    vectors with the residual are equally long (Euclidean norm over the
+    outputs) and no inactive one's is longer (1e-10 relative), also with more
+    columns than rows; and the path does not depend on a rotation of the
+    outputs."""
+    from sklearn.linear_model import lars_path as sklearn_lars
+
+    from vehpc._sparse import lars_path
+
+    rng = np.random.default_rng(0)
+    for n, p in [(200, 40), (40, 80)]:
+        psi = np.concatenate([np.ones((n, 1)), rng.normal(size=(n, p - 1))], axis=1)
+        ys = psi[:, [3, 7, 11]] @ rng.normal(size=(3, 4))
+        ys += 0.05 * rng.normal(size=(n, 4))
+        ys -= ys.mean(axis=0)
+        if n > p:
+            x = psi[:, 1:] - psi[:, 1:].mean(axis=0)
+            x /= np.linalg.norm(x, axis=0)
+            _, theirs, _ = sklearn_lars(x, ys[:, 0], method="lar")
+            ours = lars_path(psi, ys[:, :1], p)
+            assert ours == [0] + [int(j) + 1 for j in theirs]
+        knots = []
+        order = lars_path(psi, ys, min(n - 2, p), knots)
+        assert len(order) == min(n - 2, p) and order[0] == 0
+        for active, correlations in knots:
+            lengths = np.linalg.norm(correlations, axis=1)
+            inside = np.asarray(active[1:]) - 1
+            top = lengths[inside].max()
+            assert lengths[inside].min() > top * (1 - 1e-10)
+            outside = np.setdiff1d(np.arange(p - 1), inside)
+            assert np.all(lengths[outside] < top * (1 + 1e-10))
+        rotation = np.linalg.qr(rng.normal(size=(4, 4)))[0]
+        assert lars_path(psi, ys @ rotation, min(n - 2, p)) == order
 
 
 def test_sparse_regression_on_ishigami():
@@ -654,6 +754,12 @@ def test_sparse_fit_differentiates_on_its_support():
         )(0.5)
     with pytest.raises(ValueError, match="at most n - 2"):
         vp.SparseRegression(10, max_terms=9)
+    with pytest.raises(ValueError, match="`method` must be one of"):
+        vp.SparseRegression(10, method="lasso")
+    with pytest.raises(ValueError, match="`weighting` must be one of"):
+        vp.SparseRegression(10, weighting="christofel")
+    with pytest.raises(ValueError, match="vehpc.SparseRegression needs a `key`"):
+        vp.gpc(problem_at(0.5), 6, vp.SparseRegression(30))
 
 
 def test_density_of_gpc_and_megpc():

@@ -179,6 +179,23 @@ def test_bad_files_get_clear_errors(tmp_path):
     _rewrite_header(evil, lambda h: h.update(tree={"module": "os:system"}))
     with pytest.raises(ValueError, match="outside vehpc"):
         vp.load(evil)
+    # A field this vehpc does not have is refused; one the file lacks that has
+    # a default (added since the file was written) takes the default.
+    extra = tmp_path / "extra.npz"
+    extra.write_bytes(data)
+    _rewrite_header(extra, lambda h: h["tree"]["fields"].update(spin=None))
+    with pytest.raises(ValueError, match="has fields"):
+        vp.load(extra)
+    older = tmp_path / "older.npz"
+    older.write_bytes(data)
+    _rewrite_header(older, lambda h: h["tree"]["fields"].pop("weights"))
+    assert vp.load(older).weights is None
+    np.testing.assert_array_equal(vp.load(older).std, vp.load(path).std)
+    required = tmp_path / "required.npz"
+    required.write_bytes(data)
+    _rewrite_header(required, lambda h: h["tree"]["fields"].pop("basis"))
+    with pytest.raises(ValueError, match="has fields"):
+        vp.load(required)
 
 
 class _Marker:

@@ -555,6 +555,12 @@ def christoffel_weights(matrix):
     return matrix.shape[1] / (matrix**2).sum(axis=1)
 
 
+def design_weights(basis: PolynomialBasis, nodes: np.ndarray) -> np.ndarray:
+    """The Christoffel weights of `basis` at the standard `nodes` `(n, dim)`,
+    computed on the host in float64 (also under an outer `jax.jit`)."""
+    return christoffel_weights(_basis_matrix(basis, nodes))
+
+
 def induced_points(
     basis: PolynomialBasis, standard_icdf: Icdf, u: np.ndarray
 ) -> np.ndarray:
@@ -583,15 +589,15 @@ def induced_points(
 
 
 def _check_key(key, rule: str) -> None:
+    named = "vehpc.SparseRegression" if rule == "sparse" else f"nodes={rule!r}"
     if key is None:
         raise ValueError(
-            f"nodes={rule!r} needs a `key` to draw its points, e.g. "
-            "key=jax.random.key(0)"
+            f"{named} needs a `key` to draw its points, e.g. key=jax.random.key(0)"
         )
     check_key(key)
     if is_traced(key):
         raise TypeError(
-            f"nodes={rule!r} builds its design on the host from the points of "
+            f"{named} builds its design on the host from the points of "
             "`key`, so `key` cannot be traced under jax.jit or jax.vmap; close "
             "over a concrete key"
         )
@@ -603,17 +609,20 @@ def induced_design(
     key: PRNGKeyArray | None,
     n: int,
     sampler: AbstractSampler,
+    rule: str = "regression",
 ) -> Design:
-    """`Regression(weighting="christoffel")`'s design: `n` points of the induced
-    measure (`induced_points`) and the weighted least-squares projection
-    `pinv(W^1/2 Psi) W^1/2`, `W` the Christoffel weights."""
-    _check_key(key, "regression")
-    check_size(basis, n, "regression")
+    """The design of `weighting="christoffel"` (`Regression`, or
+    `SparseRegression` as `rule="sparse"`): `n` points of the induced measure
+    (`induced_points`) and the weighted least-squares projection `pinv(W^1/2
+    Psi) W^1/2`, `W` the Christoffel weights (the minimum-norm fit if the
+    terms outnumber the points)."""
+    _check_key(key, rule)
+    check_size(basis, n, rule)
     nodes = induced_points(basis, standard_icdf, np.asarray(sampler(key, n, basis.dim)))
     matrix = _basis_matrix(basis, nodes)
     root = np.sqrt(christoffel_weights(matrix))[:, None]
-    cond = _check_condition(matrix * root, "regression")
-    return Design(nodes, np.linalg.pinv(matrix * root) * root.T, "regression", cond)
+    cond = _check_condition(matrix * root, rule) if n >= basis.n_terms else math.inf
+    return Design(nodes, np.linalg.pinv(matrix * root) * root.T, rule, cond)
 
 
 def sampled_design(

@@ -14,8 +14,8 @@ from ._collocation import (
     AbstractCollocation,
     Design,
     Regression,
-    christoffel_weights,
     collocation_of,
+    design_weights,
     rule_of,
 )
 from ._ensemble import padded_size, solve_ensemble
@@ -62,6 +62,9 @@ class GPCResult(AbstractResult):
     `basis.order` the one chosen; with `nodes=vehpc.SparseRegression(...)`,
     `cv_by_terms` the cross-validation error along the selection path,
     `((terms, error), ...)`, and `basis` the support kept; `None` otherwise.
+    `weights`: the rows' weights of a weighted least-squares fit
+    (`weighting="christoffel"`: those of the basis the points were drawn for),
+    `(n_nodes,)`; `None` for an unweighted one and the other rules.
     """
 
     coefficients: Float[Array, "terms times states"]
@@ -80,6 +83,7 @@ class GPCResult(AbstractResult):
         default=None, static=True
     )
     state_names: tuple[str, ...] | None = eqx.field(default=None, static=True)
+    weights: Float[Array, " nodes"] | None = None
 
     @property
     def mean(self) -> Float[Array, "times states"]:
@@ -240,8 +244,7 @@ class GPCResult(AbstractResult):
                 f"used {self.rule!r}"
             )
         psi = self.basis(self.nodes)
-        weights = christoffel_weights(psi) if _weighted(self.rule) else None
-        return _loo(psi, self.evaluations, self.coefficients, corrected, weights)
+        return _loo(psi, self.evaluations, self.coefficients, corrected, self.weights)
 
     def validation_error(
         self,
@@ -584,12 +587,13 @@ def gpc(
     ys, coefficients = _solve_design(problem, des.nodes, des.projection, qoi)
     ts = problem.ts if qoi is None else problem.ts[-1:]
     loo_by_order = cv_by_terms = None
+    weights = _fit_weights(rule, basis, des.nodes)
     if adaptive is not None:
         basis, coefficients, loo_by_order = _select_order(
-            adaptive, rule, problem, basis, xi, ys
+            adaptive, rule, problem, basis, xi, ys, weights
         )
     if isinstance(rule, SparseRegression):
-        basis, coefficients, cv_by_terms = sparse_fit(rule, basis, xi, ys)
+        basis, coefficients, cv_by_terms = sparse_fit(rule, basis, xi, ys, weights)
     return GPCResult(
         coefficients=coefficients,
         basis=basis,
@@ -603,13 +607,26 @@ def gpc(
         loo_by_order=loo_by_order,
         cv_by_terms=cv_by_terms,
         state_names=problem.state_names if qoi is None else None,
+        weights=None if weights is None else on_device(weights),
     )
 
 
-def _select_order(adaptive, rule, problem: Problem, largest: PolynomialBasis, xi, ys):
+def _fit_weights(rule, basis: PolynomialBasis, nodes: np.ndarray):
+    """The rows' Christoffel weights of a weighted fit, from the basis the
+    points were drawn for (the largest or the whole one), in numpy; `None`
+    unweighted."""
+    if not _weighted(rule):
+        return None
+    return design_weights(basis, nodes)
+
+
+def _select_order(
+    adaptive, rule, problem: Problem, largest: PolynomialBasis, xi, ys, weights
+):
     """The basis and coefficients of `adaptive`'s chosen order, and every
     candidate's variance-weighted LOO error, fitted on the solutions `ys` at
-    the points `xi` of the largest basis."""
+    the points `xi` of the largest basis (rows weighted by `weights`, those of
+    the largest basis' induced measure, if not `None`)."""
     if is_traced(ys):
         raise TypeError(
             "vehpc.AdaptiveDegree chooses the order on the host from concrete "
@@ -619,9 +636,6 @@ def _select_order(adaptive, rule, problem: Problem, largest: PolynomialBasis, xi
         )
     rows = [tuple(r) for r in largest.multiindex.tolist()]
     psi = np.asarray(largest(xi), np.float64)
-    # A weighted fit keeps the weights of the points' measure, the largest
-    # basis' induced one.
-    weights = christoffel_weights(psi) if _weighted(rule) else None
     root = np.ones((len(psi), 1)) if weights is None else np.sqrt(weights)[:, None]
     on_weights = None if weights is None else on_device(weights)
     errors, fits = {}, {}

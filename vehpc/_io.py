@@ -184,15 +184,23 @@ class _Reader:
             self.fail(f"it names {name!r}, which this vehpc does not have")
         if not (isinstance(cls, type) and issubclass(cls, eqx.Module)):
             self.fail(f"{name!r} is not a module class")
-        expected = {f.name for f in dataclasses.fields(cls)}
-        if set(fields) != expected:
+        every = {f.name: f for f in dataclasses.fields(cls)}
+        # A field added since the file was written takes its default.
+        defaults = {
+            name: f.default
+            for name, f in every.items()
+            if name not in fields and f.default is not dataclasses.MISSING
+        }
+        if set(fields) | set(defaults) != set(every):
             self.fail(
-                f"{name!r} has fields {sorted(expected)} in this vehpc, the file "
+                f"{name!r} has fields {sorted(every)} in this vehpc, the file "
                 f"{sorted(fields)}"
             )
         obj = object.__new__(cls)
         for key, value in fields.items():
             object.__setattr__(obj, key, self.decode(value))
+        for key, value in defaults.items():
+            object.__setattr__(obj, key, value)
         return obj
 
 
