@@ -55,6 +55,8 @@ def main():
         ("least squares, order 3, 1.5 x", 3, vp.Regression(oversampling=1.5)),
         ("OMP, 300 runs, order 3", 3, vp.SparseRegression(300)),
         ("OMP, 500 runs, order 3", 3, vp.SparseRegression(500)),
+        ("LARS, 300 runs, order 3", 3, vp.SparseRegression(300, method="lars")),
+        ("LARS, 500 runs, order 3", 3, vp.SparseRegression(500, method="lars")),
         ("sparse grid (Gauss), order 2", 2, vp.SparseGrid()),
         ("sparse grid (Leja), order 3", 3, vp.SparseGrid("leja")),
         ("ECM, order 3", 3, vp.ECM()),

@@ -1,7 +1,9 @@
 """Sparse and adaptive polynomial chaos on closed-form functions, against
 references computed here: the borehole function (8 uniform inputs, Morris et
-al. 1993's ranges; mean and std of 10^7 direct numpy samples) and Ishigami
-(a = 7, b = 0.1; analytic Sobol indices). Each fit's error estimate (sparse:
+al. 1993's ranges; mean and std of 10^7 direct numpy samples), Ishigami
+(a = 7, b = 0.1; analytic Sobol indices) and the exponential of six unbounded
+inputs (three normal, three Gamma; closed-form moments), the last by plain and
+Christoffel-weighted fits. Each fit's error estimate (sparse:
 its cross-validation error; dense: its leave-one-out error) and its
 hat-matrix LOO are printed beside its true error on 10^5 fresh points
 (relative mean square).
@@ -81,15 +83,53 @@ class Ishigami(vp.AbstractModel):
         return jnp.stack([ishigami(x, jnp)])
 
 
+# Six unbounded inputs: three standard normals and three Gamma(3, 0.5) laws;
+# f = exp(sum a_i x_i + sum b_i g_i) has closed-form moments, E exp(a x) =
+# exp(a^2 / 2) and E exp(b g) = (1 - b theta)^-k.
+GAUSS_A = (0.3, 0.2, 0.1)
+GAMMA_B = (0.3, 0.2, 0.1)
+GAMMA_SHAPE, GAMMA_SCALE = 3.0, 0.5
+
+
+def unbounded(x, xp=np):
+    z = sum(a * x[f"x{i}"] for i, a in enumerate(GAUSS_A))
+    z = z + sum(b * x[f"g{i}"] for i, b in enumerate(GAMMA_B))
+    return xp.exp(z)
+
+
+def unbounded_moment(power: int) -> float:
+    """E[f^power] in closed form."""
+    gauss = math.exp(sum((power * a) ** 2 / 2 for a in GAUSS_A))
+    gamma = math.prod((1 - power * b * GAMMA_SCALE) ** -GAMMA_SHAPE for b in GAMMA_B)
+    return gauss * gamma
+
+
+class Unbounded(vp.AbstractModel):
+    """`unbounded` as a constant state of the model's fields."""
+
+    x0: float | jax.Array = 0.0
+    x1: float | jax.Array = 0.0
+    x2: float | jax.Array = 0.0
+    g0: float | jax.Array = 1.5
+    g1: float | jax.Array = 1.5
+    g2: float | jax.Array = 1.5
+
+    def vector_field(self, t, y):
+        return jnp.zeros_like(y)
+
+    def initial_state(self):
+        names = ("x0", "x1", "x2", "g0", "g1", "g2")
+        x = {n: jnp.asarray(getattr(self, n), float) for n in names}
+        return jnp.stack([unbounded(x, jnp)])
+
+
 def _fit_rows(name, problem, fn, fits, reference, validation):
+    """Each fit's moments, error estimates and true error on the validation
+    points (`validation`: unit points, mapped through the problem's laws)."""
     rows = []
-    u = validation
-    x = {
-        n: lo + (hi - lo) * u[:, i]
-        for i, (n, (lo, hi)) in enumerate(reference["bounds"])
-    }
-    truth = fn(x)
-    xi = 2 * u - 1  # uniform laws: standard points on [-1, 1]
+    xi = np.asarray(problem.standard_icdf(validation))
+    physical = np.asarray(problem.from_standard(xi))
+    truth = fn({n: physical[:, i] for i, n in enumerate(problem.names)})
     for label, order, rule in fits:
         t0 = time.perf_counter()
         pc = vp.gpc(problem, order, rule, key=jax.random.key(0))
@@ -145,8 +185,10 @@ def main():
     fits = [
         ("OMP, 100 runs, order 4", 4, vp.SparseRegression(100)),
         ("OMP, 100 LHS runs, order 4", 4, vp.SparseRegression(100, sampler="lhs")),
+        ("LARS, 100 runs, order 4", 4, vp.SparseRegression(100, method="lars")),
         ("OMP, 200 runs, order 5", 5, vp.SparseRegression(200)),
         ("OMP, 200 LHS runs, order 5", 5, vp.SparseRegression(200, sampler="lhs")),
+        ("LARS, 200 runs, order 5", 5, vp.SparseRegression(200, method="lars")),
         (
             "OMP, 200 runs, q = 0.75, order 6",
             vp.Hyperbolic(6, 0.75),
@@ -169,13 +211,15 @@ def main():
         "bounds": [(n, (-math.pi, math.pi)) for n in names],
     }
     fits = [
-        (f"OMP, {k} runs, order 12", 12, vp.SparseRegression(k))
+        (f"{label}, {k} runs, order 12", 12, vp.SparseRegression(k, method=method))
+        for method, label in (("omp", "OMP"), ("lars", "LARS"))
         for k in (100, 200, 300)
     ]
     rows += _fit_rows("Ishigami", problem, ishigami, fits, ish_ref, validation[:, :3])
     sobol_rows = []
-    for k in (100, 200, 300):
-        s = vp.gpc(problem, 12, vp.SparseRegression(k), key=jax.random.key(0)).sobol()
+    for method, k in [(m, k) for m in ("omp", "lars") for k in (100, 200, 300)]:
+        rule = vp.SparseRegression(k, method=method)
+        s = vp.gpc(problem, 12, rule, key=jax.random.key(0)).sobol()
         errors = [
             abs(float(s.first["a"][0, 0]) - s1),
             abs(float(s.first["b"][0, 0]) - s2),
@@ -184,7 +228,36 @@ def main():
             abs(float(s.total["b"][0, 0]) - s2),
             abs(float(s.total["c"][0, 0]) - s13),
         ]
-        sobol_rows.append([k, *errors])
+        sobol_rows.append([method.upper(), k, *errors])
+    # Unbounded inputs: plain and Christoffel-weighted fits.
+    ub_names = ("x0", "x1", "x2", "g0", "g1", "g2")
+    ub_laws = {n: vp.Normal(0.0, 1.0) for n in ub_names[:3]}
+    ub_laws |= {n: vp.Gamma(GAMMA_SHAPE, GAMMA_SCALE) for n in ub_names[3:]}
+    ub_problem = vp.Problem(Unbounded(), ub_laws, jnp.linspace(0, 1, 2))
+    mean = unbounded_moment(1)
+    ub_ref = {"mean": mean, "std": math.sqrt(unbounded_moment(2) - mean**2)}
+    fits = []
+    for weighting in ("none", "christoffel"):
+        tag = "" if weighting == "none" else ", weighted"
+        fits += [
+            (
+                f"least squares, 2 x 210 runs, order 4{tag}",
+                4,
+                vp.Regression(weighting=weighting),
+            ),
+            (
+                f"OMP, 200 runs, order 5{tag}",
+                5,
+                vp.SparseRegression(200, weighting=weighting),
+            ),
+            (
+                f"LARS, 200 runs, order 5{tag}",
+                5,
+                vp.SparseRegression(200, method="lars", weighting=weighting),
+            ),
+        ]
+    unit = validation[:, :6]
+    rows += _fit_rows("unbounded (6)", ub_problem, unbounded, fits, ub_ref, unit)
     from bench_sparse_grid import NAMES, Genz, exponential
 
     genz = vp.Problem(
@@ -218,7 +291,8 @@ def main():
     )
     print(
         f"{jax.devices()[0].platform}, float64; borehole reference: 10^7 samples, "
-        f"mean {reference['mean']:.6g}, std {reference['std']:.6g}"
+        f"mean {reference['mean']:.6g}, std {reference['std']:.6g}; unbounded: "
+        f"mean {ub_ref['mean']:.6g}, std {ub_ref['std']:.6g} (closed form)"
     )
     print()
     headers = ["function", "fit", "runs", "terms", "mean rel err", "std rel err"]
@@ -227,7 +301,7 @@ def main():
     print()
     print("Ishigami Sobol indices, |error| against the analytic values:")
     print()
-    headers = ["runs", "S_a", "S_b", "S_c", "S_T,a", "S_T,b", "S_T,c"]
+    headers = ["path", "runs", "S_a", "S_b", "S_c", "S_T,a", "S_T,b", "S_T,c"]
     print(table(headers, sobol_rows))
     print()
     print("Dense least squares: leave-one-out error against the true error:")

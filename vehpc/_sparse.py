@@ -21,7 +21,7 @@ than that share. Both paths then run once on all the components:
 - LAR moves the coefficients of the active terms towards their joint
   least-squares fit until an inactive column's correlation vector is as long
   (Euclidean norm over the components) as the active ones', which all shrink
-  together: the multiresponse form of Similae & Tikka (2006), which is plain LAR
+  together: the multiresponse form of Simila & Tikka (2005), which is plain LAR
   (`sklearn.linear_model.lars_path(method="lar")`) for a single output.
 
 The path is run again on each fold's training rows, each prefix's least-squares
