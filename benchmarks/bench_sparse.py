@@ -167,6 +167,31 @@ def _loo_rows(name, problem, fn, bounds, fits, validation):
     return rows
 
 
+def _loo_spread_rows(problem, fn, bounds, order, validation, keys=8):
+    """The spread over `keys` keys of the dense fit's LOO / true error, per
+    sampler and oversampling."""
+    u = validation[:, : len(bounds)]
+    truth = fn({n: lo + (hi - lo) * u[:, i] for i, (n, (lo, hi)) in enumerate(bounds)})
+    xi = jnp.asarray(2 * u - 1)
+    rows = []
+    for sampler in ("random", "lhs", "sobol"):
+        for oversampling in (2.0, 4.0):
+            ratios = []
+            for k in range(keys):
+                rule = vp.Regression(oversampling, sampler=sampler)
+                pc = vp.gpc(problem, order, rule, key=jax.random.key(k))
+                surrogate = np.asarray(pc(xi))[:, 0, 0]
+                true = np.mean((surrogate - truth) ** 2) / np.var(truth)
+                ratios.append(float(pc.loo()[0, 0]) / true)
+            ratios = np.asarray(ratios)
+            within = int(np.sum((ratios >= 1 / 3) & (ratios <= 3)))
+            rows.append(
+                [sampler, oversampling, ratios.min(), np.median(ratios), ratios.max()]
+            )
+            rows[-1].append(f"{within} of {keys}")
+    return rows
+
+
 def main():
     rng = np.random.default_rng(7)
     validation = rng.random((100_000, 8))
@@ -289,6 +314,13 @@ def main():
         [(2, 2.0), (3, 2.0), (3, 4.0), (4, 2.0)],
         validation,
     )
+    spread_rows = _loo_spread_rows(
+        genz,
+        lambda x: exponential([x[n] for n in NAMES]),
+        [(n, (0.0, 1.0)) for n in NAMES],
+        3,
+        validation,
+    )
     print(
         f"{jax.devices()[0].platform}, float64; borehole reference: 10^7 samples, "
         f"mean {reference['mean']:.6g}, std {reference['std']:.6g}; unbounded: "
@@ -309,6 +341,11 @@ def main():
     headers = ["function", "order", "runs", "terms", "true error", "LOO"]
     headers += ["LOO / true", "corrected LOO", "corrected / true"]
     print(table(headers, loo_rows))
+    print()
+    print("Genz exponential (6), order 3 (84 terms): LOO / true over 8 keys:")
+    print()
+    headers = ["sampler", "points a term", "min", "median", "max", "within 3x"]
+    print(table(headers, spread_rows))
 
 
 if __name__ == "__main__":
