@@ -345,6 +345,12 @@ def test_leave_one_out_error_against_refits():
     assert float(jnp.max(exact.loo())) < 1e-20
     with pytest.raises(ValueError, match="needs a least-squares fit"):
         vp.gpc(problem, 2).loo()
+    # As many points as terms: the fit interpolates, every leverage is 1.
+    square = vp.gpc(problem, 2, vp.Regression(1.0), key=jax.random.key(2))
+    with pytest.raises(ValueError, match="6 points for 6 terms"):
+        square.loo()
+    with pytest.raises(ValueError, match="more points than terms"):
+        vp.gpc(problem, vp.AdaptiveDegree(3), vp.Regression(1.0), key=jax.random.key(2))
 
 
 def test_weighted_leave_one_out_against_refits():

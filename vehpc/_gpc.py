@@ -234,8 +234,9 @@ class GPCResult(AbstractResult):
         state whose evaluations are deterministic (std below 1e-10 of their
         RMS) gets 0.
 
-        **Raises:** `ValueError` for other rules: ECM interpolates its nodes and
-        tensor Gauss projects by quadrature, so neither leaves a residual.
+        **Raises:** `ValueError` for other rules (ECM interpolates its nodes and
+        tensor Gauss projects by quadrature, so neither leaves a residual), and
+        for a fit with no more points than terms, which interpolates them.
         """
         if not isinstance(self.rule, (Regression, SparseRegression)):
             raise ValueError(
@@ -243,6 +244,7 @@ class GPCResult(AbstractResult):
                 "vehpc.Regression() or vehpc.SparseRegression(n)); this expansion "
                 f"used {self.rule!r}"
             )
+        _check_loo_size(self.nodes.shape[0], self.basis.n_terms)
         psi = self.basis(self.nodes)
         return _loo(psi, self.evaluations, self.coefficients, corrected, self.weights)
 
@@ -449,6 +451,15 @@ def gpc_design(
         return basis, rule.design(basis, problem.standard_icdf, key)
 
 
+def _check_loo_size(n: int, terms: int) -> None:
+    if n <= terms:
+        raise ValueError(
+            f"the leave-one-out error needs more points than terms: this fit has "
+            f"{n} points for {terms} terms, so it interpolates them (every "
+            "leverage is 1); draw more, e.g. vehpc.Regression(oversampling=2.0)"
+        )
+
+
 def _weighted(rule) -> bool:
     """Whether `rule`'s least-squares fit weights its rows (Christoffel's)."""
     return getattr(rule, "weighting", "none") == "christoffel"
@@ -582,6 +593,9 @@ def gpc(
             )
         order = adaptive.truncation(adaptive.max_order)
     basis, des = gpc_design(problem, order, nodes, key=key)
+    if adaptive is not None:
+        # The largest order's LOO error decides too: it must be defined.
+        _check_loo_size(des.nodes.shape[0], basis.n_terms)
     rule = collocation_of(nodes)
     xi = on_device(des.nodes)
     ys, coefficients = _solve_design(problem, des.nodes, des.projection, qoi)
