@@ -669,6 +669,44 @@ def test_sparse_regression_recovers_a_sparse_support(method, n):
     assert float(pc.loo()[0, 0]) < 1e-25
 
 
+class _TwoScales(vp.AbstractModel):
+    """Two constant states of Legendre terms in three inputs on [-1, 1], the
+    second 1e-8 the size of the first."""
+
+    x0: float | jax.Array = 0.0
+    x1: float | jax.Array = 0.0
+    x2: float | jax.Array = 0.0
+
+    def vector_field(self, t, y):
+        return jnp.zeros_like(y)
+
+    def initial_state(self):
+        x = [jnp.asarray(getattr(self, f"x{i}"), float) for i in range(3)]
+        p2 = np.sqrt(5.0) * (3 * x[1] ** 2 - 1) / 2
+        first = 2 + 3 * np.sqrt(3.0) * x[0] + 0.5 * p2
+        second = 1e-8 * (1 + 3.0 * x[1] * x[2])
+        return jnp.stack([first, second])
+
+
+@pytest.mark.parametrize("method", ["omp", "lars"])
+def test_sparse_selection_counts_every_state(method):
+    """The states are scaled to their spreads before the selection: the terms of
+    a state 1e-8 the size of the other are selected with it (unscaled, they
+    hold 1e-16 of the sum of squares, below the share the compression
+    drops), and both states are fitted exactly."""
+    law = vp.Uniform(-1.0, 1.0)
+    problem = vp.Problem(
+        _TwoScales(), {f"x{i}": law for i in range(3)}, jnp.linspace(0, 1, 2)
+    )
+    rule = vp.SparseRegression(40, method=method)
+    pc = vp.gpc(problem, 3, rule, key=jax.random.key(0))
+    support = {tuple(r) for r in pc.basis.multiindex.tolist()}
+    assert support == {(0, 0, 0), (1, 0, 0), (0, 2, 0), (0, 1, 1)}
+    # std(3 x1 x2) = 3 E[x^2] = 1, of uniform laws on [-1, 1].
+    np.testing.assert_allclose(pc.std[0, 1], 1e-8, rtol=1e-9)
+    np.testing.assert_allclose(pc.std[0, 0], np.sqrt(9 * 1.0 + 0.25), rtol=1e-12)
+
+
 def test_lars_path_is_least_angle():
     """`lars_path` against its definition and scikit-learn's. For one output
     and more rows than columns, the order the columns enter is

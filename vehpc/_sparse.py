@@ -9,11 +9,13 @@ where 10-fold cross-validation was 1.6x the true error on Sobol points and 15x
 on Latin hypercube ones (`benchmarks/README.md`).
 
 Time-dependent outputs share one support. The solutions at the points, `(n,
-times x states)`, less their fit on the constant term, are first compressed to
-their principal components, dropping the trailing ones that together hold less
-than `DROPPED` of the sum of squares: the selection criteria and the errors are
-sums of squares over the outputs, which the dropped components change by less
-than that share. Both paths then run once on all the components:
+times x states)`, each state divided by its spread (so that states in
+different units count alike) and less their fit on the constant term, are
+first compressed to their principal components, dropping the trailing ones
+that together hold less than `DROPPED` of the sum of squares: the selection
+criteria and the errors are sums of squares over the outputs, which the
+dropped components change by less than that share. Both paths then run once on
+all the components:
 
 - OMP adds, at each step, the term whose column is most correlated with the
   residuals of all components together (the squared correlations summed), and
@@ -55,6 +57,7 @@ from ._collocation import (
 from ._misc import check_int, is_traced, on_device
 from ._multiindex import Terms
 from ._sampling import AbstractSampler, Sobol, sampler_of
+from ._statistics import DETERMINISTIC
 
 METHODS = ("omp", "lars")
 # The principal components dropped before the selection hold at most this
@@ -145,18 +148,31 @@ def _compress(constant: np.ndarray, ys: np.ndarray) -> np.ndarray:
     """The solutions `(n, outputs)`, less their least-squares fit on the
     column `constant` `(n,)`, as their principal components' scores `(n, k)`,
     the trailing components that hold `DROPPED` of the sum of squares left
-    out."""
+    out; none if the solutions are deterministic (their spread below
+    `DETERMINISTIC` of their RMS, as the statistics take it)."""
     q = constant / np.linalg.norm(constant)
     residual = ys - np.outer(q, q @ ys)
     u, s, _ = np.linalg.svd(residual, full_matrices=False)
     energy = s**2
     total = energy.sum()
-    if total == 0:
+    if total <= DETERMINISTIC**2 * np.sum(ys**2):
         return u[:, :0]
     # Components k.. together hold tail[k] of the energy.
     tail = np.concatenate([np.cumsum(energy[::-1])[::-1], [0.0]])
     keep = max(1, int(np.argmax(tail <= DROPPED * total)))
     return u[:, :keep] * s[:keep]
+
+
+def _scaled(ys: np.ndarray) -> np.ndarray:
+    """The solutions `(n, times, states)` as `(n, outputs)`, each state divided
+    by its spread (the RMS deviation from its mean over the points, over all
+    times), so that states in different units count alike in the selection;
+    the deterministic states (spread below `DETERMINISTIC` of their RMS) left
+    out."""
+    centred = ys - ys.mean(axis=0)
+    spread = np.sqrt(np.mean(centred**2, axis=(0, 1)))
+    varying = spread > DETERMINISTIC * np.sqrt(np.mean(ys**2, axis=(0, 1)))
+    return (ys[:, :, varying] / spread[varying]).reshape(ys.shape[0], -1)
 
 
 def omp_path(psi: np.ndarray, y: np.ndarray, max_terms: int) -> list[int]:
@@ -361,8 +377,7 @@ def sparse_fit(
                 "support=vehpc.Terms(result.basis.multiindex))"
             )
         design = psi * root
-        flat = np.asarray(ys, np.float64).reshape(ys.shape[0], -1) * root
-        y = _compress(design[:, 0], flat)
+        y = _compress(design[:, 0], _scaled(np.asarray(ys, np.float64)) * root)
         longest = min(basis.n_terms, rule.max_terms or rule.n - 2)
         errors = cross_validated(design, y, longest, rule.folds, rule.method)
         # The shortest path within rounding of the smallest error (an exact
