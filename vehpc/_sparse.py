@@ -37,7 +37,8 @@ and the fit) is weighted by its Christoffel function, as in `Regression`.
 Written in numpy: scikit-learn's `OrthogonalMatchingPursuit` and `lars_path`
 select a support per output, not one shared by hundreds of outputs, and would
 add a dependency. A step of OMP costs about `n x terms` (the correlations are
-updated, not recomputed), one of LAR `terms x active x components`.
+updated, not recomputed), one of LAR `terms x (active + components)` (its
+direction is updated by the block inverse, not solved again).
 """
 
 import equinox as eqx
