@@ -639,9 +639,9 @@ def test_sparse_regression_recovers_a_sparse_support(method, n):
     LARS from 60 find exactly them and their coefficients (the
     cross-validation error falls to rounding once the support is complete).
     With 40, LARS's path takes in a term outside the support, (1, 0, 0, 1, 0,
-    1), before the last of the five: the least-angle step moves all active
-    coefficients at once and, on so few rows, that column correlates with the
-    residual as strongly as the ones left."""
+    1), third, and its least-squares refits keep it: a least-angle step moves
+    every active coefficient only part of the way, so on so few rows that
+    column's correlation with the residual catches up with the true terms'."""
     law = vp.Uniform(-1.0, 1.0)
     problem = vp.Problem(
         _Six(), {f"x{i}": law for i in range(6)}, jnp.linspace(0, 1, 2)
