@@ -11,18 +11,6 @@ os.environ.setdefault(
     str(Path(__file__).resolve().parent.parent / ".pytest_cache" / "jax"),
 )
 
-# The suite compiles with XLA's backend (LLVM) optimisation level 0: its
-# programs are small and run briefly, and compiling them is most of its time
-# (about 15% less at level 0, measured on test_gpc, test_montecarlo and
-# test_megpc from an empty cache). The level changes how fast the code runs,
-# and what it computes only by rounding (LLVM contracts and vectorises
-# differently): `test_optimisation_level.py` solves the same problems in a
-# process at XLA's default level and compares them to 1e-12 (measured: 1e-14).
-# The subprocesses the tests start inherit it.
-_LEVEL = "xla_backend_optimization_level"
-if _LEVEL not in os.environ.get("XLA_FLAGS", ""):
-    os.environ["XLA_FLAGS"] = f"{os.environ.get('XLA_FLAGS', '')} --{_LEVEL}=0".strip()
-
 jax.config.update("jax_enable_x64", True)
 jax.config.update("jax_numpy_rank_promotion", "raise")
 jax.config.update("jax_numpy_dtype_promotion", "strict")
