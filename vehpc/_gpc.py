@@ -478,25 +478,32 @@ def _loo(psi, ys, coefficients, corrected: bool, weights=None):
     leverage = jnp.sum(q**2, axis=1)
     fitted = jnp.tensordot(psi, coefficients, axes=1)
     loo = (ys - fitted) / (1 - leverage)[:, None, None]
-    share = (w / jnp.sum(w))[:, None, None]
-    mean = jnp.sum(share * ys, axis=0, keepdims=True)
-    var = jnp.sum(share * (ys - mean) ** 2, axis=0)
-    positive = var > DETERMINISTIC**2 * jnp.sum(share * ys**2, axis=0)
-    error = jnp.sum(share * loo**2, axis=0) / jnp.where(positive, var, 1.0)
+    error = _relative_mean_square(loo, ys, w / jnp.sum(w))
     if corrected:
         # tr(C^-1) / n with C = psi^T psi / n = R^T R / n: |R^-1|_F^2.
         r_inv = jax.scipy.linalg.solve_triangular(r, jnp.eye(p), lower=False)
         error = error * n / (n - p) * (1 + jnp.sum(r_inv**2))
-    return jnp.where(positive, error, 0.0)
+    return error
 
 
 @eqx.filter_jit
 def _validation_error(fitted, ys):
     """`GPCResult.validation_error` from the surrogate's values and the
     solutions, `(n, times, states)` each."""
-    var = jnp.var(ys, axis=0)
-    positive = var > DETERMINISTIC**2 * jnp.mean(ys**2, axis=0)
-    error = jnp.mean((fitted - ys) ** 2, axis=0) / jnp.where(positive, var, 1.0)
+    n = ys.shape[0]
+    return _relative_mean_square(fitted - ys, ys, jnp.full(n, 1.0 / n, ys.dtype))
+
+
+def _relative_mean_square(residuals, ys, share):
+    """The mean of `residuals**2` over the points, `share` `(n,)` of the mean
+    each, over the solutions' variance with the same shares, per time and
+    state: `(times, states)`; 0 where the solutions are deterministic (their
+    std below `DETERMINISTIC` of their RMS)."""
+    share = share[:, None, None]
+    mean = jnp.sum(share * ys, axis=0, keepdims=True)
+    var = jnp.sum(share * (ys - mean) ** 2, axis=0)
+    positive = var > DETERMINISTIC**2 * jnp.sum(share * ys**2, axis=0)
+    error = jnp.sum(share * residuals**2, axis=0) / jnp.where(positive, var, 1.0)
     return jnp.where(positive, error, 0.0)
 
 
