@@ -49,12 +49,15 @@ WARN_CONDITION = 1e8
 
 
 class Design(eqx.Module):
-    """Collocation nodes in the standard space and their projection matrix."""
+    """Collocation nodes in the standard space and their projection matrix;
+    `weights`, the rows' weights of a weighted least-squares design (`None`
+    for the others)."""
 
     nodes: np.ndarray
     projection: np.ndarray
     rule: str = eqx.field(static=True)
     condition: float = eqx.field(static=True)
+    weights: np.ndarray | None = None
 
 
 def _basis_matrix(basis: PolynomialBasis, xi: np.ndarray) -> np.ndarray:
@@ -555,12 +558,6 @@ def christoffel_weights(matrix):
     return matrix.shape[1] / (matrix**2).sum(axis=1)
 
 
-def design_weights(basis: PolynomialBasis, nodes: np.ndarray) -> np.ndarray:
-    """The Christoffel weights of `basis` at the standard `nodes` `(n, dim)`,
-    computed on the host in float64 (also under an outer `jax.jit`)."""
-    return christoffel_weights(_basis_matrix(basis, nodes))
-
-
 def induced_points(
     basis: PolynomialBasis, standard_icdf: Icdf, u: np.ndarray
 ) -> np.ndarray:
@@ -614,15 +611,17 @@ def induced_design(
     """The design of `weighting="christoffel"` (`Regression`, or
     `SparseRegression` as `rule="sparse"`): `n` points of the induced measure
     (`induced_points`) and the weighted least-squares projection `pinv(W^1/2
-    Psi) W^1/2`, `W` the Christoffel weights (the minimum-norm fit if the
-    terms outnumber the points)."""
+    Psi) W^1/2`, `W` the Christoffel weights (kept as `weights`; the
+    minimum-norm fit if the terms outnumber the points)."""
     _check_key(key, rule)
     check_size(basis, n, rule)
     nodes = induced_points(basis, standard_icdf, np.asarray(sampler(key, n, basis.dim)))
     matrix = _basis_matrix(basis, nodes)
-    root = np.sqrt(christoffel_weights(matrix))[:, None]
+    weights = christoffel_weights(matrix)
+    root = np.sqrt(weights)[:, None]
     cond = _check_condition(matrix * root, rule) if n >= basis.n_terms else math.inf
-    return Design(nodes, np.linalg.pinv(matrix * root) * root.T, rule, cond)
+    projection = np.linalg.pinv(matrix * root) * root.T
+    return Design(nodes, projection, rule, cond, weights)
 
 
 def sampled_design(

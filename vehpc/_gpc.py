@@ -15,7 +15,6 @@ from ._collocation import (
     Design,
     Regression,
     collocation_of,
-    design_weights,
     rule_of,
 )
 from ._ensemble import padded_size, solve_ensemble
@@ -460,11 +459,6 @@ def _check_loo_size(n: int, terms: int) -> None:
         )
 
 
-def _weighted(rule) -> bool:
-    """Whether `rule`'s least-squares fit weights its rows (Christoffel's)."""
-    return getattr(rule, "weighting", "none") == "christoffel"
-
-
 @eqx.filter_jit
 def _loo(psi, ys, coefficients, corrected: bool, weights=None):
     """`GPCResult.loo` from the design matrix `psi` `(n, P)` at the nodes, of
@@ -608,7 +602,9 @@ def gpc(
     ys, coefficients = _solve_design(problem, des.nodes, des.projection, qoi)
     ts = problem.ts if qoi is None else problem.ts[-1:]
     loo_by_order = cv_by_terms = None
-    weights = _fit_weights(rule, basis, des.nodes)
+    # A weighted fit's rows keep the weights of the basis its points were drawn
+    # for (the largest or the whole one), whatever terms it keeps.
+    weights = des.weights
     if adaptive is not None:
         basis, coefficients, loo_by_order = _select_order(
             adaptive, rule, problem, basis, xi, ys, weights
@@ -630,15 +626,6 @@ def gpc(
         state_names=problem.state_names if qoi is None else None,
         weights=None if weights is None else on_device(weights),
     )
-
-
-def _fit_weights(rule, basis: PolynomialBasis, nodes: np.ndarray):
-    """The rows' Christoffel weights of a weighted fit, from the basis the
-    points were drawn for (the largest or the whole one), in numpy; `None`
-    unweighted."""
-    if not _weighted(rule):
-        return None
-    return design_weights(basis, nodes)
 
 
 def _select_order(
