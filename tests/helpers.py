@@ -43,7 +43,8 @@ class BlowUp(vp.AbstractModel):
 
 
 class Constant(vp.AbstractModel):
-    """A constant state `f(a, b, c)` of the model's fields."""
+    """Constant states `f(a, b, c)` of the model's fields (`f` a scalar, or a
+    vector of states)."""
 
     f: object = eqx.field(static=True)
     a: float | jax.Array = 0.0
@@ -55,7 +56,7 @@ class Constant(vp.AbstractModel):
 
     def initial_state(self):
         args = (jnp.asarray(v, float) for v in (self.a, self.b, self.c))
-        return jnp.stack([self.f(*args)])
+        return jnp.atleast_1d(self.f(*args))
 
 
 def ishigami(a, b, c):

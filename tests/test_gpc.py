@@ -669,23 +669,12 @@ def test_sparse_regression_recovers_a_sparse_support(method, n):
     assert float(pc.loo()[0, 0]) < 1e-25
 
 
-class _TwoScales(vp.AbstractModel):
-    """Two constant states of Legendre terms in three inputs on [-1, 1], the
-    second 1e-8 the size of the first."""
-
-    x0: float | jax.Array = 0.0
-    x1: float | jax.Array = 0.0
-    x2: float | jax.Array = 0.0
-
-    def vector_field(self, t, y):
-        return jnp.zeros_like(y)
-
-    def initial_state(self):
-        x = [jnp.asarray(getattr(self, f"x{i}"), float) for i in range(3)]
-        p2 = np.sqrt(5.0) * (3 * x[1] ** 2 - 1) / 2
-        first = 2 + 3 * np.sqrt(3.0) * x[0] + 0.5 * p2
-        second = 1e-8 * (1 + 3.0 * x[1] * x[2])
-        return jnp.stack([first, second])
+def _two_scales(a, b, c):
+    """Two states of Legendre terms in three inputs on [-1, 1], the second 1e-8
+    the size of the first."""
+    p2 = np.sqrt(5.0) * (3 * b**2 - 1) / 2
+    first = 2 + 3 * np.sqrt(3.0) * a + 0.5 * p2
+    return jnp.stack([first, 1e-8 * (1 + 3.0 * b * c)])
 
 
 @pytest.mark.parametrize("method", ["omp", "lars"])
@@ -696,7 +685,7 @@ def test_sparse_selection_counts_every_state(method):
     drops), and both states are fitted exactly."""
     law = vp.Uniform(-1.0, 1.0)
     problem = vp.Problem(
-        _TwoScales(), {f"x{i}": law for i in range(3)}, jnp.linspace(0, 1, 2)
+        Constant(_two_scales), {n: law for n in "abc"}, jnp.linspace(0, 1, 2)
     )
     rule = vp.SparseRegression(40, method=method)
     pc = vp.gpc(problem, 3, rule, key=jax.random.key(0))
