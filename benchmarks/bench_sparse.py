@@ -123,20 +123,31 @@ class Unbounded(vp.AbstractModel):
         return jnp.stack([unbounded(x, jnp)])
 
 
+def _truth(problem, fn, validation):
+    """The standard points of the unit points `validation` (through the
+    problem's laws) and `fn` there: the reference of every true error."""
+    xi = np.asarray(problem.standard_icdf(validation[:, : problem.dim]))
+    physical = np.asarray(problem.from_standard(xi))
+    return xi, fn({n: physical[:, i] for i, n in enumerate(problem.names)})
+
+
+def _true_error(pc, xi, truth) -> float:
+    """The surrogate's relative mean-square error at the validation points."""
+    surrogate = np.asarray(pc(jnp.asarray(xi)))[:, 0, 0]
+    return float(np.mean((surrogate - truth) ** 2) / np.var(truth))
+
+
 def _fit_rows(name, problem, fn, fits, reference, validation):
     """Each fit's moments, error estimates and true error on the validation
-    points (`validation`: unit points, mapped through the problem's laws)."""
+    points."""
     rows = []
-    xi = np.asarray(problem.standard_icdf(validation))
-    physical = np.asarray(problem.from_standard(xi))
-    truth = fn({n: physical[:, i] for i, n in enumerate(problem.names)})
+    xi, truth = _truth(problem, fn, validation)
     for label, order, rule in fits:
         t0 = time.perf_counter()
         pc = vp.gpc(problem, order, rule, key=jax.random.key(0))
         seconds = time.perf_counter() - t0
         runs = int(pc.nodes.shape[0])
-        surrogate = np.asarray(pc(jnp.asarray(xi)))[:, 0, 0]
-        true_error = np.mean((surrogate - truth) ** 2) / np.var(truth)
+        true_error = _true_error(pc, xi, truth)
         loo = float(pc.loo()[0, 0])
         # A sparse fit's honest estimate is its cross-validation error (the
         # hat matrix's LOO ignores the selection); a dense fit's, its LOO.
@@ -149,16 +160,14 @@ def _fit_rows(name, problem, fn, fits, reference, validation):
     return rows
 
 
-def _loo_rows(name, problem, fn, bounds, fits, validation):
+def _loo_rows(name, problem, fn, fits, validation):
     """Dense least-squares fits' leave-one-out errors (plain and corrected)
     beside their true relative mean-square error on the validation points."""
-    u = validation[:, : len(bounds)]
-    truth = fn({n: lo + (hi - lo) * u[:, i] for i, (n, (lo, hi)) in enumerate(bounds)})
+    xi, truth = _truth(problem, fn, validation)
     rows = []
     for order, oversampling in fits:
         pc = vp.gpc(problem, order, vp.Regression(oversampling), key=jax.random.key(0))
-        surrogate = np.asarray(pc(jnp.asarray(2 * u - 1)))[:, 0, 0]
-        true = np.mean((surrogate - truth) ** 2) / np.var(truth)
+        true = _true_error(pc, xi, truth)
         plain = float(pc.loo(corrected=False)[0, 0])
         corrected = float(pc.loo(corrected=True)[0, 0])
         runs, terms = int(pc.nodes.shape[0]), pc.basis.n_terms
@@ -167,12 +176,10 @@ def _loo_rows(name, problem, fn, bounds, fits, validation):
     return rows
 
 
-def _loo_spread_rows(problem, fn, bounds, order, validation, keys=8):
+def _loo_spread_rows(problem, fn, order, validation, keys=8):
     """The spread over `keys` keys of the dense fit's LOO / true error, per
     sampler and oversampling."""
-    u = validation[:, : len(bounds)]
-    truth = fn({n: lo + (hi - lo) * u[:, i] for i, (n, (lo, hi)) in enumerate(bounds)})
-    xi = jnp.asarray(2 * u - 1)
+    xi, truth = _truth(problem, fn, validation)
     rows = []
     for sampler in ("random", "lhs", "sobol"):
         for oversampling in (2.0, 4.0):
@@ -180,9 +187,7 @@ def _loo_spread_rows(problem, fn, bounds, order, validation, keys=8):
             for k in range(keys):
                 rule = vp.Regression(oversampling, sampler=sampler)
                 pc = vp.gpc(problem, order, rule, key=jax.random.key(k))
-                surrogate = np.asarray(pc(xi))[:, 0, 0]
-                true = np.mean((surrogate - truth) ** 2) / np.var(truth)
-                ratios.append(float(pc.loo()[0, 0]) / true)
+                ratios.append(float(pc.loo()[0, 0]) / _true_error(pc, xi, truth))
             ratios = np.asarray(ratios)
             within = int(np.sum((ratios >= 1 / 3) & (ratios <= 3)))
             rows.append(
@@ -204,9 +209,9 @@ def main():
         f = borehole(x)
         total, total2, n = total + f.sum(), total2 + (f**2).sum(), n + f.size
     mean = total / n
-    reference = {"mean": mean, "std": math.sqrt(total2 / n - mean**2), "bounds": bounds}
+    reference = {"mean": mean, "std": math.sqrt(total2 / n - mean**2)}
     laws = {k: vp.Uniform(lo, hi) for k, (lo, hi) in bounds}
-    problem = vp.Problem(Borehole(), laws, jnp.linspace(0, 1, 2))
+    bore = vp.Problem(Borehole(), laws, jnp.linspace(0, 1, 2))
     fits = [
         ("OMP, 100 runs, order 4", 4, vp.SparseRegression(100)),
         ("OMP, 100 LHS runs, order 4", 4, vp.SparseRegression(100, sampler="lhs")),
@@ -223,28 +228,24 @@ def main():
         ("least squares, 2 x 165 runs, order 3", 3, vp.Regression()),
         ("adaptive degree <= 3, 330 runs", vp.AdaptiveDegree(3), vp.Regression()),
     ]
-    rows = _fit_rows("borehole", problem, borehole, fits, reference, validation)
+    rows = _fit_rows("borehole", bore, borehole, fits, reference, validation)
     names = ["a", "b", "c"]
     law = vp.Uniform(-math.pi, math.pi)
-    problem = vp.Problem(Ishigami(), {n: law for n in names}, jnp.linspace(0, 1, 2))
+    ish = vp.Problem(Ishigami(), {n: law for n in names}, jnp.linspace(0, 1, 2))
     v = 49 / 8 + 0.1 * math.pi**4 / 5 + 0.01 * math.pi**8 / 18 + 0.5
     s1, s2 = 0.5 * (1 + 0.1 * math.pi**4 / 5) ** 2 / v, 49 / 8 / v
     s13 = 0.01 * math.pi**8 * (1 / 18 - 1 / 50) / v
-    ish_ref = {
-        "mean": 3.5,
-        "std": math.sqrt(v),
-        "bounds": [(n, (-math.pi, math.pi)) for n in names],
-    }
+    ish_ref = {"mean": 3.5, "std": math.sqrt(v)}
     fits = [
         (f"{label}, {k} runs, order 12", 12, vp.SparseRegression(k, method=method))
         for method, label in (("omp", "OMP"), ("lars", "LARS"))
         for k in (100, 200, 300)
     ]
-    rows += _fit_rows("Ishigami", problem, ishigami, fits, ish_ref, validation[:, :3])
+    rows += _fit_rows("Ishigami", ish, ishigami, fits, ish_ref, validation)
     sobol_rows = []
     for method, k in [(m, k) for m in ("omp", "lars") for k in (100, 200, 300)]:
         rule = vp.SparseRegression(k, method=method)
-        s = vp.gpc(problem, 12, rule, key=jax.random.key(0)).sobol()
+        s = vp.gpc(ish, 12, rule, key=jax.random.key(0)).sobol()
         errors = [
             abs(float(s.first["a"][0, 0]) - s1),
             abs(float(s.first["b"][0, 0]) - s2),
@@ -281,8 +282,7 @@ def main():
                 vp.SparseRegression(200, method="lars", weighting=weighting),
             ),
         ]
-    unit = validation[:, :6]
-    rows += _fit_rows("unbounded (6)", ub_problem, unbounded, fits, ub_ref, unit)
+    rows += _fit_rows("unbounded (6)", ub_problem, unbounded, fits, ub_ref, validation)
     from bench_sparse_grid import NAMES, Genz, exponential
 
     genz = vp.Problem(
@@ -290,37 +290,23 @@ def main():
         {n: vp.Uniform(0.0, 1.0) for n in NAMES},
         jnp.linspace(0.0, 1.0, 2),
     )
+
+    def genz_fn(x):
+        return exponential([x[n] for n in NAMES])
+
     loo_rows = _loo_rows(
-        "borehole",
-        vp.Problem(Borehole(), laws, jnp.linspace(0, 1, 2)),
-        borehole,
-        bounds,
-        [(2, 2.0), (2, 4.0), (3, 2.0), (3, 4.0)],
-        validation,
+        "borehole", bore, borehole, [(2, 2.0), (2, 4.0), (3, 2.0), (3, 4.0)], validation
     )
-    loo_rows += _loo_rows(
-        "Ishigami",
-        problem,
-        ishigami,
-        ish_ref["bounds"],
-        [(6, 2.0), (8, 2.0), (10, 2.0), (10, 4.0)],
-        validation,
-    )
+    ish_fits = [(6, 2.0), (8, 2.0), (10, 2.0), (10, 4.0)]
+    loo_rows += _loo_rows("Ishigami", ish, ishigami, ish_fits, validation)
     loo_rows += _loo_rows(
         "Genz exponential (6)",
         genz,
-        lambda x: exponential([x[n] for n in NAMES]),
-        [(n, (0.0, 1.0)) for n in NAMES],
+        genz_fn,
         [(2, 2.0), (3, 2.0), (3, 4.0), (4, 2.0)],
         validation,
     )
-    spread_rows = _loo_spread_rows(
-        genz,
-        lambda x: exponential([x[n] for n in NAMES]),
-        [(n, (0.0, 1.0)) for n in NAMES],
-        3,
-        validation,
-    )
+    spread_rows = _loo_spread_rows(genz, genz_fn, 3, validation)
     print(
         f"{jax.devices()[0].platform}, float64; borehole reference: 10^7 samples, "
         f"mean {reference['mean']:.6g}, std {reference['std']:.6g}; unbounded: "
