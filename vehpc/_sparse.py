@@ -195,9 +195,10 @@ def omp_path(psi: np.ndarray, y: np.ndarray, max_terms: int) -> list[int]:
         scores[~free] = -1.0
         j = int(np.argmax(scores))
         free[j] = False
-        column = _orthogonalised(q[:, : len(chosen)], psi[:, j])
-        if column is None:
+        found = _orthogonalised(q[:, : len(chosen)], psi[:, j])
+        if found is None:
             continue  # dependent on the support: skip it
+        column = found[0]
         q[:, len(chosen)] = column
         chosen.append(j)
         along = column @ residual
@@ -289,16 +290,20 @@ def _lars_step(correlations, change, level, free):
 _PATHS = {"omp": omp_path, "lars": lars_path}
 
 
-def _orthogonalised(q: np.ndarray, column: np.ndarray) -> np.ndarray | None:
+def _orthogonalised(q: np.ndarray, column: np.ndarray, tol: float = 1e-10):
     """`column` made orthogonal to the orthonormal columns `q` (Gram-Schmidt
-    twice, for rounding) and scaled to unit length; `None` if it lies in their
-    span."""
-    out = column - q @ (q.T @ column)
-    out -= q @ (q.T @ out)
+    twice, for rounding) and scaled to unit length, with its coefficients on
+    `q` and its length before the scaling: `column = q @ coefficients + length
+    * unit`. `None` if it lies in their span (its length at most `tol` of
+    its own)."""
+    coefficients = q.T @ column
+    out = column - q @ coefficients
+    again = q.T @ out
+    out -= q @ again
     length = np.linalg.norm(out)
-    if length <= 1e-10 * np.linalg.norm(column):
+    if length <= tol * np.linalg.norm(column):
         return None
-    return out / length
+    return out / length, coefficients + again, length
 
 
 def held_out_errors(psi, y, order, psi_out, y_out) -> np.ndarray:
@@ -312,18 +317,13 @@ def held_out_errors(psi, y, order, psi_out, y_out) -> np.ndarray:
     predicted = np.zeros_like(y_out)
     errors = np.empty(len(order))
     for k, j in enumerate(order):
-        column = psi[:, j]
-        first = q[:, :k].T @ column
-        out = column - q[:, :k] @ first
-        second = q[:, :k].T @ out
-        out -= q[:, :k] @ second
-        length = np.linalg.norm(out)
-        if length <= 1e-12 * np.linalg.norm(column):
+        found = _orthogonalised(q[:, :k], psi[:, j], tol=1e-12)
+        if found is None:
             # In the span of the columns before (on these rows): no change.
             q[:, k], h[:, k] = 0.0, 0.0
         else:
-            q[:, k] = out / length
-            h[:, k] = (psi_out[:, j] - h[:, :k] @ (first + second)) / length
+            q[:, k], coefficients, length = found
+            h[:, k] = (psi_out[:, j] - h[:, :k] @ coefficients) / length
             predicted += np.outer(h[:, k], q[:, k] @ y)
         errors[k] = np.sum((predicted - y_out) ** 2)
     return errors
