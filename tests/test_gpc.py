@@ -353,6 +353,21 @@ def test_leave_one_out_error_against_refits():
         vp.gpc(problem, vp.AdaptiveDegree(3), vp.Regression(1.0), key=jax.random.key(2))
 
 
+def _weighted_refits_loo(psi, y, w):
+    """The leave-one-out error by refitting without each point (numpy weighted
+    least squares, rows weighted by `w`), the means over the points weighted as
+    the fit is."""
+    n, root = psi.shape[0], np.sqrt(w)
+    left_out = []
+    for i in range(n):
+        keep = np.arange(n) != i
+        c, *_ = np.linalg.lstsq(psi[keep] * root[keep, None], y[keep] * root[keep])
+        left_out.append(y[i] - psi[i] @ c)
+    mean = np.sum(w * y) / np.sum(w)
+    var = np.sum(w * (y - mean) ** 2) / np.sum(w)
+    return np.sum(w * np.square(left_out)) / np.sum(w) / var
+
+
 def test_weighted_leave_one_out_against_refits():
     """The Christoffel-weighted fit's leave-one-out error against weighted refits
     without each point (numpy least squares), the means over the points
@@ -365,17 +380,8 @@ def test_weighted_leave_one_out_against_refits():
     pc = vp.gpc(problem, 2, rule, key=jax.random.key(2))
     psi = np.asarray(pc.basis(pc.nodes))
     y = np.asarray(pc.evaluations)[:, 0, 0]
-    n, p = psi.shape
-    w = p / np.sum(psi**2, axis=1)
-    root = np.sqrt(w)
-    left_out = []
-    for i in range(n):
-        keep = np.arange(n) != i
-        c, *_ = np.linalg.lstsq(psi[keep] * root[keep, None], y[keep] * root[keep])
-        left_out.append(y[i] - psi[i] @ c)
-    mean = np.sum(w * y) / np.sum(w)
-    var = np.sum(w * (y - mean) ** 2) / np.sum(w)
-    plain = np.sum(w * np.square(left_out)) / np.sum(w) / var
+    w = psi.shape[1] / np.sum(psi**2, axis=1)
+    plain = _weighted_refits_loo(psi, y, w)
     np.testing.assert_allclose(pc.loo(corrected=False)[:, 0], plain, rtol=1e-9)
     assert plain > 1e-3  # order 2 misses the cubic
 
@@ -407,15 +413,7 @@ def test_weighted_fit_of_a_sub_basis_keeps_its_points_weights(fit):
     root = np.sqrt(w)
     c, *_ = np.linalg.lstsq(psi * root[:, None], y * root, rcond=None)
     np.testing.assert_allclose(pc.coefficients[:, -1, 0], c, rtol=1e-9)
-    n = psi.shape[0]
-    left_out = []
-    for i in range(n):
-        keep = np.arange(n) != i
-        c, *_ = np.linalg.lstsq(psi[keep] * root[keep, None], y[keep] * root[keep])
-        left_out.append(y[i] - psi[i] @ c)
-    mean = np.sum(w * y) / np.sum(w)
-    var = np.sum(w * (y - mean) ** 2) / np.sum(w)
-    plain = np.sum(w * np.square(left_out)) / np.sum(w) / var
+    plain = _weighted_refits_loo(psi, y, w)
     np.testing.assert_allclose(pc.loo()[-1, 0], plain, rtol=1e-9)
 
 
