@@ -262,6 +262,37 @@ def test_surrogate_sampling_matches_moments():
     assert np.all(np.abs(np.mean(draws[:, :, 0], axis=0) - m1) <= 5 * sem + 1e-12)
 
 
+def test_surrogate_at_many_points_is_the_polynomial():
+    """A cubic (helpers.Polynomial) of a normal and a Gamma input is exact at
+    order 3 on the Gauss nodes, so the surrogate is the polynomial itself: at
+    more points than one compiled chunk holds (the last chunk padded), at any
+    batch shape, and at the points `sample` draws (`sample_unit` and the
+    germs' quantiles, from the same key)."""
+    laws = {"a": vp.Normal(0.5, 2.0), "b": vp.Gamma(3.0, 0.5)}
+    problem = vp.Problem(Polynomial(), laws, jnp.linspace(0.0, 1.0, 3))
+    pc = vp.gpc(problem, 3, "gauss")
+
+    def cubic(xi):
+        a, b = np.moveaxis(np.asarray(problem.from_standard(xi)), -1, 0)
+        return 1.0 + 2.0 * a + 3.0 * a * b + b**3
+
+    n = 2 * 8192 + 5
+    key = jax.random.key(4)
+    xi = problem.standard_icdf(vp.sample_unit(key, n, 2))
+    exact = cubic(xi)
+    values = np.asarray(pc(xi))
+    assert values.shape == (n, 3, 1)
+    scale = np.max(np.abs(exact))
+    np.testing.assert_allclose(values[:, 1, 0], exact, rtol=0, atol=1e-11 * scale)
+    np.testing.assert_array_equal(values[:, 0], values[:, 2])  # a constant state
+    grid = np.asarray(xi[:6]).reshape(2, 3, 2)
+    assert pc(grid).shape == (2, 3, 3, 1) and pc(grid[0, 0]).shape == (3, 1)
+    np.testing.assert_allclose(pc(grid)[..., 1, 0], exact[:6].reshape(2, 3), rtol=1e-12)
+    np.testing.assert_allclose(pc(grid[0, 0])[1, 0], exact[0], rtol=1e-12)
+    draws = np.asarray(pc.sample(key, n))
+    np.testing.assert_allclose(draws[:, 1, 0], exact, rtol=0, atol=1e-11 * scale)
+
+
 # --- the quarter car against a tensor Gauss-Legendre reference over scipy --------
 
 QC_TS = np.linspace(0.0, 10.0, 501)

@@ -10,7 +10,9 @@ import pytest
 import scipy.special as sp
 import scipy.stats as stats
 
+from vehpc._basis import PolynomialBasis
 from vehpc._collocation import rule_of
+from vehpc._multiindex import Hyperbolic
 from vehpc._polynomials import (
     AbstractPolynomials,
     Hermite,
@@ -238,6 +240,34 @@ def test_values_against_scipy(family):
     # values near roots have no meaningful relative accuracy.
     err = np.max(np.abs(ours - ref) / np.max(np.abs(ref), axis=0))
     assert err < 1e-12, err
+
+
+@pytest.mark.parametrize("order", [0, 1, 4, Hyperbolic(4, q=0.5)], ids=str)
+def test_basis_is_the_product_of_scipy_values(order):
+    """Each term of a five-dimensional basis is the product over every
+    dimension of scipy's orthonormal value of its degree there (degree 0: 1),
+    at points of any batch shape."""
+    families = [Hermite(), Legendre(), Laguerre(0.7), Jacobi(1.0, 2.0), Hermite()]
+    basis = PolynomialBasis(families, order)
+    rng = np.random.default_rng(5)
+    xi = np.stack(
+        [
+            rng.normal(size=(4, 6)),
+            rng.uniform(-1.0, 1.0, (4, 6)),
+            rng.gamma(1.7, size=(4, 6)),
+            rng.uniform(-1.0, 1.0, (4, 6)),
+            rng.normal(size=(4, 6)),
+        ],
+        axis=-1,
+    )
+    p = basis.order
+    values = [_reference_values(f, xi[..., i], p) for i, f in enumerate(families)]
+    ref = np.ones(xi.shape[:-1] + (basis.n_terms,))
+    for i, v in enumerate(values):
+        ref = ref * v[..., basis.multiindex[:, i]]
+    ours = np.asarray(jax.jit(lambda b, x: b(x))(basis, xi))
+    assert ours.shape == ref.shape
+    np.testing.assert_allclose(ours, ref, rtol=1e-12, atol=1e-12)
 
 
 def test_jacobi_zero_zero_is_legendre():

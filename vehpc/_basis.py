@@ -57,12 +57,30 @@ class PolynomialBasis(eqx.Module):
     ) -> Float[Array, "*batch terms"]:
         """Every basis term at the standard points `xi`."""
         xi = jnp.asarray(xi)
+        values = [
+            family(xi[..., i], self.order) for i, family in enumerate(self.families)
+        ]
+        # Column 0 is 1; then each dimension's p_0, ..., p_order. A term is the
+        # product of its columns over the dimensions of nonzero degree only
+        # (p_0 = 1 exactly): min(dim, order) factors, not dim.
+        ones = jnp.ones(xi.shape[:-1] + (1,), values[0].dtype)
+        table = jnp.concatenate([ones, *values], axis=-1)
+        columns = self._columns()
+        out = table[..., columns[:, 0]]
+        for k in range(1, columns.shape[1]):
+            out = out * table[..., columns[:, k]]
+        return out
+
+    def _columns(self) -> np.ndarray:
+        """`(n_terms, factors)`: each term's columns of `__call__`'s table, its
+        dimensions of nonzero degree in order, padded with column 0 (the 1)."""
         index = self.multiindex
-        out = 1.0
-        for i, family in enumerate(self.families):
-            values = family(xi[..., i], self.order)
-            out = out * values[..., index[:, i]]
-        return jnp.broadcast_to(out, xi.shape[:-1] + (self.n_terms,))
+        width = max(1, int(np.max(np.count_nonzero(index, axis=1), initial=0)))
+        columns = np.zeros((self.n_terms, width), dtype=int)
+        for j, row in enumerate(index):
+            (dims,) = np.nonzero(row)
+            columns[j, : dims.size] = 1 + dims * (self.order + 1) + row[dims]
+        return columns
 
     def degree_of(self) -> np.ndarray:
         """Total degree of each term."""

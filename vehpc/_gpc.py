@@ -279,7 +279,7 @@ class GPCResult(AbstractResult):
                 f"`xi` must have last axis of size {self.basis.dim} (the random "
                 f"dimensions {self.names}), got shape {xi.shape}"
             )
-        return jnp.tensordot(self.basis(xi), self.coefficients, axes=1)
+        return _surrogate(self, xi, standard=True)
 
     def exceedance(
         self,
@@ -318,7 +318,8 @@ class GPCResult(AbstractResult):
         - `sampler`: an `AbstractSampler`, or its shorthand (`"random"`,
           default, `"lhs"`, `"stratified"` or `"sobol"`).
         """
-        return self(self._standard(sample_unit(key, n, self.basis.dim, sampler)))
+        u = sample_unit(key, check_int("n", n, 1), self.basis.dim, sampler)
+        return _surrogate(self, u, standard=False)
 
 
 # The largest tensor grid `skewness` and `kurtosis` integrate on.
@@ -401,6 +402,31 @@ class Exceedance(eqx.Module):
     probability: Float[Array, " times"]
     cov: Float[Array, " times"]
     n: int = eqx.field(static=True)
+
+
+# Points a compiled evaluation of a surrogate takes at once: a chunk's basis
+# values, `(chunk, terms)`, stay small however many points there are.
+_CHUNK = 8192
+
+
+@eqx.filter_jit
+def _surrogate(result: "GPCResult", points, *, standard: bool):
+    """The surrogate at `points` (last axis: the dimensions), standard points
+    or (`standard=False`) points of the unit cube, in one compiled call that
+    takes `_CHUNK` points at a time."""
+    batch = points.shape[:-1]
+    flat = points.reshape(-1, points.shape[-1])
+    xi = flat if standard else result._standard(flat)
+    n, chunk = xi.shape[0], min(_CHUNK, max(xi.shape[0], 1))
+    # Padded with zeros (where every polynomial is finite) to whole chunks.
+    xi = jnp.concatenate([xi, jnp.zeros((-n % chunk, xi.shape[1]), xi.dtype)])
+
+    def one(block):
+        return jnp.tensordot(result.basis(block), result.coefficients, axes=1)
+
+    values = jax.lax.map(one, xi.reshape(-1, chunk, xi.shape[1]))
+    values = values.reshape((-1,) + values.shape[2:])[:n]
+    return values.reshape(batch + values.shape[1:])
 
 
 @eqx.filter_jit
