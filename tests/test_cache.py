@@ -184,6 +184,20 @@ start = requests()
 mc = vp.monte_carlo(problem, 2000, key=key)
 mc.mean, mc.std
 counts["monte_carlo"] = requests() - start
+fit = vp.gpc(problem, 3, vp.Regression(), key=key)
+calls = {
+    "sobol": lambda: pc.sobol(),
+    "sobol_window": lambda: pc.sobol(window=(2.0, 6.0)),
+    "density": lambda: pc.density(np.linspace(0.0, 0.1, 5), time_index=9, key=key),
+    "exceedance": lambda: pc.exceedance(0.05, key=key, n=1000),
+    "sample": lambda: pc.sample(key, 100),
+    "loo": lambda: fit.loo(),
+}
+for name, call in calls.items():
+    for again in ("", "_again"):
+        start = requests()
+        jax.block_until_ready(jax.tree.leaves(call()))
+        counts[name + again] = requests() - start
 print(json.dumps(counts))
 """
 
@@ -194,12 +208,20 @@ def test_programs_compiled_per_call(tmp_path):
     gPC call (with its moments) at most five programs (the solve, the
     physical values of the nodes, the moments, and two of diffrax's), a Monte
     Carlo call at most seven (draws, physical values, solve, a chunk's
-    moments, their merge, mean and variance, std). Each eager operation on
-    concrete values would be one more."""
+    moments, their merge, mean and variance, std). A statistic of the
+    expansion is one program, with the draws and their standard points where
+    it samples (a density: the surrogate's values and the kernel estimate
+    too), and none when called again. Each eager operation on concrete values
+    would be one more (eagerly, `sobol` took 24, `density` 25 and `loo` 30,
+    two of them again at every call)."""
     counts = _run(_COUNT, _env(VEHPC_COMPILATION_CACHE=str(tmp_path / "cache")))
     assert counts["problem"] <= 2, counts
     assert counts["gpc"] <= 5, counts
     assert counts["monte_carlo"] <= 7, counts
+    most = {"sobol": 1, "sobol_window": 1, "density": 5, "exceedance": 2}
+    most |= {"sample": 2, "loo": 1}
+    for name, bound in most.items():
+        assert counts[name] <= bound and counts[name + "_again"] == 0, (name, counts)
 
 
 @pytest.mark.slow

@@ -55,21 +55,9 @@ class PolynomialBasis(eqx.Module):
     def __call__(
         self, xi: Float[ArrayLike, "*batch dim"]
     ) -> Float[Array, "*batch terms"]:
-        """Every basis term at the standard points `xi`."""
-        xi = jnp.asarray(xi)
-        values = [
-            family(xi[..., i], self.order) for i, family in enumerate(self.families)
-        ]
-        # Column 0 is 1; then each dimension's p_0, ..., p_order. A term is the
-        # product of its columns over the dimensions of nonzero degree only
-        # (p_0 = 1 exactly): min(dim, order) factors, not dim.
-        ones = jnp.ones(xi.shape[:-1] + (1,), values[0].dtype)
-        table = jnp.concatenate([ones, *values], axis=-1)
-        columns = self._columns()
-        out = table[..., columns[:, 0]]
-        for k in range(1, columns.shape[1]):
-            out = out * table[..., columns[:, k]]
-        return out
+        """Every basis term at the standard points `xi` (one compiled call
+        when called eagerly)."""
+        return _values(self, jnp.asarray(xi))
 
     def _columns(self) -> np.ndarray:
         """`(n_terms, factors)`: each term's columns of `__call__`'s table, its
@@ -85,3 +73,18 @@ class PolynomialBasis(eqx.Module):
     def degree_of(self) -> np.ndarray:
         """Total degree of each term."""
         return self.multiindex.sum(axis=1)
+
+
+@eqx.filter_jit
+def _values(basis: PolynomialBasis, xi: Float[Array, "*batch dim"]):
+    values = [f(xi[..., i], basis.order) for i, f in enumerate(basis.families)]
+    # Column 0 is 1; then each dimension's p_0, ..., p_order. A term is the
+    # product of its columns over the dimensions of nonzero degree only
+    # (p_0 = 1 exactly): min(dim, order) factors, not dim.
+    ones = jnp.ones(xi.shape[:-1] + (1,), values[0].dtype)
+    table = jnp.concatenate([ones, *values], axis=-1)
+    columns = basis._columns()
+    out = table[..., columns[:, 0]]
+    for k in range(1, columns.shape[1]):
+        out = out * table[..., columns[:, k]]
+    return out

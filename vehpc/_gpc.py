@@ -1,6 +1,7 @@
 """Generalised polynomial chaos by collocation (paper section 3.1)."""
 
 import dataclasses
+import math
 
 import equinox as eqx
 import jax
@@ -115,28 +116,27 @@ class GPCResult(AbstractResult):
         share's variance integrated over the window by the trapezoidal rule on
         the output times, over the integrated variance), shaped `(1,
         states)`."""
-        index = self.basis.multiindex
-        sq = self.coefficients**2
+        weights = None
         if window is not None:
             weights = window_weights(np.asarray(self.ts), window)
-            sq = jnp.tensordot(sq, on_device(weights), axes=((1,), (0,)))[:, None]
-        var = jnp.sum(sq[1:], axis=0)
-        # Below this the output is deterministic up to rounding in the projection.
-        positive = var > DETERMINISTIC**2 * jnp.sum(sq, axis=0)
-        denom = jnp.where(positive, var, 1.0)
-
-        def share(terms):
-            return jnp.where(positive, jnp.sum(sq[terms], axis=0) / denom, 0.0)
-
-        active = index > 0
+        active = self.basis.multiindex > 0
         count = active.sum(axis=1)
-        first, total, second = {}, {}, {}
-        for i, name in enumerate(self.names):
-            first[name] = share(active[:, i] & (count == 1))
-            total[name] = share(active[:, i])
-            for j in range(i + 1, len(self.names)):
-                pair = active[:, i] & active[:, j] & (count == 2)
-                second[name, self.names[j]] = share(pair)
+        names, d = self.names, len(self.names)
+        pairs = [(i, j) for i in range(d) for j in range(i + 1, d)]
+        # Each index is the share of the variance of a set of terms.
+        terms = np.concatenate(
+            [
+                active.T & (count == 1),
+                active.T,
+                np.asarray(
+                    [active[:, i] & active[:, j] & (count == 2) for i, j in pairs]
+                ).reshape(-1, active.shape[0]),
+            ]
+        )
+        shares = iter(_shares(self.coefficients, terms, weights))
+        first = {name: next(shares) for name in names}
+        total = {name: next(shares) for name in names}
+        second = {(names[i], names[j]): next(shares) for i, j in pairs}
         return SobolIndices(first, total, second)
 
     def dgsm(self) -> dict[str, Float[Array, "times states"]]:
@@ -196,10 +196,7 @@ class GPCResult(AbstractResult):
         return on_device(surrogate_density(self, points, time_index, state, x))
 
     def _standard(self, u: Float[Array, "n dim"]) -> Float[Array, "n dim"]:
-        return jnp.stack(
-            [d.standard_icdf(u[:, i]) for i, d in enumerate(self.distributions)],
-            axis=-1,
-        )
+        return _standard_points(self.distributions, u)
 
     def skewness(self) -> Float[Array, "times states"]:
         """The surrogate's skewness `E[(y - mean)^3] / std^3`, exact: by tensor
@@ -244,8 +241,14 @@ class GPCResult(AbstractResult):
                 f"used {self.rule!r}"
             )
         _check_loo_size(self.nodes.shape[0], self.basis.n_terms)
-        psi = self.basis(self.nodes)
-        return _loo(psi, self.evaluations, self.coefficients, corrected, self.weights)
+        return _loo_at(
+            self.basis,
+            self.nodes,
+            self.evaluations,
+            self.coefficients,
+            corrected,
+            self.weights,
+        )
 
     def validation_error(
         self,
@@ -300,10 +303,7 @@ class GPCResult(AbstractResult):
         state = check_index("state", state, self.coefficients.shape[2])
         u = sample_unit(key, n, self.basis.dim, sampler)
         chunk = min(n, 8192)
-        count = _exceeding(self, u, jnp.asarray(limit, float), state, chunk)
-        p = count / n
-        safe = jnp.where(count > 0, p, 1.0)
-        cov = jnp.where(count > 0, jnp.sqrt((1 - p) / (n * safe)), jnp.inf)
+        p, cov = _exceeding(self, u, np.asarray(limit, float), state, chunk)
         return Exceedance(p, cov, n)
 
     def sample(
@@ -404,6 +404,31 @@ class Exceedance(eqx.Module):
     n: int = eqx.field(static=True)
 
 
+@eqx.filter_jit
+def _shares(coefficients, terms, weights):
+    """The share of the variance of each set of terms (the rows of `terms`,
+    `(sets, terms)`), one array per set: per time and state, or `(1, states)`
+    over the output times with the trapezoidal `weights`; 0 where the output
+    is deterministic."""
+    sq = coefficients**2
+    if weights is not None:
+        sq = jnp.tensordot(sq, weights, axes=((1,), (0,)))[:, None]
+    var = jnp.sum(sq[1:], axis=0)
+    # Below this the output is deterministic up to rounding in the projection.
+    positive = var > DETERMINISTIC**2 * jnp.sum(sq, axis=0)
+    part = jnp.einsum("gp,pts->gts", terms.astype(sq.dtype), sq)
+    shares = jnp.where(positive[None], part / jnp.where(positive, var, 1.0)[None], 0.0)
+    return tuple(shares)  # one array per set, not indexed eagerly after
+
+
+@eqx.filter_jit
+def _standard_points(distributions, u: Float[Array, "n dim"]) -> Float[Array, "n dim"]:
+    """The germs' standard points at points `u` of the unit cube."""
+    return jnp.stack(
+        [d.standard_icdf(u[:, i]) for i, d in enumerate(distributions)], axis=-1
+    )
+
+
 # Points a compiled evaluation of a surrogate takes at once: a chunk's basis
 # values, `(chunk, terms)`, stay small however many points there are.
 _CHUNK = 8192
@@ -412,27 +437,37 @@ _CHUNK = 8192
 @eqx.filter_jit
 def _surrogate(result: "GPCResult", points, *, standard: bool):
     """The surrogate at `points` (last axis: the dimensions), standard points
-    or (`standard=False`) points of the unit cube, in one compiled call that
-    takes `_CHUNK` points at a time."""
+    or (`standard=False`) points of the unit cube, in one compiled call. The
+    basis is evaluated `_CHUNK` points at a time; so is the product with the
+    coefficients when each point has fewer outputs than terms (else the values
+    outweigh the basis, and one product makes them)."""
     batch = points.shape[:-1]
     flat = points.reshape(-1, points.shape[-1])
     xi = flat if standard else result._standard(flat)
-    n, chunk = xi.shape[0], min(_CHUNK, max(xi.shape[0], 1))
-    # Padded with zeros (where every polynomial is finite) to whole chunks.
-    xi = jnp.concatenate([xi, jnp.zeros((-n % chunk, xi.shape[1]), xi.dtype)])
-
-    def one(block):
-        return jnp.tensordot(result.basis(block), result.coefficients, axes=1)
-
-    values = jax.lax.map(one, xi.reshape(-1, chunk, xi.shape[1]))
-    values = values.reshape((-1,) + values.shape[2:])[:n]
+    coefficients = result.coefficients
+    if math.prod(coefficients.shape[1:]) >= coefficients.shape[0]:
+        values = jnp.tensordot(_chunked(result.basis, xi), coefficients, axes=1)
+    else:
+        values = _chunked(
+            lambda x: jnp.tensordot(result.basis(x), coefficients, axes=1), xi
+        )
     return values.reshape(batch + values.shape[1:])
+
+
+def _chunked(f, xi):
+    """`f(xi)` for points `xi` `(n, dim)`, `_CHUNK` points at a time (the last
+    chunk padded with zeros, where every polynomial is finite)."""
+    n, chunk = xi.shape[0], min(_CHUNK, max(xi.shape[0], 1))
+    xi = jnp.concatenate([xi, jnp.zeros((-n % chunk, xi.shape[1]), xi.dtype)])
+    values = jax.lax.map(f, xi.reshape(-1, chunk, xi.shape[1]))
+    return values.reshape((-1,) + values.shape[2:])[:n]
 
 
 @eqx.filter_jit
 def _exceeding(result: "GPCResult", u, limit, state: int, chunk: int):
-    """How many of the surrogate's values at the points `u` exceed `limit`, per
-    time, in chunks of `chunk` points (each chunk holds `chunk x times`)."""
+    """The fraction of the surrogate's values at the points `u` that exceed
+    `limit`, per time, and its coefficient of variation (inf where none does),
+    in chunks of `chunk` points (each chunk holds `chunk x times`)."""
     coefficients = result.coefficients[:, :, state]
     n, dim = u.shape
     pad = -n % chunk
@@ -454,7 +489,9 @@ def _exceeding(result: "GPCResult", u, limit, state: int, chunk: int):
 
     zero = jnp.zeros(coefficients.shape[1], jnp.int32)
     total, _ = jax.lax.scan(count, zero, (u.reshape(-1, chunk, dim), valid))
-    return total
+    p = total / n
+    safe = jnp.where(total > 0, p, 1.0)
+    return p, jnp.where(total > 0, jnp.sqrt((1 - p) / (n * safe)), jnp.inf)
 
 
 def gpc_design(
@@ -504,6 +541,12 @@ def _loo(psi, ys, coefficients, corrected: bool, weights=None):
         r_inv = jax.scipy.linalg.solve_triangular(r, jnp.eye(p), lower=False)
         error = error * n / (n - p) * (1 + jnp.sum(r_inv**2))
     return error
+
+
+@eqx.filter_jit
+def _loo_at(basis: PolynomialBasis, nodes, ys, coefficients, corrected: bool, weights):
+    """`_loo` of the design matrix of `basis` at `nodes`, in the same program."""
+    return _loo(basis(nodes), ys, coefficients, corrected, weights)
 
 
 @eqx.filter_jit

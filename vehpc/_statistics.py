@@ -1,6 +1,8 @@
 """Shared statistics helpers: a gradient-safe sqrt, mergeable moments, streamed
 histograms and surrogates' quantiles."""
 
+import functools
+
 import equinox as eqx
 import jax
 import jax.numpy as jnp
@@ -211,9 +213,15 @@ def surrogate_density(result, points, time_index: int, state: int, x) -> np.ndar
     n_times, n_states = result.coefficients.shape[-2:]
     time_index = check_index("time_index", time_index, n_times)
     state = check_index("state", state, n_states)
-    values = np.asarray(_block(result, points, jnp.asarray(time_index), 1))
-    kde = jax.scipy.stats.gaussian_kde(jnp.asarray(values[:, 0, state])[None])
-    return np.asarray(kde.evaluate(jnp.atleast_1d(jnp.asarray(x, float))[None]))
+    values = _block(result, points, jnp.asarray(time_index), 1)
+    return np.asarray(_kde(values, state, np.atleast_1d(np.asarray(x, float))))
+
+
+@functools.partial(jax.jit, static_argnums=1)
+def _kde(values, state: int, x):
+    """`jax.scipy.stats.gaussian_kde` of `values[:, 0, state]` at `x`, in one
+    compiled call."""
+    return jax.scipy.stats.gaussian_kde(values[None, :, 0, state]).evaluate(x[None])
 
 
 def window_weights(ts: np.ndarray, window) -> np.ndarray:
