@@ -92,6 +92,39 @@ def _conditional_variance(result, points, weights, holds, terms, mean):
     return jnp.tensordot(weights, (conditional - mean[None]) ** 2, axes=1)
 
 
+def _aggregated(x, aggregate):
+    """`x` `(times, states)`, or its integral over the times `(1, states)`."""
+    return x if aggregate is None else jnp.tensordot(aggregate, x, axes=1)[None]
+
+
+@eqx.filter_jit
+def _indices(probabilities, coefficients, var, aggregate, closed, pairs):
+    """The indices from the closed conditional variances `closed`: each
+    dimension's, then each one's complement's, then each pair's in `pairs`
+    (`(i, j)` tuples; `None`: all the dimensions, the variance `var`), over
+    the variance; 0 where the output is deterministic. All of them are
+    integrated over the output times with the trapezoidal weights `aggregate`
+    unless it is `None` (here, so that a window's indices share the
+    conditional variances' programs with the indices at every time)."""
+    closed = tuple(_aggregated(var if v is None else v, aggregate) for v in closed)
+    var = _aggregated(var, aggregate)
+    total_sq = jnp.tensordot(probabilities, jnp.sum(coefficients**2, 1), 1)
+    positive = var > DETERMINISTIC**2 * _aggregated(total_sq, aggregate)
+    denom = jnp.where(positive, var, 1.0)
+
+    def share(v):
+        return jnp.where(positive, v / denom, 0.0)
+
+    dim = (len(closed) - len(pairs)) // 2
+    single, complement, pair = closed[:dim], closed[dim : 2 * dim], closed[2 * dim :]
+    first = tuple(share(v) for v in single)
+    total = tuple(share(var - v) for v in complement)
+    second = tuple(
+        share(v - single[i] - single[j]) for v, (i, j) in zip(pair, pairs, strict=True)
+    )
+    return first, total, second
+
+
 def sobol(result, window=None):
     """First-order, closed second-order and total indices of `result` (a
     `MEgPCResult`) at every time and state, or aggregated over the time
@@ -99,50 +132,34 @@ def sobol(result, window=None):
     dim = result.basis.dim
     builder = LocalBuilder(result.distributions, result.basis.order, TensorGauss())
     index = result.basis.multiindex
-    if window is None:
-
-        def aggregate(x):
-            return x
-
-    else:
-        weights = on_device(window_weights(np.asarray(result.ts), window))
-
-        def aggregate(x):
-            return jnp.tensordot(weights, x, axes=1)[None]
-
-    mean, var = result.mean, aggregate(result.var)
-    total_sq = aggregate(
-        jnp.tensordot(
-            on_device(result._probabilities()), jnp.sum(result.coefficients**2, 1), 1
-        )
-    )
-    positive = var > DETERMINISTIC**2 * total_sq
-    denom = jnp.where(positive, var, 1.0)
+    aggregate = None
+    if window is not None:
+        aggregate = on_device(window_weights(np.asarray(result.ts), window))
+    mean = result.mean
 
     def closed(subset: tuple[int, ...]):
         if len(subset) == dim:
-            return var
+            return None  # the variance itself
         others = [i for i in range(dim) if i not in subset]
         terms = on_device(np.all(index[:, others] == 0, axis=1).astype(float))
         points, weights, holds = _cells(result, subset, builder)
-        return aggregate(
-            _conditional_variance(
-                result, *map(on_device, (points, weights, holds)), terms, mean
-            )
-        )
+        cells = map(on_device, (points, weights, holds))
+        return _conditional_variance(result, *cells, terms, mean)
 
-    def share(v):
-        return jnp.where(positive, v / denom, 0.0)
-
+    pairs = list(itertools.combinations(range(dim), 2))
+    subsets = [(i,) for i in range(dim)]
+    subsets += [tuple(j for j in range(dim) if j != i) for i in range(dim)]
+    first, total, second = _indices(
+        on_device(result._probabilities()),
+        result.coefficients,
+        result.var,
+        aggregate,
+        tuple(closed(subset) for subset in subsets + pairs),
+        tuple(pairs),
+    )
     names = result.names
-    single = {i: closed((i,)) for i in range(dim)}
-    first = {names[i]: share(single[i]) for i in range(dim)}
-    total = {
-        names[i]: share(var - closed(tuple(j for j in range(dim) if j != i)))
-        for i in range(dim)
-    }
-    second = {
-        (names[i], names[j]): share(closed((i, j)) - single[i] - single[j])
-        for i, j in itertools.combinations(range(dim), 2)
-    }
-    return SobolIndices(first, total, second)
+    return SobolIndices(
+        dict(zip(names, first, strict=True)),
+        dict(zip(names, total, strict=True)),
+        {(names[i], names[j]): v for (i, j), v in zip(pairs, second, strict=True)},
+    )
