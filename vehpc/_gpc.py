@@ -123,16 +123,11 @@ class GPCResult(AbstractResult):
         count = active.sum(axis=1)
         names, d = self.names, len(self.names)
         pairs = [(i, j) for i in range(d) for j in range(i + 1, d)]
-        # Each index is the share of the variance of a set of terms.
-        terms = np.concatenate(
-            [
-                active.T & (count == 1),
-                active.T,
-                np.asarray(
-                    [active[:, i] & active[:, j] & (count == 2) for i, j in pairs]
-                ).reshape(-1, active.shape[0]),
-            ]
-        )
+        # Each index is the share of the variance of a set of terms: those of
+        # one input alone, those of an input at all, those of exactly a pair.
+        alone = active.T & (count == 1)
+        pair = [active[:, i] & active[:, j] & (count == 2) for i, j in pairs]
+        terms = np.stack([*alone, *active.T, *pair])
         shares = iter(_shares(self.coefficients, terms, weights))
         first = {name: next(shares) for name in names}
         total = {name: next(shares) for name in names}

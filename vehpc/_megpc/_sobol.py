@@ -102,10 +102,10 @@ def _indices(probabilities, coefficients, var, aggregate, closed, pairs):
     """The indices from the closed conditional variances `closed`: each
     dimension's, then each one's complement's, then each pair's in `pairs`
     (`(i, j)` tuples; `None`: all the dimensions, the variance `var`), over
-    the variance; 0 where the output is deterministic. All of them are
-    integrated over the output times with the trapezoidal weights `aggregate`
-    unless it is `None` (here, so that a window's indices share the
-    conditional variances' programs with the indices at every time)."""
+    the variance; 0 where the output is deterministic. With the trapezoidal
+    weights `aggregate` (not `None`), over the output times: integrated here,
+    not in `_conditional_variance`, so that a window's indices reuse the
+    conditional variances' programs."""
     closed = tuple(_aggregated(var if v is None else v, aggregate) for v in closed)
     var = _aggregated(var, aggregate)
     total_sq = jnp.tensordot(probabilities, jnp.sum(coefficients**2, 1), 1)
