@@ -36,6 +36,7 @@ from ._statistics import (
     standardised_moment,
     state_positions,
     surrogate_density,
+    take_states,
     window_weights,
 )
 
@@ -102,11 +103,10 @@ class GPCResult(AbstractResult):
         e.g. `"x1"`), an integer index, or a sequence of them; the states axis
         is kept (`sel("x1").std` is `(times, 1)`)."""
         i, names = state_positions(self.state_names, state, self.coefficients.shape[-1])
+        fields = (self.coefficients, self.evaluations)
+        coefficients, evaluations = take_states(fields, i)
         return dataclasses.replace(
-            self,
-            coefficients=self.coefficients[..., i],
-            evaluations=self.evaluations[..., i],
-            state_names=names,
+            self, coefficients=coefficients, evaluations=evaluations, state_names=names
         )
 
     def sobol(self, window: tuple[float, float] | None = None) -> SobolIndices:

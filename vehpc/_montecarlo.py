@@ -23,6 +23,7 @@ from ._statistics import (
     check_levels,
     safe_sqrt,
     state_positions,
+    take_states,
 )
 
 
@@ -74,14 +75,16 @@ class MonteCarloResult(AbstractResult):
         h = self.histogram
         if h is not None:
             h = Histogram(h.times, h.edges[i], h.counts[:, i])
-        kept = self.trajectories
+        fields = (self.mean, self.var, self._skewness, self._kurtosis)
+        fields += (self.trajectories,)
+        mean, var, skewness, kurtosis, kept = take_states(fields, i)
         return dataclasses.replace(
             self,
-            mean=self.mean[..., i],
-            var=self.var[..., i],
-            _skewness=self._skewness[..., i],
-            _kurtosis=self._kurtosis[..., i],
-            trajectories=None if kept is None else kept[..., i],
+            mean=mean,
+            var=var,
+            _skewness=skewness,
+            _kurtosis=kurtosis,
+            trajectories=kept,
             histogram=h,
             state_names=names,
         )

@@ -247,6 +247,13 @@ def window_weights(ts: np.ndarray, window) -> np.ndarray:
     return weights
 
 
+@eqx.filter_jit
+def take_states(arrays: tuple, positions) -> tuple:
+    """`x[..., positions]` of each array of `arrays` (`None` stays `None`), in
+    one compiled call: eagerly, each gather is a few programs of its own."""
+    return tuple(None if x is None else x[..., positions] for x in arrays)
+
+
 def state_positions(
     names: tuple[str, ...] | None, state, n_states: int
 ) -> tuple[np.ndarray, tuple[str, ...] | None]:

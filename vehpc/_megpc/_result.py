@@ -23,6 +23,7 @@ from .._statistics import (
     standardised_moment,
     state_positions,
     surrogate_density,
+    take_states,
 )
 from ._element import Element
 from ._local import LocalBuilder, axis_rules, element_basis
@@ -123,9 +124,8 @@ class MEgPCResult(AbstractResult):
         e.g. `"x1"`), an integer index, or a sequence of them; the states axis
         is kept."""
         i, names = state_positions(self.state_names, state, self.coefficients.shape[-1])
-        return dataclasses.replace(
-            self, coefficients=self.coefficients[..., i], state_names=names
-        )
+        (coefficients,) = take_states((self.coefficients,), i)
+        return dataclasses.replace(self, coefficients=coefficients, state_names=names)
 
     def skewness(self) -> Float[Array, "times states"]:
         """The piecewise expansion's skewness `E[(y - mean)^3] / std^3`, exact:
