@@ -221,14 +221,7 @@ class MEgPCResult(AbstractResult):
                 f"`u` must have last axis of size {dim} (the random dimensions "
                 f"{self.names}), got shape {u.shape}"
             )
-        # jnp, not np: the bounds are traced when the result is a jit argument.
-        low = jnp.stack([jnp.asarray(e.low, float) for e in self.elements])
-        high = jnp.stack([jnp.asarray(e.high, float) for e in self.elements])
-        x = jnp.stack(
-            [d.standard_icdf(u[..., i]) for i, d in enumerate(self.distributions)],
-            axis=-1,
-        )
-        return _evaluate(self, low, high, u, x)
+        return _evaluate(self, u)
 
 
 @eqx.filter_jit
@@ -316,8 +309,16 @@ def _element_dgsm(result: MEgPCResult, probabilities, points, weights, scale):
 
 
 @eqx.filter_jit
-def _evaluate(result: "MEgPCResult", low, high, u, x):
-    # Compiled: evaluated eagerly, the basis's `lax.scan` recompiles on every call.
+def _evaluate(result: "MEgPCResult", u):
+    # Compiled, the elements' bounds and the standard points included: eagerly,
+    # each of their operations would be a compilation of its own.
+    # jnp, not np: the bounds are traced when the result is a jit argument.
+    low = jnp.stack([jnp.asarray(e.low, float) for e in result.elements])
+    high = jnp.stack([jnp.asarray(e.high, float) for e in result.elements])
+    x = jnp.stack(
+        [d.standard_icdf(u[..., i]) for i, d in enumerate(result.distributions)],
+        axis=-1,
+    )
     lead = (slice(None),) + (None,) * (u.ndim - 1)
     lo, hi = low[lead], high[lead]
     point = u[None]
