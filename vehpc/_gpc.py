@@ -23,7 +23,7 @@ from ._io import AbstractResult
 from ._misc import check_index, check_int, is_traced, leading, on_device
 from ._model import AbstractHostModel
 from ._multiindex import AbstractTruncation, AdaptiveDegree
-from ._problem import Problem
+from ._problem import Problem, standard_points
 from ._qoi import AbstractQoI, checked_qoi, member_values
 from ._sampling import AbstractSampler, sample_unit
 from ._sparse import SparseRegression, sparse_fit
@@ -191,7 +191,7 @@ class GPCResult(AbstractResult):
         return on_device(surrogate_density(self, points, time_index, state, x))
 
     def _standard(self, u: Float[Array, "n dim"]) -> Float[Array, "n dim"]:
-        return _standard_points(self.distributions, u)
+        return standard_points(self.distributions, u)
 
     def skewness(self) -> Float[Array, "times states"]:
         """The surrogate's skewness `E[(y - mean)^3] / std^3`, exact: by tensor
@@ -297,7 +297,7 @@ class GPCResult(AbstractResult):
         n = check_int("n", n, 1)
         state = check_index("state", state, self.coefficients.shape[2])
         u = sample_unit(key, n, self.basis.dim, sampler)
-        chunk = min(n, 8192)
+        chunk = min(n, _CHUNK)
         p, cov = _exceeding(self, u, np.asarray(limit, float), state, chunk)
         return Exceedance(p, cov, n)
 
@@ -416,14 +416,6 @@ def _shares(coefficients, terms, weights):
     return tuple(shares)  # one array per set, not indexed eagerly after
 
 
-@eqx.filter_jit
-def _standard_points(distributions, u: Float[Array, "n dim"]) -> Float[Array, "n dim"]:
-    """The germs' standard points at points `u` of the unit cube."""
-    return jnp.stack(
-        [d.standard_icdf(u[:, i]) for i, d in enumerate(distributions)], axis=-1
-    )
-
-
 # Points a compiled evaluation of a surrogate takes at once: a chunk's basis
 # values, `(chunk, terms)`, stay small however many points there are.
 _CHUNK = 8192
@@ -471,14 +463,7 @@ def _exceeding(result: "GPCResult", u, limit, state: int, chunk: int):
 
     def count(total, block):
         u_block, ok = block
-        xi = jnp.stack(
-            [
-                d.standard_icdf(u_block[:, i])
-                for i, d in enumerate(result.distributions)
-            ],
-            axis=-1,
-        )
-        y = result.basis(xi) @ coefficients
+        y = result.basis(result._standard(u_block)) @ coefficients
         hits = jnp.sum((y > limit) & ok[:, None], axis=0, dtype=total.dtype)
         return total + hits, None
 

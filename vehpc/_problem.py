@@ -178,6 +178,15 @@ def per_column(
     return tuple(getattr(d, method)(x[..., i]) for i, d in enumerate(distributions))
 
 
+@eqx.filter_jit
+def standard_points(
+    distributions, u: Float[Array, "*batch dim"]
+) -> Float[Array, "*batch dim"]:
+    """`per_column`'s standard points of `u` (`standard_icdf`), stacked along
+    the last axis in the same compiled call."""
+    return jnp.stack(per_column("standard_icdf", distributions, u), axis=-1)
+
+
 @functools.cache
 def _standard_normal() -> Normal:
     return Normal(0.0, 1.0)
@@ -443,8 +452,7 @@ class Problem(eqx.Module):
 
     def standard_icdf(self, u: Float[ArrayLike, "n dim"]) -> Float[Array, "n dim"]:
         """Standard points of the germs from points of the unit cube."""
-        columns = per_column("standard_icdf", self.germs, on_device(u))
-        return jnp.stack(columns, axis=-1)
+        return standard_points(self.germs, on_device(u))
 
     def polynomials(self):
         """The orthonormal family of each germ (Askey where one exists)."""

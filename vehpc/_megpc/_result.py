@@ -13,6 +13,7 @@ from .._basis import PolynomialBasis
 from .._collocation import AbstractCollocation, TensorGauss
 from .._io import AbstractResult
 from .._misc import check_int, on_device
+from .._problem import standard_points
 from .._sampling import AbstractSampler, sample_unit
 from .._statistics import (
     DETERMINISTIC,
@@ -315,10 +316,7 @@ def _evaluate(result: "MEgPCResult", u):
     # jnp, not np: the bounds are traced when the result is a jit argument.
     low = jnp.stack([jnp.asarray(e.low, float) for e in result.elements])
     high = jnp.stack([jnp.asarray(e.high, float) for e in result.elements])
-    x = jnp.stack(
-        [d.standard_icdf(u[..., i]) for i, d in enumerate(result.distributions)],
-        axis=-1,
-    )
+    x = standard_points(result.distributions, u)
     lead = (slice(None),) + (None,) * (u.ndim - 1)
     lo, hi = low[lead], high[lead]
     point = u[None]
