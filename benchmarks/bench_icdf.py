@@ -1,12 +1,30 @@
-"""Inverse-CDF throughput of the Gamma and Beta laws against scipy's ppf.
+"""Inverse-CDF throughput of the Gamma and Beta laws against scipy's ppf, and
+what their programs cost to compile.
 
 Every Monte Carlo or Latin hypercube sample of a Gamma or Beta input goes
 through `icdf`. Best of 7 calls on 10^4 uniform points, warm (compiled), each
 vehpc call timed in turns with scipy's on the same points.
 
+`--compile` instead times, in fresh processes without the persistent cache,
+the tracing and lowering and the XLA compilation of each law's `icdf`, its
+derivative in `u` (`vmap(grad)`) and `standard_icdf`, and the loops
+(`while`) each program holds, then a first `monte_carlo` call (Latin
+hypercube) of the quarter car with a Gamma and a Beta input. `--baseline
+PATH` runs the same in processes importing vehpc from `PATH` (e.g. a `git
+worktree` of an earlier commit), alternated round by round (`--rounds`, 3);
+medians side by side.
+
     .venv/bin/python benchmarks/bench_icdf.py
+    .venv/bin/python benchmarks/bench_icdf.py --compile [--baseline PATH]
 """
 
+import argparse
+import json
+import os
+import statistics
+import subprocess
+import sys
+import tempfile
 import time
 
 import jax
@@ -15,6 +33,8 @@ import numpy as np
 import scipy.stats as st
 
 jax.config.update("jax_enable_x64", True)
+
+from _common import table  # noqa: E402
 
 import vehpc as vp  # noqa: E402
 
@@ -51,5 +71,101 @@ def main(rounds: int = 7) -> None:
         )
 
 
+CHILD = r"""
+import json, time
+import jax, jax.numpy as jnp
+jax.config.update("jax_enable_x64", True)
+import vehpc as vp
+from vehpc.studies import quarter_car_problem
+
+u = jnp.linspace(0.01, 0.99, 41)
+rows = []
+laws = {"Gamma(2.5, 1.5)": vp.Gamma(2.5, 1.5), "Beta(2, 3)": vp.Beta(2.0, 3.0)}
+for name, law in laws.items():
+    icdf = lambda u, law=law: law.icdf(u)
+    programs = (
+        ("icdf", icdf),
+        ("d icdf / du", jax.vmap(jax.grad(icdf))),
+        ("standard_icdf", lambda u, law=law: law.standard_icdf(u)),
+    )
+    for what, f in programs:
+        t0 = time.perf_counter()
+        lowered = jax.jit(f).lower(u)
+        t1 = time.perf_counter()
+        lowered.compile()
+        t2 = time.perf_counter()
+        loops = lowered.as_text().count("stablehlo.while")
+        rows.append([f"{name} {what}", t1 - t0, t2 - t1, loops])
+p = quarter_car_problem("step", "uniform", "table2")
+inputs = {"ks": vp.Gamma(400.0, 1.0), "ku": vp.Beta(2.0, 2.0, 1800.0, 2200.0)}
+p = vp.Problem(p.model, inputs, p.ts)
+t0 = time.perf_counter()
+jax.block_until_ready(vp.monte_carlo(p, 64, "lhs", key=jax.random.key(0)).std)
+print(json.dumps([vp.__file__, rows, time.perf_counter() - t0]))
+"""
+
+
+def _child(path: str | None) -> list:
+    env = {k: v for k, v in os.environ.items() if not k.startswith("JAX_")}
+    env["VEHPC_COMPILATION_CACHE"] = "0"
+    if path is not None:
+        env["PYTHONPATH"] = os.path.abspath(path)
+    # From a folder of its own: `python -c` puts the working folder first on
+    # the path, where a checkout's `vehpc` would win over `path`.
+    out = subprocess.run(
+        [sys.executable, "-c", CHILD],
+        capture_output=True,
+        text=True,
+        env=env,
+        cwd=tempfile.gettempdir(),
+    )
+    if out.returncode != 0:
+        raise RuntimeError(out.stderr[-3000:])
+    where, rows, first = json.loads(out.stdout.strip().splitlines()[-1])
+    print(f"vehpc from {os.path.dirname(where)}", file=sys.stderr)
+    return rows + [["first", first]]
+
+
+def compile_times(baseline: str | None, rounds: int) -> None:
+    paths = [None] if baseline is None else [None, baseline]
+    runs: dict = {path: [] for path in paths}
+    for _ in range(rounds):
+        for path in paths:
+            runs[path].append(_child(path))
+    first = {
+        path: statistics.median(rows[-1][1] for rows in found)
+        for path, found in runs.items()
+    }
+    medians = {
+        path: [
+            [rows[0][0], *(statistics.median(r[k] for r in rows) for k in (1, 2, 3))]
+            for rows in zip(*(r[:-1] for r in found), strict=True)
+        ]
+        for path, found in runs.items()
+    }
+    print(f"fresh processes, no persistent cache, medians of {rounds}")
+    what = "first monte_carlo(64, 'lhs') call, Gamma and Beta inputs"
+    if baseline is None:
+        heads = ["program", "trace + lower s", "XLA s", "loops"]
+        print(table(heads, medians[None]))
+        print(f"{what}: {first[None]:.2f} s")
+        return
+    rows = []
+    for (name, *a), (_, *b) in zip(medians[None], medians[baseline], strict=True):
+        rows.append([name, b[2], a[2], b[0], a[0], b[1], a[1], b[1] / a[1]])
+    heads = ["program", "loops, baseline", "loops", "trace + lower s, baseline"]
+    heads += ["trace + lower s", "XLA s, baseline", "XLA s", "XLA: baseline / now"]
+    print(table(heads, rows))
+    print(f"{what}: baseline {first[baseline]:.2f} s, now {first[None]:.2f} s")
+
+
 if __name__ == "__main__":
-    main()
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--compile", action="store_true")
+    parser.add_argument("--baseline", help="a source folder to compare against")
+    parser.add_argument("--rounds", type=int, default=3)
+    args = parser.parse_args()
+    if args.compile:
+        compile_times(args.baseline, args.rounds)
+    else:
+        main()

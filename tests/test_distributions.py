@@ -380,3 +380,16 @@ def test_integer_arrays_are_taken_as_floats(name, method):
     ints = np.array([0, 1]) if "icdf" in method else np.arange(-2, 3)
     f = getattr(dist, method)
     np.testing.assert_array_equal(f(ints), f(ints.astype(float)))
+
+
+@pytest.mark.parametrize("law", [vp.Beta(2.0, 3.0), vp.Gamma(2.5, 1.5)])
+def test_inverse_cdf_holds_few_incomplete_function_loops(law):
+    # Compile time grows with the copies of the incomplete function's loops:
+    # one in the table's solve (both tails at once), one in the refinement and
+    # (Beta) one in the lower-tail re-solve, with Gamma's series and fraction
+    # two loops each. Tabulating each tail on its own, a separate evaluation
+    # for the table's slopes and an unrolled re-solve gave 12 and 13.
+    u = jnp.linspace(0.01, 0.99, 5)
+    icdf = lambda u: law.icdf(u)  # noqa: E731
+    for f in (icdf, jax.vmap(jax.grad(icdf))):
+        assert jax.jit(f).lower(u).as_text().count("stablehlo.while") <= 6

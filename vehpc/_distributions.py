@@ -163,8 +163,10 @@ def _halley_table(tail, asymptote, guess, direction, log_v, r):
         return (i < _HALLEY_ITERS) & ~jnp.all(done)
 
     def body(state):
-        i, t, lo, hi, done = state
+        i, t, lo, hi, slope, done = state
         h, dh, d2h = tail(direction * t)
+        # h' where the last step was taken, within rounding of the root's.
+        slope = jnp.where(done, slope, dh)
         below = h < 0
         lo = jnp.where(below, t, lo)
         hi = jnp.where(below, hi, t)
@@ -179,12 +181,12 @@ def _halley_table(tail, asymptote, guess, direction, log_v, r):
         converged = jnp.isfinite(h) & ((jnp.abs(step) <= tol) | (h == 0))
         inside = jnp.isfinite(h) & (new > lo) & (new < hi)
         new = jnp.where(done, t, jnp.where(inside | converged, new, bisect))
-        return i + 1, new, lo, hi, done | converged
+        return i + 1, new, lo, hi, slope, done | converged
 
-    _, t, *_ = jax.lax.while_loop(cond, body, (0, t0, -inf, inf, deep))
+    init = (0, t0, -inf, inf, jnp.ones_like(t0), deep)
+    _, t, _, _, dh, _ = jax.lax.while_loop(cond, body, init)
     y = direction * t
     # dy/dr = (dy / d log v) (d log v / dr), with d log v / dr = -2 r.
-    _, dh, _ = tail(y)
     _, deep_slope = jax.jvp(asymptote, (log_v,), (jnp.ones_like(log_v),))
     dydlogv = jnp.where(deep, deep_slope, 1.0 / dh)
     return y, -2.0 * r * dydlogv
@@ -237,21 +239,20 @@ def _solve_tail(tail_fn, asymptote_fn, guess_fn, direction_fn, u):
     `direction_fn(upper)` is +1 where the tail probability increases with `y`,
     -1 where it decreases."""
     nodes = jnp.linspace(0.0, _R_MAX, _TABLE)
-    table_log_v = -(nodes**2) - np.log(2.0)
-    ys = []
-    slopes = []
-    for upper_side in (False, True):
-        side = jnp.full(nodes.shape, upper_side)
-        y, dydr = _halley_table(
-            lambda y, side=side: tail_fn(side, table_log_v, y),
-            lambda log_v, side=side: asymptote_fn(side, log_v),
-            guess_fn(side, table_log_v),
-            direction_fn(side),
-            table_log_v,
-            nodes,
-        )
-        ys.append(y)
-        slopes.append(dydr)
+    # Both tails' tables in one solve (each point's iterates are its own), so
+    # the incomplete function is compiled once for the two.
+    both = jnp.concatenate([nodes, nodes])
+    side = jnp.arange(2 * _TABLE) >= _TABLE
+    table_log_v = -(both**2) - np.log(2.0)
+    y, dydr = _halley_table(
+        lambda y: tail_fn(side, table_log_v, y),
+        lambda log_v: asymptote_fn(side, log_v),
+        guess_fn(side, table_log_v),
+        direction_fn(side),
+        table_log_v,
+        both,
+    )
+    ys, slopes = (y[:_TABLE], y[_TABLE:]), (dydr[:_TABLE], dydr[_TABLE:])
     upper, log_v, r = _tail_coordinates(u)
     y0 = jnp.where(
         upper,
@@ -408,7 +409,7 @@ def _beta_quantile(a, b, u):
         # `1 - z` from the logit: for a law massed at the far end (Beta(1, 0.01)
         # near u = 1/2) the root has 1 - z below float64's resolution of z.
         z = jax.nn.sigmoid(y)
-        log_i = log_betainc(p, q, z, jax.nn.sigmoid(-y))
+        log_i = log_betainc(p, q, z, jax.nn.sigmoid(-y), log_b=lb)
         log_z, log_1mz = -jax.nn.softplus(-y), -jax.nn.softplus(y)
         # d log I / dy = z (1 - z) f(z) / I, log(z (1 - z) f) = p log z + q
         # log(1 - z) - log B.
@@ -449,8 +450,12 @@ def _beta_quantile(a, b, u):
             start = -logit  # logit(1 - z)
             guess = asymptote_fn(lower, log_u)
             y = jnp.where(jnp.isfinite(start), jnp.maximum(start, guess), guess)
-            for _ in range(_REFINE_ITERS):
-                y = y + _halley_step(*tail_fn(lower, log_u, y))
+            y = jax.lax.fori_loop(
+                0,
+                _REFINE_ITERS,
+                lambda _, y: y + _halley_step(*tail_fn(lower, log_u, y)),
+                y,
+            )
             return jnp.where(below, jax.nn.sigmoid(y), z)
 
         z = jax.lax.cond(jnp.any(below), lower_tail, lambda z: z, z)

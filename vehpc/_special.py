@@ -119,6 +119,7 @@ def log_betainc(
     b: Float[ArrayLike, "*shape"],
     x: Float[Array, "*shape"],
     complement: Float[Array, "*shape"] | None = None,
+    log_b: Float[ArrayLike, "*shape"] | None = None,
 ) -> Float[Array, "*shape"]:
     """`log I_x(a, b)`, the regularised incomplete beta function, for `a, b > 0`
     and `0 < x < 1`.
@@ -127,7 +128,8 @@ def log_betainc(
     `x < (a + 1) / (a + b + 2)` and through `I_x(a, b) = 1 - I_{1-x}(b, a)`
     elsewhere. `complement`, if given, is `1 - x` to full precision: near
     `x = 1`, where `x` itself has lost the digits of `1 - x` (or rounds to 1),
-    the result is taken from it."""
+    the result is taken from it. `log_b`, if given, is `log_beta(a, b)`, which
+    a caller evaluating many points of one law computes once."""
     finfo = jnp.finfo(x.dtype)
     a = jnp.broadcast_to(jnp.asarray(a, x.dtype), x.shape)
     b = jnp.broadcast_to(jnp.asarray(b, x.dtype), x.shape)
@@ -157,6 +159,8 @@ def log_betainc(
     d = 1.0 / _floor(1.0 - pq * y / (p + 1.0), finfo.tiny)
     start = (jnp.ones_like(y), d, d)
     *_, h, _ = _until_converged(step, start, jnp.zeros(y.shape, bool))
-    log_front = p * jnp.log(y) + q * log_1my - log_beta(p, q) - jnp.log(p)
+    if log_b is None:
+        log_b = log_beta(p, q)
+    log_front = p * jnp.log(y) + q * log_1my - log_b - jnp.log(p)
     log_r = log_front + jnp.log(h)
     return jnp.where(direct, log_r, jnp.log1p(-jnp.exp(log_r)))
