@@ -9,6 +9,7 @@ import math
 import os
 import subprocess
 import sys
+import tempfile
 import time
 from collections.abc import Callable, Sequence
 
@@ -227,3 +228,32 @@ def run_child(code: str, args: Sequence[str], timeout: float, **env_vars: str):
     if proc.returncode != 0:
         raise RuntimeError(proc.stderr.strip()[-2000:])
     return json.loads(proc.stdout.strip().splitlines()[-1])
+
+
+def run_checkout(code: str, path: str | None = None) -> list:
+    """Run `python -c code` in a fresh process without JAX's settings or the
+    persistent cache, importing vehpc from the source folder `path` (e.g. a
+    `git worktree` of an earlier commit; `None`: this checkout's install).
+    The child prints a JSON list whose first entry is `vehpc.__file__`.
+
+    **Returns:** the list's other entries (where vehpc came from goes to
+    stderr). **Raises:** `RuntimeError` with the end of the child's stderr.
+    """
+    env = {k: v for k, v in os.environ.items() if not k.startswith("JAX_")}
+    env["VEHPC_COMPILATION_CACHE"] = "0"
+    if path is not None:
+        env["PYTHONPATH"] = os.path.abspath(path)
+    # From a folder of its own: `python -c` puts the working folder first on
+    # the path, where a checkout's `vehpc` would win over `path`.
+    out = subprocess.run(
+        [sys.executable, "-c", code],
+        capture_output=True,
+        text=True,
+        env=env,
+        cwd=tempfile.gettempdir(),
+    )
+    if out.returncode != 0:
+        raise RuntimeError(out.stderr[-3000:])
+    where, *rest = json.loads(out.stdout.strip().splitlines()[-1])
+    print(f"vehpc from {os.path.dirname(where)}", file=sys.stderr)
+    return rest

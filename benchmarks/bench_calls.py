@@ -15,14 +15,9 @@ are printed side by side.
 """
 
 import argparse
-import json
-import os
 import statistics
-import subprocess
-import sys
-import tempfile
 
-from _common import table
+from _common import run_checkout, table
 
 CHILD = r"""
 import json, sys, time
@@ -78,23 +73,7 @@ print(json.dumps([vp.__file__, rows]))
 
 
 def _run(path: str | None) -> list:
-    env = {k: v for k, v in os.environ.items() if not k.startswith("JAX_")}
-    env["VEHPC_COMPILATION_CACHE"] = "0"
-    if path is not None:
-        env["PYTHONPATH"] = os.path.abspath(path)
-    # Run from a folder of its own: `python -c` puts the working folder first
-    # on the path, where a checkout's `vehpc` would win over `path`.
-    out = subprocess.run(
-        [sys.executable, "-c", CHILD],
-        capture_output=True,
-        text=True,
-        env=env,
-        cwd=tempfile.gettempdir(),
-    )
-    if out.returncode != 0:
-        raise RuntimeError(out.stderr[-3000:])
-    where, rows = json.loads(out.stdout.strip().splitlines()[-1])
-    print(f"vehpc from {os.path.dirname(where)}", file=sys.stderr)
+    (rows,) = run_checkout(CHILD, path)
     return rows
 
 

@@ -19,12 +19,7 @@ medians side by side.
 """
 
 import argparse
-import json
-import os
 import statistics
-import subprocess
-import sys
-import tempfile
 import time
 
 import jax
@@ -34,7 +29,7 @@ import scipy.stats as st
 
 jax.config.update("jax_enable_x64", True)
 
-from _common import table  # noqa: E402
+from _common import run_checkout, table  # noqa: E402
 
 import vehpc as vp  # noqa: E402
 
@@ -106,23 +101,7 @@ print(json.dumps([vp.__file__, rows, time.perf_counter() - t0]))
 
 
 def _child(path: str | None) -> list:
-    env = {k: v for k, v in os.environ.items() if not k.startswith("JAX_")}
-    env["VEHPC_COMPILATION_CACHE"] = "0"
-    if path is not None:
-        env["PYTHONPATH"] = os.path.abspath(path)
-    # From a folder of its own: `python -c` puts the working folder first on
-    # the path, where a checkout's `vehpc` would win over `path`.
-    out = subprocess.run(
-        [sys.executable, "-c", CHILD],
-        capture_output=True,
-        text=True,
-        env=env,
-        cwd=tempfile.gettempdir(),
-    )
-    if out.returncode != 0:
-        raise RuntimeError(out.stderr[-3000:])
-    where, rows, first = json.loads(out.stdout.strip().splitlines()[-1])
-    print(f"vehpc from {os.path.dirname(where)}", file=sys.stderr)
+    rows, first = run_checkout(CHILD, path)
     return rows + [["first", first]]
 
 
