@@ -100,25 +100,20 @@ print(json.dumps([vp.__file__, rows, time.perf_counter() - t0]))
 """
 
 
-def _child(path: str | None) -> list:
-    rows, first = run_checkout(CHILD, path)
-    return rows + [["first", first]]
-
-
 def compile_times(baseline: str | None, rounds: int) -> None:
     paths = [None] if baseline is None else [None, baseline]
     runs: dict = {path: [] for path in paths}
     for _ in range(rounds):
         for path in paths:
-            runs[path].append(_child(path))
+            runs[path].append(run_checkout(CHILD, path))  # [rows, first call s]
     first = {
-        path: statistics.median(rows[-1][1] for rows in found)
+        path: statistics.median(first for _, first in found)
         for path, found in runs.items()
     }
     medians = {
         path: [
             [rows[0][0], *(statistics.median(r[k] for r in rows) for k in (1, 2, 3))]
-            for rows in zip(*(r[:-1] for r in found), strict=True)
+            for rows in zip(*(rows for rows, _ in found), strict=True)
         ]
         for path, found in runs.items()
     }
