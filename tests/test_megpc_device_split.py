@@ -6,6 +6,7 @@ uniform inputs (one shared local design) and normal, Gamma and Beta inputs
 import functools
 import warnings
 
+import equinox as eqx
 import jax
 import jax.numpy as jnp
 import numpy as np
@@ -90,19 +91,84 @@ MIXED = vp.Problem(
 
 
 @pytest.mark.parametrize(
-    "inputs, restart",
-    [("uniform", "deferred"), ("normal", "deferred"), ("normal", "project")],
+    "inputs, restart, nodes",
+    [
+        ("uniform", "deferred", "ecm"),
+        ("uniform", "deferred", "gauss"),
+        ("normal", "deferred", "ecm"),
+        ("normal", "project", "ecm"),
+    ],
 )
-def test_quarter_car(inputs, restart):
+def test_quarter_car(inputs, restart, nodes):
     # With "project" the children's pasts are restricted from the loop's event
     # log in both runs, recorded from the tables' split in one and from the
-    # host callback's in the other.
+    # host callback's in the other. Uniform inputs on tensor Gauss nodes share
+    # one design (the tables' `fixed`); on ECM nodes they are tabulated.
     problem = quarter_car_problem("step", inputs, "table2")
-    device, host = _both(problem, 3, vp.AdaptiveSplitting(restart=restart))
+    split = vp.AdaptiveSplitting(restart=restart)
+    device, host = _both(problem, 3, split, nodes=nodes)
     _assert_same(device, host)
     assert len(device[0].split_times) > 5
     # Every split of the device run stayed on the device.
     assert _both.calls[0] == 0 and _both.calls[1] > 5
+
+
+def test_laws_share_the_window_loop(monkeypatch):
+    """On ECM nodes every input's intervals are tabulated, a uniform one's too:
+    the window loop of a model with two inputs is traced once whatever their
+    laws (uniform, normal, Gamma and Beta), each run splitting on the device."""
+    traced, calls = [], []
+    body = _adaptive._advance.__wrapped__
+
+    def counting(fixed, history, y, dt):
+        traced.append(1)
+        return body(fixed, history, y, dt)
+
+    monkeypatch.setattr(
+        _adaptive, "_advance", eqx.filter_jit(counting, donate="all-except-first")
+    )
+    split_in_place = functools.partialmethod(
+        _counted, _adaptive._Loop.split_in_place, calls
+    )
+    monkeypatch.setattr(_adaptive._Loop, "split_in_place", split_in_place)
+    laws = [
+        {"ks": vp.Uniform(360.0, 440.0), "ku": vp.Uniform(1800.0, 2200.0)},
+        {"ks": vp.Normal(400.0, 20.0), "ku": vp.Normal(2000.0, 100.0)},
+        {"ks": vp.Gamma(400.0, 1.0), "ku": vp.Beta(2.0, 3.0, 1800.0, 2200.0)},
+        {"ks": vp.Uniform(360.0, 440.0), "ku": vp.Normal(2000.0, 100.0)},
+    ]
+    for inputs in laws:
+        problem = vp.Problem(THREE.model, inputs, THREE.ts)
+        result = vp.megpc(problem, 2, vp.AdaptiveSplitting())
+        assert len(result.split_times) > 0
+    assert len(traced) == 1
+    assert calls == []
+
+
+def test_uniform_axes_tabulated_on_ecm_nodes_within_the_row_limit():
+    """A uniform input's intervals are tabulated on ECM nodes; past
+    `_MAX_ROWS` intervals (a smaller `min_width`) every uniform axis keeps its
+    one affine row and the design all elements share, as on tensor Gauss
+    nodes."""
+    from vehpc._collocation import ECM, TensorGauss
+    from vehpc._megpc._local import LocalBuilder
+
+    box = (np.zeros((1, 2)), np.ones((1, 2)))
+    ecm = LocalBuilder(QUARTER_CAR.germs, 3, ECM())
+    t, rows = _device_split.tables(ecm, *box, 2.0**-10)
+    assert t.affine == (False, False) and t.fixed is None
+    assert [axis.a.shape[0] for axis in t.axes] == [2**12 - 1] * 2
+    assert all(len(r) == 2**12 - 1 for r in rows)
+    t, rows = _device_split.tables(ecm, *box, 2.0**-14)
+    assert t.affine == (True, True) and rows == [None, None]
+    assert t.fixed is not None
+    gauss = LocalBuilder(QUARTER_CAR.germs, 3, TensorGauss())
+    t, rows = _device_split.tables(gauss, *box, 2.0**-10)
+    assert t.affine == (True, True) and rows == [None, None]
+    mixed = LocalBuilder(MIXED.germs, 2, ECM())
+    assert (
+        _device_split.tables(mixed, np.zeros((1, 3)), np.ones((1, 3)), 2.0**-14) is None
+    )
 
 
 def test_gauss_nodes_of_other_laws_split_on_the_host(monkeypatch):

@@ -5,14 +5,17 @@ element can hold along a dimension is a dyadic part of an interval of the
 initial partition, at most as many halvings deep as `min_width` allows. Each
 dimension's intervals are tabulated once per run, in a binary tree (`Axis`):
 the local family of each interval (`LocalBuilder`'s, the same numbers), its
-Gauss rule in ECM's order (`ecm_axis`) and the rows of its two halves. A
-uniform input's family does not depend on the interval (Legendre in the affine
-local variable of eq 16): its axis has one row.
+Gauss rule in ECM's order (`ecm_axis`) and the rows of its two halves. On ECM
+nodes a uniform input is tabulated as the others are (its rows all hold
+Legendre, in the affine local variable of eq 16), so that the window loop of a
+model compiles once whatever the laws of its inputs (for one order, initial
+partition and `min_width`). On tensor Gauss nodes, where every input must be
+uniform, each axis has one row and every element shares one design.
 
 A split then needs nothing from the host: the plan of eqs 22-24 (`_Loop.plan`),
 the children's boxes and rows (with the same slots as `_Loop.divide`), their
-local designs (`ecm_select`, or the one shared design when every input is
-uniform), standard nodes and the parents' bases at them
+local designs (`ecm_select`, or the shared tensor Gauss design), standard
+nodes and the parents' bases at them
 (`_Loop.parent_values`) are computed here with `jax.numpy`, inside the
 compiled window loop, and agree with the host's to rounding.
 """
@@ -58,10 +61,11 @@ class Axis(NamedTuple):
 
 
 class Tables(NamedTuple):
-    """The tabulated axes, which dimensions are uniform (`affine`: one row, the
-    local variable the box's affine image), and where every one is, the design
-    all elements share (`fixed`: nodes `(n, d)` and projection `(terms, n)`;
-    else `None`, and each child's is chosen by `ecm_select`)."""
+    """The tabulated axes, which dimensions are affine (a uniform input on tensor
+    Gauss nodes: one row, the local variable the box's affine image), and where
+    every one is, the design all elements share (`fixed`: nodes `(n, d)` and
+    projection `(terms, n)`; else `None`, and each child's is chosen by
+    `ecm_select`)."""
 
     axes: tuple
     affine: tuple
@@ -116,23 +120,32 @@ def _tabulate(builder: LocalBuilder, i: int, roots, min_width: float):
 def tables(builder: LocalBuilder, low, high, min_width: float):
     """The `Tables` of `builder`'s elements splitting from the boxes `low`,
     `high` `(K, d)` down to `min_width`, and each dimension's interval rows
-    (`None` for a uniform one); `None` where the split stays on the host: a
-    rule other than ECM for non-uniform inputs, or too many intervals."""
-    affine = tuple(key is None for key in builder.keys)
-    if not all(affine) and not isinstance(builder.rule, ECM):
+    (`None` for an affine one); `None` where the split stays on the host: a
+    rule other than ECM for non-uniform inputs, or too many intervals. On ECM
+    nodes uniform inputs are tabulated too, unless they have too many
+    intervals: then they keep one affine row."""
+    uniform = tuple(key is None for key in builder.keys)
+    if isinstance(builder.rule, ECM):
+        tries = [(False,) * len(uniform), uniform]
+    elif all(uniform):
+        tries = [uniform]
+    else:
         return None
-    roots = [
-        None
-        if affine[i]
-        else sorted(set(zip(low[:, i].tolist(), high[:, i].tolist(), strict=True)))
-        for i in range(low.shape[1])
-    ]
-    key = (builder.keys, builder.order, builder.rule_key, min_width, str(roots))
-    if key not in _TABLES:
-        if len(_TABLES) >= _TABLES_KEPT:
-            _TABLES.clear()
-        _TABLES[key] = _build(builder, roots, affine, min_width)
-    return _TABLES[key]
+    for affine in dict.fromkeys(tries):
+        roots = [
+            None
+            if affine[i]
+            else sorted(set(zip(low[:, i].tolist(), high[:, i].tolist(), strict=True)))
+            for i in range(low.shape[1])
+        ]
+        key = (builder.keys, builder.order, builder.rule_key, min_width, str(roots))
+        if key not in _TABLES:
+            if len(_TABLES) >= _TABLES_KEPT:
+                _TABLES.clear()
+            _TABLES[key] = _build(builder, roots, affine, min_width)
+        if _TABLES[key] is not None:
+            return _TABLES[key]
+    return None
 
 
 def _build(builder: LocalBuilder, roots, affine, min_width: float):
@@ -159,7 +172,7 @@ def _build(builder: LocalBuilder, roots, affine, min_width: float):
 
 
 def rows_of(rows: list, low: np.ndarray, high: np.ndarray) -> np.ndarray:
-    """The table rows `(K, d)` of the boxes' intervals (0 for a uniform
+    """The table rows `(K, d)` of the boxes' intervals (0 for an affine
     dimension)."""
     out = np.zeros(low.shape, np.int32)
     for i, table in enumerate(rows):
