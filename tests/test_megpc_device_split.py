@@ -1,7 +1,8 @@
 """Adaptive MEgPC's split on the device (`restart="deferred"` and `"project"`)
 against the host callback's, which `_adaptive._DEVICE_SPLIT = False` forces:
-uniform inputs (one shared local design) and normal, Gamma and Beta inputs
-(tabulated intervals, ECM chosen on the device)."""
+on ECM nodes uniform, normal, Gamma and Beta inputs alike (tabulated
+intervals, ECM chosen on the device), and uniform inputs on tensor Gauss nodes
+(one shared local design)."""
 
 import functools
 import warnings
