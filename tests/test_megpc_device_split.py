@@ -116,8 +116,9 @@ def test_quarter_car(inputs, restart, nodes):
 
 def test_laws_share_the_window_loop(monkeypatch):
     """On ECM nodes every input's intervals are tabulated, a uniform one's too:
-    the window loop of a model with two inputs is traced once whatever their
-    laws (uniform, normal, Gamma and Beta), each run splitting on the device."""
+    the window loop of a model with two inputs is traced once for uniform,
+    normal and mixed inputs, each run splitting on the device. (Gamma and Beta
+    inputs are tabulated as a normal one is: `test_divide_against_the_host`.)"""
     traced, calls = [], []
     body = _adaptive._advance.__wrapped__
 
@@ -135,7 +136,6 @@ def test_laws_share_the_window_loop(monkeypatch):
     laws = [
         {"ks": vp.Uniform(360.0, 440.0), "ku": vp.Uniform(1800.0, 2200.0)},
         {"ks": vp.Normal(400.0, 20.0), "ku": vp.Normal(2000.0, 100.0)},
-        {"ks": vp.Gamma(400.0, 1.0), "ku": vp.Beta(2.0, 3.0, 1800.0, 2200.0)},
         {"ks": vp.Uniform(360.0, 440.0), "ku": vp.Normal(2000.0, 100.0)},
     ]
     for inputs in laws:
