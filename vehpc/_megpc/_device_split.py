@@ -62,10 +62,10 @@ class Axis(NamedTuple):
 
 class Tables(NamedTuple):
     """The tabulated axes, which dimensions are affine (a uniform input on tensor
-    Gauss nodes: one row, the local variable the box's affine image), and where
-    every one is, the design all elements share (`fixed`: nodes `(n, d)` and
-    projection `(terms, n)`; else `None`, and each child's is chosen by
-    `ecm_select`)."""
+    Gauss nodes, or past `_MAX_ROWS` intervals: one row, the local variable the
+    box's affine image), and where every one is, the design all elements share
+    (`fixed`: nodes `(n, d)` and projection `(terms, n)`; else `None`, and each
+    child's is chosen by `ecm_select`)."""
 
     axes: tuple
     affine: tuple
