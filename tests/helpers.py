@@ -9,6 +9,24 @@ from scipy.integrate import solve_ivp
 import vehpc as vp
 
 
+def traced_capacities(monkeypatch):
+    """The element capacity of every trace of adaptive MEgPC's window loop,
+    from now on (a fresh compiled copy of it, so no earlier trace is reused)."""
+    from vehpc._megpc import _adaptive
+
+    traced = []
+    body = _adaptive._advance.__wrapped__
+
+    def counting(fixed, history, y, dt):
+        traced.append(fixed[4].xi.shape[0])
+        return body(fixed, history, y, dt)
+
+    monkeypatch.setattr(
+        _adaptive, "_advance", eqx.filter_jit(counting, donate="all-except-first")
+    )
+    return traced
+
+
 def tree_allclose(x, y, *, rtol=1e-5, atol=1e-8):
     same = jax.tree.structure(x) == jax.tree.structure(y)
     return same and all(

@@ -19,6 +19,7 @@ from helpers import (
     quarter_car_reference,
     sine_road,
     step_road,
+    traced_capacities,
 )
 from scipy.integrate import solve_ivp
 
@@ -461,23 +462,6 @@ def test_adaptive_bounds_warn():
     assert min(widths) >= 0.125
 
 
-def _traced_capacities(monkeypatch):
-    """The capacity of every trace of the window loop, from now on."""
-    from vehpc._megpc import _adaptive
-
-    traced = []
-    body = _adaptive._advance.__wrapped__
-
-    def counting(fixed, history, y, dt):
-        traced.append(fixed[4].xi.shape[0])
-        return body(fixed, history, y, dt)
-
-    monkeypatch.setattr(
-        _adaptive, "_advance", eqx.filter_jit(counting, donate="all-except-first")
-    )
-    return traced
-
-
 # 22 intervals in windows of 4: the last window is padded from 2 to 4.
 GROWING = vp.Problem(
     Decay(), {"k": vp.Uniform(-1.0, 1.0)}, jnp.linspace(0.0, 5.0, 23), TIGHT
@@ -494,7 +478,7 @@ def test_adaptive_window_loop_compiles_once_per_capacity(monkeypatch, restart):
     from vehpc._megpc import _adaptive
 
     monkeypatch.setattr(_adaptive, "_MIN_CAPACITY", 16)
-    traced = _traced_capacities(monkeypatch)
+    traced = traced_capacities(monkeypatch)
     a = vp.megpc(GROWING, 2, vp.AdaptiveSplitting(1e-3, 0.5, 0.5, 4, restart=restart))
     b = vp.megpc(GROWING, 2, vp.AdaptiveSplitting(1e-2, 0.5, 0.5, 4, restart=restart))
     # A progress meter stops the pass to report between calls of the same program.
@@ -529,7 +513,7 @@ def test_adaptive_groups_are_one_partition(monkeypatch, restart):
     monkeypatch.setattr(_adaptive, "_MIN_CAPACITY", 64)
     whole = vp.megpc(GROWING, 2, split)
     monkeypatch.setattr(_adaptive, "_MIN_CAPACITY", 16)
-    traced = _traced_capacities(monkeypatch)
+    traced = traced_capacities(monkeypatch)
     groups = vp.megpc(GROWING, 2, split)
     assert traced == [16] and 16 < len(whole.elements) <= 64
     key = lambda e: (float(e.low[0]), float(e.high[0]))  # noqa: E731

@@ -7,11 +7,11 @@ intervals, ECM chosen on the device), and uniform inputs on tensor Gauss nodes
 import functools
 import warnings
 
-import equinox as eqx
 import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
+from helpers import traced_capacities
 
 import vehpc as vp
 from vehpc._megpc import _adaptive, _device_split
@@ -119,16 +119,7 @@ def test_laws_share_the_window_loop(monkeypatch):
     the window loop of a model with two inputs is traced once for uniform,
     normal and mixed inputs, each run splitting on the device. (Gamma and Beta
     inputs are tabulated as a normal one is: `test_divide_against_the_host`.)"""
-    traced, calls = [], []
-    body = _adaptive._advance.__wrapped__
-
-    def counting(fixed, history, y, dt):
-        traced.append(1)
-        return body(fixed, history, y, dt)
-
-    monkeypatch.setattr(
-        _adaptive, "_advance", eqx.filter_jit(counting, donate="all-except-first")
-    )
+    traced, calls = traced_capacities(monkeypatch), []
     split_in_place = functools.partialmethod(
         _counted, _adaptive._Loop.split_in_place, calls
     )
