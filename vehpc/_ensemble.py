@@ -19,6 +19,7 @@ import optimistix as optx
 from jaxtyping import Array, Bool, Float, PyTree
 
 from ._cache import checks_as_nan
+from ._clip_floor import short_clip_floor
 from ._misc import is_traced, on_device, real_array
 from ._model import AbstractHostModel, substitute
 from ._problem import Integrator, Problem
@@ -57,7 +58,7 @@ def _diffeqsolve(
     saveat = diffrax.SaveAt(ts=ts) if save is None else diffrax.SaveAt(ts=ts, fn=save)
     # Its input checks as NaNs, not host callbacks: the program stays cacheable,
     # and vehpc reports a non-finite member itself (`_cache`).
-    with checks_as_nan():
+    with checks_as_nan(), short_clip_floor():
         return diffrax.diffeqsolve(
             diffrax.ODETerm(vector_field),
             solver,
