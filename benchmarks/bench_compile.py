@@ -1,14 +1,20 @@
-"""First calls with XLA's CPU kernel emitters against its fusion emitters.
+"""First calls under two settings of what vehpc compiles.
 
-`import vehpc` adds `--xla_cpu_use_fusion_emitters=false` to `XLA_FLAGS`
-(`VEHPC_XLA_FLAGS=0` leaves it out). Each row is a fresh process without the
-persistent compilation cache, alternated between the two settings round by
-round; medians. "first s" is the first call with its compiles (imports
-excluded), "XLA s" the backend compile seconds (`jax.monitoring`), "max rel
-diff" the largest difference of the call's std between the two settings,
-relative to its largest value.
+- `--compare emitters` (default): XLA's CPU kernel emitters against its fusion
+  emitters. `import vehpc` adds `--xla_cpu_use_fusion_emitters=false` to
+  `XLA_FLAGS` (`VEHPC_XLA_FLAGS=0` leaves it out).
+- `--compare clip-floor`: diffrax's clip floor (`t1` less 100 ULPs) traced as
+  equinox's 100 calls of `prevbefore` against one link (`vehpc._clip_floor`;
+  the children of the first setting trace without it).
 
-    .venv/bin/python benchmarks/bench_compile.py [--rounds N]
+Each row is a fresh process without the persistent compilation cache,
+alternated between the two settings round by round; medians. "first s" is the
+first call with its compiles (imports excluded), "XLA s" the backend compile
+seconds (`jax.monitoring`), "max rel diff" the largest difference of the
+call's std between the two settings, relative to its largest value.
+
+    .venv/bin/python benchmarks/bench_compile.py [--compare emitters|clip-floor]
+        [--rounds N]
 """
 
 import argparse
@@ -31,6 +37,7 @@ jax.monitoring.register_event_duration_secs_listener(
 jax.config.update("jax_enable_x64", True)
 import numpy as np
 import vehpc as vp
+{prelude}
 from vehpc.studies import quarter_car_problem
 p = quarter_car_problem({road!r}, {law!r}, {variant!r})
 t0 = time.perf_counter()
@@ -46,14 +53,25 @@ CALLS = {
 }
 CASES = [("step", "uniform", "table2"), ("sine", "normal", "table2")]
 CASES += [("step", "normal", "stiff")]
-SETTINGS = {"fusion emitters": {"VEHPC_XLA_FLAGS": "0"}, "kernel emitters": {}}
+# Per comparison, its two settings: (environment, code run after `import vehpc`).
+UNCHAINED = "import contextlib, vehpc._ensemble\n" + (
+    "vehpc._ensemble.short_clip_floor = contextlib.nullcontext"
+)
+COMPARISONS = {
+    "emitters": {
+        "fusion emitters": ({"VEHPC_XLA_FLAGS": "0"}, ""),
+        "kernel emitters": ({}, ""),
+    },
+    "clip-floor": {"100 links": ({}, UNCHAINED), "1 link": ({}, "")},
+}
 
 
-def _run(case, call: str, extra: dict) -> dict:
+def _run(case, call: str, setting: tuple) -> dict:
     road, law, variant = case
+    extra, prelude = setting
     env = {k: v for k, v in os.environ.items() if k != "XLA_FLAGS"}
     env.update(VEHPC_COMPILATION_CACHE="0", **extra)
-    code = CALL.format(road=road, law=law, variant=variant, call=call)
+    code = CALL.format(road=road, law=law, variant=variant, call=call, prelude=prelude)
     out = subprocess.run(
         [sys.executable, "-c", code], capture_output=True, text=True, env=env
     )
@@ -64,19 +82,21 @@ def _run(case, call: str, extra: dict) -> dict:
 
 def main():
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--compare", choices=tuple(COMPARISONS), default="emitters")
     parser.add_argument("--rounds", type=int, default=2)
     args = parser.parse_args()
+    settings = COMPARISONS[args.compare]
     runs: dict = {}
     for _ in range(args.rounds):
         for case in CASES:
             for name, call in CALLS.items():
-                for setting, extra in SETTINGS.items():
+                for setting, how in settings.items():
                     key = (case, name, setting)
-                    runs.setdefault(key, []).append(_run(case, call, extra))
+                    runs.setdefault(key, []).append(_run(case, call, how))
     rows = []
     for case in CASES:
         for name in CALLS:
-            a, b = (runs[(case, name, s)] for s in SETTINGS)
+            a, b = (runs[(case, name, s)] for s in settings)
             first = [statistics.median(r["first"] for r in x) for x in (a, b)]
             xla = [statistics.median(r["xla"] for r in x) for x in (a, b)]
             sa, sb = a[0]["std"], b[0]["std"]
@@ -86,13 +106,14 @@ def main():
                 [f"{case[2]} {case[0]} {case[1]}", name, *first, first[1] / first[0]]
                 + [*xla, rel]
             )
-    heads = ["case", "call", "first s, fusion", "first s, kernel", "kernel / fusion"]
-    heads += ["XLA s, fusion", "XLA s, kernel", "max rel diff"]
+    one, two = settings
+    heads = ["case", "call", f"first s, {one}", f"first s, {two}", f"{two} / {one}"]
+    heads += [f"XLA s, {one}", f"XLA s, {two}", "max rel diff"]
     print(table(heads, rows))
     ratios = []
     for case in CASES:
         row = [f"{case[2]} {case[0]} {case[1]}"]
-        for setting in SETTINGS:
+        for setting in settings:
             first = {
                 name: statistics.median(r["first"] for r in runs[(case, name, setting)])
                 for name in CALLS
@@ -100,7 +121,7 @@ def main():
             row.append(first["MEgPC P=3"] / first["SMC 2000"])
         ratios.append(row)
     print("\nMEgPC's first call over SMC's:\n")
-    print(table(["case", *SETTINGS], ratios))
+    print(table(["case", *settings], ratios))
 
 
 if __name__ == "__main__":
