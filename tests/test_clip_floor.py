@@ -114,6 +114,9 @@ def _decay(t1):
 
 
 def test_diffeqsolve_same_bits():
+    """A solve traced in the context runs as one traced outside and gives the
+    same bits (no step lands near this floor; `test_chain_inside_the_context`
+    checks the floor's own bits)."""
     t1 = jnp.asarray(2.5)
     outside = jax.jit(_decay)(t1)
     with short_clip_floor():
