@@ -54,7 +54,8 @@ CALLS = {
 CASES = [("step", "uniform", "table2"), ("sine", "normal", "table2")]
 CASES += [("step", "normal", "stiff")]
 # Per comparison, its two settings: (environment, code run after `import vehpc`).
-UNCHAINED = "import contextlib, vehpc._ensemble\n" + (
+UNCHAINED = (
+    "import contextlib, vehpc._ensemble\n"
     "vehpc._ensemble.short_clip_floor = contextlib.nullcontext"
 )
 COMPARISONS = {
