@@ -4,9 +4,11 @@ Every run solves the decay ODE on the same output times, and the element counts
 and orders repeat, so the ensemble solve compiles once per batch size.
 """
 
+import dataclasses
 import functools
 
 import equinox as eqx
+import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
@@ -119,6 +121,30 @@ def test_result_shapes_and_elements():
     np.testing.assert_allclose(me.elements[1].high, [0.5])
     np.testing.assert_allclose(me.std, np.sqrt(me.var))
     assert me.names == ("k",)
+
+
+def test_moments_of_a_computed_result_are_taken_on_the_host(monkeypatch):
+    """Eqs 18-20 of concrete coefficients in numpy: no program per element
+    count; the same numbers to rounding as the compiled moments, which serve
+    traced coefficients (under `jax.jit`, `jax.grad`). Their values against
+    closed forms: `test_variance_converges_with_elements` and the others."""
+    me = _uniform_run(3, "ecm", 8)
+    compiled = vehpc._megpc._result._moments(me._probabilities(), me.coefficients)
+
+    def refuse(*args):
+        raise AssertionError("compiled moments of concrete coefficients")
+
+    with monkeypatch.context() as m:
+        m.setattr(vehpc._megpc._result, "_moments", refuse)
+        host = (me.mean, me.var, me.std)
+    for a, b in zip(host, compiled, strict=True):
+        np.testing.assert_allclose(a, b, rtol=1e-14, atol=0)
+
+    @jax.jit
+    def traced(c):
+        return dataclasses.replace(me, coefficients=c).std
+
+    np.testing.assert_allclose(traced(me.coefficients), host[2], rtol=1e-14, atol=0)
 
 
 def test_explicit_elements():

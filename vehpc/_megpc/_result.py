@@ -12,7 +12,7 @@ from jaxtyping import Array, ArrayLike, Float, Int, PRNGKeyArray
 from .._basis import PolynomialBasis
 from .._collocation import AbstractCollocation, TensorGauss
 from .._io import AbstractResult
-from .._misc import check_int, on_device
+from .._misc import check_int, is_traced, on_device
 from .._problem import standard_points
 from .._sampling import AbstractSampler, sample_unit
 from .._statistics import (
@@ -97,15 +97,15 @@ class MEgPCResult(AbstractResult):
 
     @property
     def mean(self) -> Float[Array, "times states"]:
-        return _moments(self._probabilities(), self.coefficients)[0]
+        return _moments_of(self._probabilities(), self.coefficients)[0]
 
     @property
     def var(self) -> Float[Array, "times states"]:
-        return _moments(self._probabilities(), self.coefficients)[1]
+        return _moments_of(self._probabilities(), self.coefficients)[1]
 
     @property
     def std(self) -> Float[Array, "times states"]:
-        return _moments(self._probabilities(), self.coefficients)[2]
+        return _moments_of(self._probabilities(), self.coefficients)[2]
 
     def local_eta(self) -> Float[Array, "elements times states"]:
         """Eq 21's `eta_k`: the share of each element's local variance held by its
@@ -223,6 +223,26 @@ class MEgPCResult(AbstractResult):
                 f"{self.names}), got shape {u.shape}"
             )
         return _evaluate(self, u)
+
+
+def _moments_of(probabilities: np.ndarray, coefficients):
+    """Eqs 18-20: the mean, variance and standard deviation. Of concrete
+    coefficients on the CPU they are taken in numpy (a compiled call would
+    compile again for every element count); otherwise by `_moments`."""
+    if is_traced(coefficients) or not _on_cpu(coefficients):
+        return _moments(probabilities, coefficients)
+    c = np.asarray(coefficients)
+    p = probabilities.astype(c.dtype)
+    mean = np.tensordot(p, c[:, 0], axes=1)
+    local_var = np.einsum("kjts,kjts->kts", c[:, 1:], c[:, 1:])
+    var = np.tensordot(p, local_var + (c[:, 0] - mean[None]) ** 2, axes=1)
+    positive = var > 0  # as `safe_sqrt`
+    std = np.where(positive, np.sqrt(np.where(positive, var, 1.0)), 0.0)
+    return tuple(on_device(x) for x in (mean, var, std))
+
+
+def _on_cpu(x) -> bool:
+    return not isinstance(x, jax.Array) or all(d.platform == "cpu" for d in x.devices())
 
 
 @eqx.filter_jit
