@@ -118,10 +118,10 @@ def _study(variant: str, road: str, distribution: str, n_mc: int, log) -> dict:
     )
     log(f"{name}: reference (tensor Gauss P={REFERENCE_ORDER})")
     ref = gpc(problem, order=REFERENCE_ORDER, nodes="gauss")
-    ref_std = np.asarray(ref.std[:, 0])
+    ref_std = np.asarray(ref.std)[:, 0]
     # The reference's own accuracy: its distance from two orders lower.
     lower = gpc(problem, order=REFERENCE_ORDER - 2, nodes="gauss")
-    std = {k: np.asarray(r.std[:, 0]) for k, r in runs.items()}
+    std = {k: np.asarray(r.std)[:, 0] for k, r in runs.items()}
     return {
         "variant": variant,
         "road": road,
@@ -131,10 +131,10 @@ def _study(variant: str, road: str, distribution: str, n_mc: int, log) -> dict:
         "std": std,
         "ref_std": ref_std,
         "errors": {k: _max_error(v, ref_std) for k, v in std.items()},
-        "ref_error": _max_error(np.asarray(lower.std[:, 0]), ref_std),
+        "ref_error": _max_error(np.asarray(lower.std)[:, 0], ref_std),
         "results": {**runs, "reference": ref, "fan": fan},
         "elements": tuple(len(runs[k].elements) for k in ("MEgPC", "MEgPC re-solved")),
-        "sobol_first": {k: np.asarray(v[:, 0]) for k, v in ref.sobol().first.items()},
+        "sobol_first": {k: np.asarray(v)[:, 0] for k, v in ref.sobol().first.items()},
         "n_mc": n_mc,
     }
 
