@@ -232,10 +232,7 @@ def _moments_of(probabilities: np.ndarray, coefficients):
     if is_traced(coefficients) or not _on_cpu(coefficients):
         return _moments(probabilities, coefficients)
     c = np.asarray(coefficients)
-    p = probabilities.astype(c.dtype)
-    mean = np.tensordot(p, c[:, 0], axes=1)
-    local_var = np.einsum("kjts,kjts->kts", c[:, 1:], c[:, 1:])
-    var = np.tensordot(p, local_var + (c[:, 0] - mean[None]) ** 2, axes=1)
+    mean, var = _mean_var(np, probabilities.astype(c.dtype), c)
     positive = var > 0  # as `safe_sqrt`
     std = np.where(positive, np.sqrt(np.where(positive, var, 1.0)), 0.0)
     return tuple(on_device(x) for x in (mean, var, std))
@@ -245,14 +242,19 @@ def _on_cpu(x) -> bool:
     return not isinstance(x, jax.Array) or all(d.platform == "cpu" for d in x.devices())
 
 
+def _mean_var(xp, probabilities, coefficients):
+    """Eqs 18-19's mean and variance, in `xp` (`numpy` or `jax.numpy`)."""
+    mean = xp.tensordot(probabilities, coefficients[:, 0], axes=1)
+    local_var = xp.sum(coefficients[:, 1:] ** 2, axis=1)
+    spread = local_var + (coefficients[:, 0] - mean[None]) ** 2
+    return mean, xp.tensordot(probabilities, spread, axes=1)
+
+
 @eqx.filter_jit
 def _moments(probabilities, coefficients):
     """Eqs 18-20: the mean, variance and standard deviation, in one compiled call
     (eagerly, each of their operations is a compilation per shape)."""
-    mean = jnp.tensordot(probabilities, coefficients[:, 0], axes=1)
-    local_var = jnp.sum(coefficients[:, 1:] ** 2, axis=1)
-    spread = local_var + (coefficients[:, 0] - mean[None]) ** 2
-    var = jnp.tensordot(probabilities, spread, axes=1)
+    mean, var = _mean_var(jnp, probabilities, coefficients)
     return mean, var, safe_sqrt(var)
 
 
