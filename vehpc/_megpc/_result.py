@@ -245,7 +245,8 @@ def _on_cpu(x) -> bool:
 def _mean_var(xp, probabilities, coefficients):
     """Eqs 18-19's mean and variance, in `xp` (`numpy` or `jax.numpy`)."""
     mean = xp.tensordot(probabilities, coefficients[:, 0], axes=1)
-    local_var = xp.sum(coefficients[:, 1:] ** 2, axis=1)
+    rest = coefficients[:, 1:]
+    local_var = xp.einsum("kjts,kjts->kts", rest, rest)
     spread = local_var + (coefficients[:, 0] - mean[None]) ** 2
     return mean, xp.tensordot(probabilities, spread, axes=1)
 
