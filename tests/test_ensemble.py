@@ -119,6 +119,7 @@ class CountingDecay(vp.AbstractModel):
     """`Decay` that counts how often its vector field is traced."""
 
     k: float | jax.Array = 1.0
+    y0: float | jax.Array = 1.0
     traces = [0]
 
     def vector_field(self, t, y):
@@ -126,7 +127,7 @@ class CountingDecay(vp.AbstractModel):
         return -self.k * y
 
     def initial_state(self):
-        return jnp.ones(1)
+        return jnp.stack([jnp.asarray(self.y0, dtype=float)])
 
 
 def test_repeated_calls_do_not_recompile():
@@ -144,6 +145,31 @@ def test_repeated_calls_do_not_recompile():
     )
     vp.monte_carlo(moved, n=16, key=jax.random.key(2), chunk_size=16)
     assert CountingDecay.traces[0] == after_first
+
+
+def test_a_float_of_the_model_is_traced_not_compiled_in():
+    """A sweep over a Python float of the model that is no uncertain input
+    (`y0` here) compiles each method's solve once, the adaptive MEgPC loop
+    included; and the new value is the one used."""
+    problem = vp.Problem(
+        CountingDecay(), {"k": vp.Uniform(0.5, 1.5)}, jnp.linspace(0.0, 1.0, 11)
+    )
+
+    def stds(q):
+        mc = vp.monte_carlo(q, n=16, key=jax.random.key(0), chunk_size=16)
+        me = vp.megpc(q, 2, vp.AdaptiveSplitting(1e-4, 0.5, check_every=5))
+        return mc.std, vp.gpc(q, order=3).std, me.std, len(me.elements)
+
+    first = stds(problem)
+    after_first = CountingDecay.traces[0]
+    second = stds(eqx.tree_at(lambda q: q.model.y0, problem, 2.0))
+    assert CountingDecay.traces[0] == after_first
+    # y = y0 exp(-k t): every std doubles, up to the solver's error (rtol 1e-6;
+    # the steps differ only through atol = 1e-9), and the partition is the same
+    # (eq 22's eta is a ratio of variances).
+    for a, b in zip(first[:3], second[:3], strict=True):
+        np.testing.assert_allclose(b, 2.0 * a, rtol=1e-5)
+    assert first[3] == second[3] > 1
 
 
 def test_ensemble_is_differentiable():

@@ -20,7 +20,7 @@ from jaxtyping import Array, Bool, Float, PyTree
 
 from ._cache import checks_as_nan
 from ._clip_floor import short_clip_floor
-from ._misc import is_traced, on_device, real_array
+from ._misc import floats_to_arrays, is_traced, on_device, real_array
 from ._model import AbstractHostModel, substitute
 from ._problem import Integrator, Problem
 from ._solver import is_small, straight_line
@@ -540,7 +540,8 @@ def solve_ensemble(
                 f"{batch}, got {y0.shape}"
             )
         y0 = _shard(y0, across_processes=across_processes)
-    args = (problem.model, problem.names, params, ts)
+    args = (floats_to_arrays(problem.model), problem.names, params, ts)
+    reduce_args = floats_to_arrays(reduce_args)
 
     def solve(integrator):
         out, ok = _solve_batch(

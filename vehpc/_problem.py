@@ -14,7 +14,13 @@ from jaxtyping import Array, ArrayLike, Float
 
 from ._dependence import Chain, Conditional, GaussianCopula
 from ._distributions import AbstractDistribution, Normal
-from ._misc import check_scalar_field, check_value, is_traced, on_device
+from ._misc import (
+    check_scalar_field,
+    check_value,
+    floats_to_arrays,
+    is_traced,
+    on_device,
+)
 from ._model import AbstractHostModel, AbstractModel, resolve_path
 
 LAYOUTS = ("stacked", "vmap")
@@ -107,12 +113,6 @@ class Integrator(eqx.Module):
             raise ValueError(
                 f"`max_steps` must be a positive integer, got {self.max_steps!r}"
             )
-
-
-def _floats_to_arrays(tree):
-    return jax.tree.map(
-        lambda x: on_device(x, float) if isinstance(x, float) else x, tree
-    )
 
 
 def _check_field(model: AbstractModel, name: str) -> None:
@@ -300,7 +300,8 @@ class Problem(eqx.Module):
 
     A `Problem` is a pytree: `eqx.tree_at(lambda q: q.model.c, problem, 550.0)`
     gives a new problem, and `jax.grad` reaches the model's fields and the
-    distributions' parameters.
+    distributions' parameters. The model's floats are arrays to the compiled
+    solves, so problems that differ only in their values share one program.
     """
 
     model: AbstractModel | AbstractHostModel
@@ -357,7 +358,7 @@ class Problem(eqx.Module):
                 f"{type(integrator).__name__}"
             )
         if isinstance(model, AbstractModel):  # a host model keeps its floats
-            model = _floats_to_arrays(model)
+            model = floats_to_arrays(model)
         model = _check_finite_leaves(model)
         self.model = model
         self.names = tuple(uncertain.keys())
