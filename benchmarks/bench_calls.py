@@ -2,14 +2,15 @@
 
 A fresh process without the persistent cache (`VEHPC_COMPILATION_CACHE=0`)
 fits the quarter car (Table 2, step road, uniform inputs) by gPC P=3 (ECM and
-least squares), Monte Carlo (2000 samples) and adaptive MEgPC, then calls each
-statistic twice: "programs" are the XLA compilations of the first call
-(`jax.monitoring`'s backend-compile events), "first s" its seconds with them,
-"again s" the second call's (a second call that compiles is counted in
-"again programs"). With `--baseline PATH` the same script also runs in
-processes that import vehpc from `PATH` (e.g. a `git worktree` of an earlier
-commit), alternated with ours round by round (`--rounds`, 3), and the medians
-are printed side by side.
+least squares), Monte Carlo (2000 samples) and adaptive MEgPC, the first, third
+and fourth again with another damping `c` (set by `eqx.tree_at`, as a design
+sweep does), then calls each statistic twice: "programs" are the XLA
+compilations of the first call (`jax.monitoring`'s backend-compile events),
+"first s" its seconds with them, "again s" the second call's (a second call
+that compiles is counted in "again programs"). With `--baseline PATH` the same
+script also runs in processes that import vehpc from `PATH` (e.g. a `git
+worktree` of an earlier commit), alternated with ours round by round
+(`--rounds`, 3), and the medians are printed side by side.
 
     .venv/bin/python benchmarks/bench_calls.py [--baseline PATH] [--rounds N]
 """
@@ -21,7 +22,7 @@ from _common import run_checkout, table
 
 CHILD = r"""
 import json, sys, time
-import jax, jax.numpy as jnp, numpy as np
+import equinox as eqx, jax, jax.numpy as jnp, numpy as np
 compiled = [0]
 jax.monitoring.register_event_duration_secs_listener(
     lambda name, s, **kw: compiled.__setitem__(0, compiled[0] + 1)
@@ -51,6 +52,11 @@ pc = timed("gpc(P=3)", lambda: vp.gpc(p, 3))
 fit = timed("gpc(P=3, Regression)", lambda: vp.gpc(p, 3, vp.Regression(), key=key))
 mc = timed("monte_carlo(2000)", lambda: vp.monte_carlo(p, 2000, key=key))
 me = timed("megpc(P=3, adaptive)", lambda: vp.megpc(p, 3, vp.AdaptiveSplitting()))
+# A design sweep's next point: the damping set by `eqx.tree_at` to a Python float.
+q = eqx.tree_at(lambda q: q.model.c, p, 550.0)
+timed("gpc(P=3), new c", lambda: vp.gpc(q, 3))
+timed("monte_carlo(2000), new c", lambda: vp.monte_carlo(q, 2000, key=key))
+timed("megpc(P=3, adaptive), new c", lambda: vp.megpc(q, 3, vp.AdaptiveSplitting()))
 x = jnp.linspace(0.0, 0.1, 11)
 for name, r in (("gpc", pc), ("megpc", me)):
     timed(f"{name} .std", lambda: r.std)
