@@ -1,5 +1,6 @@
 """Failure probabilities against closed forms and an independent Monte Carlo."""
 
+import collections
 import math
 
 import equinox as eqx
@@ -14,6 +15,15 @@ import vehpc as vp
 from vehpc import qoi
 
 STANDARD = {"a": vp.Normal(0.0, 1.0), "b": vp.Normal(0.0, 1.0)}
+# How often each compiled function was traced in this process.
+TRACES: collections.Counter = collections.Counter()
+jax.monitoring.register_event_duration_secs_listener(
+    lambda event, seconds, fun_name="", **kw: (
+        TRACES.update([fun_name])
+        if event == "/jax/core/compile/jaxpr_trace_duration"
+        else None
+    )
+)
 
 
 def _linear(beta):
@@ -65,6 +75,33 @@ def test_form_through_the_ode_solve():
     checked = vp.importance_sampling(event, result, key=jax.random.key(3), n=2000)
     assert checked.cov < 0.05
     assert abs(checked.probability / norm.sf(beta) - 1) < 3 * checked.cov
+
+
+def test_form_of_a_model_changed_by_tree_at_compiles_nothing_new():
+    """FORM again after `eqx.tree_at` sets the model's `y0` (no uncertain
+    input) to another Python float: the compiled limit state and gradient
+    are not traced again, and beta is the new model's. y(2) = y0 exp(-2 k) > limit
+    with k ~ N(1, 0.2) is k < ln(y0 / limit) / 2, a half-line of u, so FORM is
+    exact up to the solver's tolerance: beta = (1 - ln(y0 / limit) / 2) / 0.2."""
+    problem = vp.Problem(
+        Decay(),
+        {"k": vp.Normal(1.0, 0.2)},
+        jnp.linspace(0.0, 2.0, 21),
+        vp.Integrator(rtol=1e-10, atol=1e-12),
+    )
+    limit = 0.3
+
+    def beta(q):
+        return vp.form(vp.Event(q, qoi.Value(0, 2.0), limit), tol=1e-7).beta
+
+    first = beta(problem)
+    traces = TRACES["_value_and_gradient"]
+    assert traces > 0
+    second = beta(eqx.tree_at(lambda q: q.model.y0, problem, 1.5))
+    assert TRACES["_value_and_gradient"] == traces
+    for b, y0 in ((first, 1.0), (second, 1.5)):
+        exact = (1.0 - math.log(y0 / limit) / 2.0) / 0.2
+        assert float(b) == pytest.approx(exact, abs=1e-7)
 
 
 def test_failed_solve_in_form_is_named():

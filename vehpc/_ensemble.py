@@ -20,8 +20,8 @@ from jaxtyping import Array, Bool, Float, PyTree
 
 from ._cache import checks_as_nan
 from ._clip_floor import short_clip_floor
-from ._misc import floats_to_arrays, is_traced, on_device, real_array
-from ._model import AbstractHostModel, substitute
+from ._misc import is_traced, on_device, real_array
+from ._model import AbstractHostModel, model_floats_as_arrays, substitute
 from ._problem import Integrator, Problem
 from ._solver import is_small, straight_line
 
@@ -540,8 +540,8 @@ def solve_ensemble(
                 f"{batch}, got {y0.shape}"
             )
         y0 = _shard(y0, across_processes=across_processes)
-    args = (floats_to_arrays(problem.model), problem.names, params, ts)
-    reduce_args = floats_to_arrays(reduce_args)
+    args = (model_floats_as_arrays(problem.model), problem.names, params, ts)
+    reduce_args = model_floats_as_arrays(reduce_args)
 
     def solve(integrator):
         out, ok = _solve_batch(

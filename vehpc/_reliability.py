@@ -25,6 +25,7 @@ from ._ensemble import check_solved, solve_ensemble
 from ._gpc import GPCResult
 from ._megpc import MEgPCResult
 from ._misc import check_int, is_traced, on_device
+from ._model import model_floats_as_arrays
 from ._problem import Problem, normal_columns
 from ._qoi import AbstractQoI, checked_qoi, member_values
 from ._sampling import AbstractSampler, check_key, sample_unit
@@ -280,15 +281,16 @@ def _values(event: Event, u, chunk: int, unit: bool = False) -> np.ndarray:
     compiled loop; a model solve goes chunk by chunk from the host (its
     failed-solve checks and retries are host-side)."""
     n, dim = u.shape
+    traced = model_floats_as_arrays(event)
     if event.problem is None or event.surrogate is not None:
-        out = np.asarray(_device_values(event, on_device(u), chunk, unit))
+        out = np.asarray(_device_values(traced, on_device(u), chunk, unit))
     else:
         z = np.asarray(jsp.ndtri(u) if unit else u)
         pad = -n % chunk
         rows = np.concatenate([z, np.zeros((pad, dim))]) if pad else z
         parts = []
         for i in range(0, rows.shape[0], chunk):
-            g, ok = _limit_state(event, on_device(rows[i : i + chunk]))
+            g, ok = _limit_state(traced, on_device(rows[i : i + chunk]))
             event._check(rows[i : i + chunk], ok)
             parts.append(np.asarray(g))
         out = np.concatenate(parts)[:n]
@@ -364,11 +366,12 @@ def form(
         raise ValueError(f"`start` must have shape ({event.dim},), got {u.shape}")
 
     evaluations = 0
+    traced = model_floats_as_arrays(event)
 
     def evaluate(v):
         nonlocal evaluations
         evaluations += 1
-        value, gradient, ok = _value_and_gradient(event, on_device(v))
+        value, gradient, ok = _value_and_gradient(traced, on_device(v))
         event._check(v[None], ok[None])
         value, gradient = float(value), np.asarray(gradient)
         if not (np.isfinite(value) and np.all(np.isfinite(gradient))):
@@ -450,7 +453,7 @@ def reliability_index(event: Event, result: FORMResult) -> Float[Array, ""]:
             f"`result` must be a vehpc.FORMResult, got {type(result).__name__}"
         )
     u = jax.lax.stop_gradient(result.design_point)
-    g, ok = _limit_state(event, u[None])
+    g, ok = _limit_state(model_floats_as_arrays(event), u[None])
     if is_traced(ok):  # under the caller's transformation: a staged check
         g = eqx.error_if(g, ~jnp.all(ok), "vehpc: ODE solve failed at u*")
     else:

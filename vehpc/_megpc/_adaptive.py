@@ -51,8 +51,8 @@ from .._ensemble import (
     initial_states,
     trajectories,
 )
-from .._misc import floats_to_arrays, on_device
-from .._model import state_shape
+from .._misc import on_device
+from .._model import model_floats_as_arrays, state_shape
 from .._multiindex import total_degree
 from .._problem import Problem, germ_columns
 from .._progress import NoProgressMeter
@@ -700,7 +700,7 @@ class _Loop:
 
     def _call(self, problem, slots, history, y, dt, scalars):
         fixed = (
-            (floats_to_arrays(problem.model), problem.names, problem.integrator),
+            (model_floats_as_arrays(problem.model), problem.names, problem.integrator),
             self.order,
             self.noise,
             self.width,

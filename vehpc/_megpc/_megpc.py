@@ -12,7 +12,7 @@ from .._basis import PolynomialBasis
 from .._collocation import ECM, AbstractCollocation, TensorGauss, collocation_of
 from .._ensemble import solve_at_nodes
 from .._misc import is_traced, on_device
-from .._model import AbstractHostModel
+from .._model import AbstractHostModel, model_floats_as_arrays
 from .._polynomials import Legendre
 from .._problem import Problem
 from .._progress import AbstractProgressMeter, progress_meter_of
@@ -203,7 +203,9 @@ def megpc(
     ts = problem.ts
     if qoi is not None:
         on = Local(a, b, shift, scale, nodes, on_device(local.projection))
-        coefficients = _qoi_coefficients(problem, qoi, on, coefficients, order)
+        coefficients = _qoi_coefficients(
+            model_floats_as_arrays(problem), qoi, on, coefficients, order
+        )
         ts, n_active = ts[-1:], n_active[-1:]
     return MEgPCResult(
         coefficients=coefficients,
