@@ -4,13 +4,14 @@ A fresh process without the persistent cache (`VEHPC_COMPILATION_CACHE=0`)
 fits the quarter car (Table 2, step road, uniform inputs) by gPC P=3 (ECM and
 least squares), Monte Carlo (2000 samples) and adaptive MEgPC, the first, third
 and fourth again with another damping `c` (set by `eqx.tree_at`, as a design
-sweep does), then calls each statistic twice: "programs" are the XLA
-compilations of the first call (`jax.monitoring`'s backend-compile events),
-"first s" its seconds with them, "again s" the second call's (a second call
-that compiles is counted in "again programs"). With `--baseline PATH` the same
-script also runs in processes that import vehpc from `PATH` (e.g. a `git
-worktree` of an earlier commit), alternated with ours round by round
-(`--rounds`, 3), and the medians are printed side by side.
+sweep does) and again with other tolerances (rtol 1e-7, atol 1e-10), then calls
+each statistic twice: "programs" are the XLA compilations of the first call
+(`jax.monitoring`'s backend-compile events), "first s" its seconds with them,
+"again s" the second call's (a second call that compiles is counted in "again
+programs"). With `--baseline PATH` the same script also runs in processes that
+import vehpc from `PATH` (e.g. a `git worktree` of an earlier commit),
+alternated with ours round by round (`--rounds`, 3), and the medians are
+printed side by side.
 
     .venv/bin/python benchmarks/bench_calls.py [--baseline PATH] [--rounds N]
 """
@@ -57,6 +58,11 @@ q = eqx.tree_at(lambda q: q.model.c, p, 550.0)
 timed("gpc(P=3), new c", lambda: vp.gpc(q, 3))
 timed("monte_carlo(2000), new c", lambda: vp.monte_carlo(q, 2000, key=key))
 timed("megpc(P=3, adaptive), new c", lambda: vp.megpc(q, 3, vp.AdaptiveSplitting()))
+# A tolerance study's next point: an Integrator of other (float) tolerances.
+q = eqx.tree_at(lambda q: q.integrator, p, vp.Integrator(rtol=1e-7, atol=1e-10))
+timed("gpc(P=3), new rtol", lambda: vp.gpc(q, 3))
+timed("monte_carlo(2000), new rtol", lambda: vp.monte_carlo(q, 2000, key=key))
+timed("megpc(P=3, adaptive), new rtol", lambda: vp.megpc(q, 3, vp.AdaptiveSplitting()))
 x = jnp.linspace(0.0, 0.1, 11)
 for name, r in (("gpc", pc), ("megpc", me)):
     timed(f"{name} .std", lambda: r.std)

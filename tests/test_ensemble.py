@@ -172,6 +172,34 @@ def test_a_float_of_the_model_is_traced_not_compiled_in():
     assert first[3] == second[3] > 1
 
 
+def test_a_tolerance_study_compiles_each_solve_once():
+    """An `Integrator` of other tolerances (Python floats) traces no solve
+    again, for Monte Carlo, gPC and adaptive MEgPC, and its tolerances are the
+    ones used: over the same 16 samples, Monte Carlo's std of y = exp(-k t)
+    against the closed form at those samples is 5.8e-8 off at rtol 1e-6 and
+    2.7e-12 at rtol 1e-10 (measured); the first run's tolerances would leave
+    the second as far off as the first."""
+    ts = jnp.linspace(0.0, 1.0, 11)
+    problem = vp.Problem(CountingDecay(), {"k": vp.Uniform(0.5, 1.5)}, ts)
+
+    def run(rtol):
+        q = eqx.tree_at(
+            lambda q: q.integrator, problem, vp.Integrator(rtol=rtol, atol=rtol / 1e3)
+        )
+        vp.gpc(q, order=3)
+        vp.megpc(q, 2, vp.AdaptiveSplitting(1e-4, 0.5, check_every=5))
+        mc = vp.monte_carlo(q, n=16, key=jax.random.key(0), chunk_size=16)
+        k = np.asarray(mc.samples)[:, 0]
+        exact = np.exp(-np.outer(k, np.asarray(ts))).std(axis=0, ddof=1)
+        return np.max(np.abs(np.asarray(mc.std)[:, 0] - exact))
+
+    loose = run(1e-6)
+    after_first = CountingDecay.traces[0]
+    tight = run(1e-10)
+    assert CountingDecay.traces[0] == after_first
+    assert loose < 1e-6 and tight < 1e-10
+
+
 def test_ensemble_is_differentiable():
     """d std / d (model field) through gpc and monte_carlo, against differences."""
     ts = jnp.linspace(0.0, 2.0, 5)

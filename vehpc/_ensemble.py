@@ -21,8 +21,8 @@ from jaxtyping import Array, Bool, Float, PyTree
 from ._cache import checks_as_nan
 from ._clip_floor import short_clip_floor
 from ._misc import is_traced, on_device, real_array
-from ._model import AbstractHostModel, model_floats_as_arrays, substitute
-from ._problem import Integrator, Problem
+from ._model import AbstractHostModel, substitute
+from ._problem import Integrator, Problem, traced_values
 from ._solver import is_small, straight_line
 
 
@@ -540,12 +540,12 @@ def solve_ensemble(
                 f"{batch}, got {y0.shape}"
             )
         y0 = _shard(y0, across_processes=across_processes)
-    args = (model_floats_as_arrays(problem.model), problem.names, params, ts)
-    reduce_args = model_floats_as_arrays(reduce_args)
+    args = (traced_values(problem.model), problem.names, params, ts)
+    reduce_args = traced_values(reduce_args)
 
     def solve(integrator):
         out, ok = _solve_batch(
-            *args, integrator, reduce, reduce_args, y0, reduce_at_times
+            *args, traced_values(integrator), reduce, reduce_args, y0, reduce_at_times
         )
         if across_processes and not is_traced(ok):
             from jax.experimental import multihost_utils

@@ -143,7 +143,7 @@ def floats_to_arrays(tree):
     """`tree` with its Python floats as 0-d arrays of the default float dtype.
     `eqx.filter_jit` compiles a Python float into the program, so models that
     differ only in one (`c=600.0`, then `c=601.0`) would compile once each; as
-    arrays they share one program (`_model.model_floats_as_arrays`)."""
+    arrays they share one program (`_problem.traced_values`)."""
     return jax.tree.map(
         lambda x: on_device(x, float) if isinstance(x, float) else x, tree
     )

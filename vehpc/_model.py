@@ -9,7 +9,7 @@ import jax
 import numpy as np
 from jaxtyping import Array, Float, Real
 
-from ._misc import check_field, floats_to_arrays
+from ._misc import check_field
 
 
 class AbstractModel(eqx.Module):
@@ -79,20 +79,6 @@ class AbstractHostModel(eqx.Module):
 
 
 _PART = re.compile(r"([A-Za-z_][A-Za-z0-9_]*)(?:\[(\d+)\])?")
-
-
-def model_floats_as_arrays(tree):
-    """`tree` with the Python floats of every `AbstractModel` in it as 0-d
-    arrays (`floats_to_arrays`), other leaves as they are. `Problem` makes its
-    model's floats arrays; `eqx.tree_at` may put a float back, which
-    `eqx.filter_jit` would compile into the program. Each compiled function of
-    a problem, model or event gets its arguments through this, so problems
-    that differ only in a model's values share one program."""
-    return jax.tree.map(
-        lambda x: floats_to_arrays(x) if isinstance(x, AbstractModel) else x,
-        tree,
-        is_leaf=lambda x: isinstance(x, AbstractModel),
-    )
 
 
 def path_parts(path: str) -> list[tuple[str, int | None]]:

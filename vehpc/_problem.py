@@ -115,6 +115,23 @@ class Integrator(eqx.Module):
             )
 
 
+def traced_values(tree):
+    """`tree` with the Python floats of every model and `Integrator` in it as
+    0-d arrays (`floats_to_arrays`), other leaves as they are. `Problem` makes
+    its model's floats arrays; `eqx.tree_at` may put a float back, and an
+    `Integrator` holds its tolerances as floats, each of which
+    `eqx.filter_jit` would compile into the program. Each compiled function
+    of a problem, model, integrator or event gets its arguments through this,
+    so problems that differ only in such values share one program."""
+
+    def node(x):
+        return isinstance(x, (AbstractModel, Integrator))
+
+    return jax.tree.map(
+        lambda x: floats_to_arrays(x) if node(x) else x, tree, is_leaf=node
+    )
+
+
 def _check_field(model: AbstractModel, name: str) -> None:
     if not isinstance(name, str) or not name:
         raise TypeError(f"uncertain parameter names must be strings, got {name!r}")
@@ -300,8 +317,9 @@ class Problem(eqx.Module):
 
     A `Problem` is a pytree: `eqx.tree_at(lambda q: q.model.c, problem, 550.0)`
     gives a new problem, and `jax.grad` reaches the model's fields and the
-    distributions' parameters. The model's floats are arrays to the compiled
-    solves, so problems that differ only in their values share one program.
+    distributions' parameters. The model's floats and the integrator's
+    tolerances are arrays to the compiled solves, so problems that differ only
+    in their values share one program.
     """
 
     model: AbstractModel | AbstractHostModel

@@ -25,8 +25,7 @@ from ._ensemble import check_solved, solve_ensemble
 from ._gpc import GPCResult
 from ._megpc import MEgPCResult
 from ._misc import check_int, is_traced, on_device
-from ._model import model_floats_as_arrays
-from ._problem import Problem, normal_columns
+from ._problem import Problem, normal_columns, traced_values
 from ._qoi import AbstractQoI, checked_qoi, member_values
 from ._sampling import AbstractSampler, check_key, sample_unit
 
@@ -281,7 +280,7 @@ def _values(event: Event, u, chunk: int, unit: bool = False) -> np.ndarray:
     compiled loop; a model solve goes chunk by chunk from the host (its
     failed-solve checks and retries are host-side)."""
     n, dim = u.shape
-    traced = model_floats_as_arrays(event)
+    traced = traced_values(event)
     if event.problem is None or event.surrogate is not None:
         out = np.asarray(_device_values(traced, on_device(u), chunk, unit))
     else:
@@ -366,7 +365,7 @@ def form(
         raise ValueError(f"`start` must have shape ({event.dim},), got {u.shape}")
 
     evaluations = 0
-    traced = model_floats_as_arrays(event)
+    traced = traced_values(event)
 
     def evaluate(v):
         nonlocal evaluations
@@ -453,7 +452,7 @@ def reliability_index(event: Event, result: FORMResult) -> Float[Array, ""]:
             f"`result` must be a vehpc.FORMResult, got {type(result).__name__}"
         )
     u = jax.lax.stop_gradient(result.design_point)
-    g, ok = _limit_state(model_floats_as_arrays(event), u[None])
+    g, ok = _limit_state(traced_values(event), u[None])
     if is_traced(ok):  # under the caller's transformation: a staged check
         g = eqx.error_if(g, ~jnp.all(ok), "vehpc: ODE solve failed at u*")
     else:

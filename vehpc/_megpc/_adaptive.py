@@ -52,9 +52,9 @@ from .._ensemble import (
     trajectories,
 )
 from .._misc import on_device
-from .._model import model_floats_as_arrays, state_shape
+from .._model import state_shape
 from .._multiindex import total_degree
-from .._problem import Problem, germ_columns
+from .._problem import Problem, germ_columns, traced_values
 from .._progress import NoProgressMeter
 from ._device_split import Slots, Tables, divide as device_divide, rows_of, tables
 from ._element import children
@@ -700,9 +700,9 @@ class _Loop:
 
     def _call(self, problem, slots, history, y, dt, scalars):
         fixed = (
-            (model_floats_as_arrays(problem.model), problem.names, problem.integrator),
+            traced_values((problem.model, problem.names, problem.integrator)),
             self.order,
-            self.noise,
+            np.asarray(self.noise),
             self.width,
             slots,
             self.ts_pad,

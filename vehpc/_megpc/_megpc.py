@@ -12,9 +12,9 @@ from .._basis import PolynomialBasis
 from .._collocation import ECM, AbstractCollocation, TensorGauss, collocation_of
 from .._ensemble import solve_at_nodes
 from .._misc import is_traced, on_device
-from .._model import AbstractHostModel, model_floats_as_arrays
+from .._model import AbstractHostModel
 from .._polynomials import Legendre
-from .._problem import Problem
+from .._problem import Problem, traced_values
 from .._progress import AbstractProgressMeter, progress_meter_of
 from .._qoi import AbstractQoI, checked_qoi, member_values
 from ._adaptive import adaptive
@@ -204,7 +204,7 @@ def megpc(
     if qoi is not None:
         on = Local(a, b, shift, scale, nodes, on_device(local.projection))
         coefficients = _qoi_coefficients(
-            model_floats_as_arrays(problem), qoi, on, coefficients, order
+            traced_values(problem), qoi, on, coefficients, order
         )
         ts, n_active = ts[-1:], n_active[-1:]
     return MEgPCResult(
