@@ -139,14 +139,18 @@ def on_device(x: ArrayLike, dtype=None) -> Array:
     return jax.device_put(host.astype(canonical, copy=False), may_alias=False)
 
 
-def floats_to_arrays(tree):
-    """`tree` with its Python floats as 0-d arrays of the default float dtype.
+def floats_to_arrays(tree, host: bool = False):
+    """`tree` with its Python floats as 0-d arrays of the default float dtype
+    (numpy's float64 if `host`: a compiled call converts it as it takes its
+    argument, which costs less than a copy to the device, about 75 us each).
     `eqx.filter_jit` compiles a Python float into the program, so models that
     differ only in one (`c=600.0`, then `c=601.0`) would compile once each; as
     arrays they share one program (`_problem.traced_values`)."""
-    return jax.tree.map(
-        lambda x: on_device(x, float) if isinstance(x, float) else x, tree
-    )
+
+    def array(x):
+        return np.asarray(x, dtype=np.float64) if host else on_device(x, float)
+
+    return jax.tree.map(lambda x: array(x) if isinstance(x, float) else x, tree)
 
 
 def leading(x: Array, n: int) -> Array:

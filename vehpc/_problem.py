@@ -128,7 +128,9 @@ def traced_values(tree):
         return isinstance(x, (AbstractModel, Integrator))
 
     return jax.tree.map(
-        lambda x: floats_to_arrays(x) if node(x) else x, tree, is_leaf=node
+        lambda x: floats_to_arrays(x, host=True) if node(x) else x,
+        tree,
+        is_leaf=node,
     )
 
 
