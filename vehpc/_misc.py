@@ -142,7 +142,7 @@ def on_device(x: ArrayLike, dtype=None) -> Array:
 def floats_to_arrays(tree, host: bool = False):
     """`tree` with its Python floats as 0-d arrays of the default float dtype
     (numpy's float64 if `host`: a compiled call converts it as it takes its
-    argument, which costs less than a copy to the device, about 75 us each).
+    argument, which costs less than a copy to the device).
     `eqx.filter_jit` compiles a Python float into the program, so models that
     differ only in one (`c=600.0`, then `c=601.0`) would compile once each; as
     arrays they share one program (`_problem.traced_values`)."""

@@ -629,7 +629,8 @@ class _Loop:
         self.width = split.window(self.ts.shape[0])
         pad = np.full(self.width, self.ts[-1])
         self.ts_pad = on_device(np.concatenate([self.ts, pad]))
-        self.noise = 10.0 * problem.integrator.atol
+        # An array, so that other tolerances share the loop's compilation.
+        self.noise = np.asarray(10.0 * problem.integrator.atol)
         # The laws enter the compiled loop only through eq 9's `loc` and `scale`
         # (traced), so that inputs of other families share its compilation.
         self.loc, self.scale = (
@@ -702,7 +703,7 @@ class _Loop:
         fixed = (
             traced_values((problem.model, problem.names, problem.integrator)),
             self.order,
-            np.asarray(self.noise),
+            self.noise,
             self.width,
             slots,
             self.ts_pad,
