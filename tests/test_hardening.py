@@ -3,7 +3,8 @@
 Inverse CDFs in the tails (property tests against scipy), ECM against Gauss
 projection on every family, a vector field of the wrong shape, laws float64
 cannot represent, `jax.jit` of every method in a fresh process, float32 mode,
-a table of bad inputs under `jax.jit`, `jax.vmap` and `jax.grad`, and the CLI.
+a table of bad inputs under `jax.jit`, `jax.vmap` and `jax.grad`, the CLI, and
+a caller's array changed after it was passed.
 """
 
 import math
@@ -22,7 +23,7 @@ import numpy as np
 import pytest
 import scipy.integrate as si
 import scipy.stats as st
-from helpers import BlowUp
+from helpers import BlowUp, Decay
 
 import vehpc as vp
 from vehpc import _collocation
@@ -577,3 +578,28 @@ def test_cli_refuses_bad_arguments_before_any_work(argv, match, tmp_path, capsys
         cli.main(argv)
     assert info.value.code == 2
     assert match in capsys.readouterr().err
+
+
+def _aligned(values) -> np.ndarray:
+    """`values` in a buffer aligned to 64 bytes, which JAX's transfer to the CPU
+    shares rather than copies, even when asked to copy (jax-ml/jax#37830)."""
+    values = np.asarray(values, dtype=np.float64)
+    buffer = np.empty(values.size + 8)
+    start = (-buffer.ctypes.data % 64) // 8
+    out = buffer[start : start + values.size]
+    out[:] = values
+    return out
+
+
+def test_a_problem_keeps_its_times_when_the_callers_array_changes():
+    """A `Problem` holds its own copy of `ts`: the caller reusing the array (here
+    doubling it in place) changes neither `problem.ts` nor its results."""
+    ts = _aligned(np.linspace(0.0, 2.0, 21))
+    problem = vp.Problem(Decay(), {"k": vp.Uniform(0.5, 1.5)}, ts)
+    ts *= 2.0
+    np.testing.assert_array_equal(problem.ts, np.linspace(0.0, 2.0, 21))
+    # E[exp(-k t)] at t = 2 for k ~ U(0.5, 1.5) (at the doubled t = 4 it would
+    # be 0.033, against 0.159): the expansion is exact to far below the solver's
+    # rtol of 1e-6, which bounds the error.
+    exact = (np.exp(-1.0) - np.exp(-3.0)) / 2.0
+    np.testing.assert_allclose(vp.gpc(problem, 6).mean[-1, 0], exact, rtol=1e-5)

@@ -593,7 +593,8 @@ def _solve_design(problem: Problem, nodes, projection, qoi):
     ys = leading(ys, n)
     if is_traced(ys):
         return ys, jnp.tensordot(on_device(projection), ys, axes=1)
-    return ys, on_device(np.tensordot(projection, np.asarray(ys), axes=1))
+    coefficients = np.tensordot(projection, np.asarray(ys), axes=1)
+    return ys, on_device(coefficients, private=True)
 
 
 def gpc(

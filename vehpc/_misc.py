@@ -125,18 +125,24 @@ def check_scalar_field(node, label: str) -> None:
         )
 
 
-def on_device(x: ArrayLike, dtype=None) -> Array:
+def on_device(x: ArrayLike, dtype=None, *, private: bool = False) -> Array:
     """`x` as a JAX array (of `dtype` if given, canonicalised: float64 becomes
     float32 with x64 off). A host value (numpy array, Python or numpy number) is
-    copied with `jax.device_put`, which compiles nothing; `jnp.asarray` of a host
-    value compiles a small program for every new shape. JAX arrays and tracers
-    are converted with `jnp.asarray`."""
+    copied once and transferred with `jax.device_put`, which compiles nothing;
+    `jnp.asarray` of a host value compiles a small program for every new shape.
+    JAX arrays and tracers are converted with `jnp.asarray`.
+
+    The result never shares the caller's memory, so changing `x` afterwards
+    changes nothing: on the CPU, JAX's transfer of a numpy array aligned to 64
+    bytes shares its buffer even with `may_alias=False` (jax-ml/jax#37830), so
+    `x` is copied on the host and the transfer may share the copy. `private`:
+    `x` is a new host array that its caller holds nowhere else (no copy)."""
     if isinstance(x, (jax.Array, jax.core.Tracer)):
         return jnp.asarray(x, dtype=dtype)
     host = np.asarray(x, dtype=dtype)
     canonical = jax.dtypes.canonicalize_dtype(host.dtype)
-    # One copy, the transfer's (never an alias of the caller's array).
-    return jax.device_put(host.astype(canonical, copy=False), may_alias=False)
+    host = host.astype(canonical, copy=not private)
+    return jax.device_put(host, may_alias=True)
 
 
 def floats_to_arrays(tree, host: bool = False):

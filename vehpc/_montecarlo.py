@@ -175,7 +175,8 @@ class MonteCarloResult(AbstractResult):
                 "(histogram=(times, edges)) and use result.histogram.quantile"
             )
         # On the host: numpy's selection is linear in n, XLA's CPU sort is not.
-        return on_device(np.quantile(np.asarray(self.trajectories), levels, axis=0))
+        quantiles = np.quantile(np.asarray(self.trajectories), levels, axis=0)
+        return on_device(quantiles, private=True)
 
 
 def _statistics(t, y: Float[Array, "states batch"], args):

@@ -628,7 +628,7 @@ class _Loop:
         self.ts = np.asarray(problem.ts)
         self.width = split.window(self.ts.shape[0])
         pad = np.full(self.width, self.ts[-1])
-        self.ts_pad = on_device(np.concatenate([self.ts, pad]))
+        self.ts_pad = on_device(np.concatenate([self.ts, pad]), private=True)
         # An array, so that other tolerances share the loop's compilation.
         self.noise = np.asarray(10.0 * problem.integrator.atol)
         # The laws enter the compiled loop only through eq 9's `loc` and `scale`
@@ -713,7 +713,8 @@ class _Loop:
             self.inputs,
         )
         if dt is None:
-            dt = on_device(np.zeros(y.shape[0] * y.shape[1], self.ts.dtype))
+            dt = np.zeros(y.shape[0] * y.shape[1], self.ts.dtype)
+            dt = on_device(dt, private=True)
         run, history, y, self.dt = _advance(fixed, history, y, dt)
         # The slots stay on the device for the next call.
         run = jax.device_get(run._replace(slots=None))._replace(slots=run.slots)
@@ -990,7 +991,7 @@ def adaptive(
     low, high, born = (np.concatenate(parts) for parts in zip(*boxes, strict=True))
     # On the host: an eager slice or concatenation compiles for every shape.
     history = [np.asarray(g.history)[: int(g.slots.count), :, :n_times] for g in done]
-    history = on_device(np.concatenate(history))
+    history = on_device(np.concatenate(history), private=True)
     n_active = np.zeros(n_times, dtype=int)
     for counts, end in spans:
         active = np.zeros(n_times, dtype=int)
@@ -1127,7 +1128,9 @@ def _real(slots: Slots):
 
 def _zeros(history_shape: tuple[int, ...], y_shape: tuple[int, ...]):
     """An empty history and states, copied from the host (no compilation)."""
-    return on_device(np.zeros(history_shape)), on_device(np.zeros(y_shape))
+    return tuple(
+        on_device(np.zeros(shape), private=True) for shape in (history_shape, y_shape)
+    )
 
 
 def _grow(history, y, capacity: int):

@@ -235,7 +235,7 @@ def _moments_of(probabilities: np.ndarray, coefficients):
     mean, var = _mean_var(np, probabilities.astype(c.dtype), c)
     positive = var > 0  # as `safe_sqrt`
     std = np.where(positive, np.sqrt(np.where(positive, var, 1.0)), 0.0)
-    return tuple(on_device(x) for x in (mean, var, std))
+    return tuple(on_device(x, private=True) for x in (mean, var, std))
 
 
 def _on_cpu(x) -> bool:
