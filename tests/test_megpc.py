@@ -869,6 +869,21 @@ def test_boxes_are_elements():
         boxes(low, high[::-1] - 0.5)
 
 
+def test_elements_keep_their_bounds_when_the_callers_array_changes():
+    """An `Element` holds a read-only copy of its bounds: a tiling built from one
+    reused buffer stays a tiling (before, every element shared the buffer)."""
+    low, high = np.zeros(1), np.ones(1)
+    elements = []
+    for a, b in [(0.0, 0.25), (0.25, 1.0)]:
+        low[0], high[0] = a, b
+        elements.append(vp.Element(low, high))
+    assert [(e.low[0], e.high[0]) for e in elements] == [(0.0, 0.25), (0.25, 1.0)]
+    with pytest.raises(ValueError, match="read-only"):
+        elements[0].low[0] = 0.5
+    me = vp.megpc(UNIFORM, 2, elements=elements)
+    np.testing.assert_allclose(me.probabilities, [0.25, 0.75])
+
+
 def test_megpc_qoi_of_a_value_is_the_trajectory_expansion():
     """`qoi=Value(0, t)` at an output time: each element's QoI at its ECM nodes
     is its trajectory there, so the expansion and its moments equal the

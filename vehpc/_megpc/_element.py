@@ -15,7 +15,9 @@ _TILE_TOL = 1e-12
 
 def _bounds(name: str, value) -> np.ndarray:
     require_concrete(name, value, "an Element")
-    arr = np.asarray(value, dtype=np.float64)
+    # The element's own read-only copy: the caller may reuse its array.
+    arr = np.array(value, dtype=np.float64)
+    arr.flags.writeable = False
     if arr.ndim != 1 or arr.shape[0] < 1:
         raise ValueError(
             f"`{name}` of an Element must be a 1-D array of the element's bounds "
@@ -75,6 +77,7 @@ def boxes(low: np.ndarray, high: np.ndarray) -> tuple[Element, ...]:
     ok = np.all(np.isfinite(low) & np.isfinite(high))
     if not (ok and np.all(low >= 0.0) and np.all(high <= 1.0) and np.all(low < high)):
         raise ValueError("element boxes must have 0 <= low < high <= 1")
+    low.flags.writeable = high.flags.writeable = False  # as `Element`'s bounds
     out = []
     for lo, hi in zip(low, high, strict=True):
         element = object.__new__(Element)
