@@ -34,7 +34,8 @@ class Element(eqx.Module):
     - `low`, `high`: the bounds per random dimension, shape `(dim,)`, with
       `0 <= low < high <= 1`.
 
-    Its `probability` is `prod(high - low)` (the paper's `V_k`).
+    Its `probability` is `prod(high - low)` (the paper's `V_k`). It keeps
+    read-only copies of the bounds.
     """
 
     low: Float[np.ndarray, " dim"]
