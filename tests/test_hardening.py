@@ -603,3 +603,12 @@ def test_a_problem_keeps_its_times_when_the_callers_array_changes():
     # rtol of 1e-6, which bounds the error.
     exact = (np.exp(-1.0) - np.exp(-3.0)) / 2.0
     np.testing.assert_allclose(vp.gpc(problem, 6).mean[-1, 0], exact, rtol=1e-5)
+
+
+def test_a_law_keeps_its_parameters_when_the_callers_array_changes():
+    """A law given a 0-d array keeps its own copy (before, `low` followed the
+    caller's array while `width` kept the old value: a different law)."""
+    low = _aligned([1.0]).reshape(())
+    law = vp.Uniform(low, 3.0)
+    low[()] = -5.0
+    assert (float(law.low), float(law.width)) == (1.0, 2.0)
