@@ -1,7 +1,8 @@
 """Warm calls of this checkout against another commit's, in one process.
 
-Timings of separate processes on a shared machine drift by 10-30% between
-runs, more than most changes to a warm call. This script imports the package
+Timings of separate processes on a shared machine drift between runs by more
+than most changes to a warm call (`benchmarks/README.md`). This script imports
+the package
 of commit `--rev` (default `HEAD`) under the name `vehpc_rev`, next to this
 checkout's `vehpc`, builds the same quarter-car case with each, checks that
 they agree, and times their warm calls alternately (`--repeats` pairs, the
@@ -12,8 +13,9 @@ other) and the largest difference of std(x1) relative to its peak.
     .venv/bin/python benchmarks/bench_ab.py [--rev REV] [--method megpc|gpc|smc]
         [--repeats N] [variant/road/inputs ...]
 
-Cases are keys of `vehpc.studies` (`table2/step/uniform`, ...; by default the
-stiff step/normal case and Table 2 sine/normal). `megpc` is adaptive MEgPC P=3
+Cases are `variant/road/inputs` of `vehpc.studies.quarter_car_problem`
+(`table2/step/uniform`, ...; by default the stiff step/normal case and Table 2
+sine/normal). `megpc` is adaptive MEgPC P=3
 (theta1 = 1e-3, alpha = 0.5), `gpc` gPC P=3, `smc` Monte Carlo with 2000
 random samples.
 """
@@ -98,7 +100,7 @@ def main() -> None:
             )
     headers = ["case", "this best ms", "this median", f"{args.rev} best"]
     headers += [f"{args.rev} median", "median ratio", "max diff std(x1) / peak"]
-    print(f"{args.method}, {args.repeats} alternated pairs")
+    print(f"{args.method}, {args.repeats} alternated pairs:\n")
     print(table(headers, rows))
 
 
