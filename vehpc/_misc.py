@@ -154,7 +154,12 @@ def floats_to_arrays(tree, host: bool = False):
     arrays they share one program (`_problem.traced_values`)."""
 
     def array(x):
-        return np.asarray(x, dtype=np.float64) if host else on_device(x, float)
+        # A Python float's array is new: no second copy for the transfer.
+        return (
+            np.asarray(x, dtype=np.float64)
+            if host
+            else on_device(x, float, private=True)
+        )
 
     return jax.tree.map(lambda x: array(x) if isinstance(x, float) else x, tree)
 

@@ -1127,7 +1127,7 @@ def _real(slots: Slots):
 
 
 def _zeros(history_shape: tuple[int, ...], y_shape: tuple[int, ...]):
-    """An empty history and states, copied from the host (no compilation)."""
+    """An empty history and states, made on the host (no compilation)."""
     return tuple(
         on_device(np.zeros(shape), private=True) for shape in (history_shape, y_shape)
     )
