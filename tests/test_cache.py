@@ -290,3 +290,53 @@ def test_cpu_kernel_emitters_flag(monkeypatch):
     monkeypatch.setenv("VEHPC_XLA_FLAGS", "0")
     assert not use_cpu_kernel_emitters()
     assert "XLA_FLAGS" not in os.environ
+
+
+def test_the_command_line_makes_full_collections_rarer(tmp_path):
+    """`vehpc`'s process runs a full collection every 100 gen-1 ones (Python's
+    default: 10), a higher setting of its own is kept, and `import vehpc`
+    leaves the collector as it is."""
+    code = (
+        "import gc, sys; gc.set_threshold(700, 10, int(sys.argv[1])); "
+        "import vehpc; from vehpc._cache import rarer_full_collections; "
+        "before = gc.get_threshold(); rarer_full_collections(); "
+        "print(before, gc.get_threshold())"
+    )
+    runs = {
+        full: subprocess.run(
+            [sys.executable, "-c", code, str(full)],
+            capture_output=True,
+            text=True,
+            check=True,
+            env={**os.environ, "VEHPC_COMPILATION_CACHE": "0"},
+        ).stdout.strip()
+        for full in (10, 500)
+    }
+    assert runs[10] == "(700, 10, 10) (700, 10, 100)"
+    assert runs[500] == "(700, 10, 500) (700, 10, 500)"
+
+
+def test_a_study_of_the_command_line_runs_with_rarer_full_collections(
+    tmp_path, monkeypatch
+):
+    import dataclasses
+    import gc
+
+    from vehpc.studies import cli
+
+    seen = []
+
+    def run(out, n_mc):
+        seen.append(gc.get_threshold()[2])
+        return "report\n"
+
+    key = ("reproduce", "quarter-car")
+    fake = dataclasses.replace(cli.STUDIES[key], run=run)
+    monkeypatch.setitem(cli.STUDIES, key, fake)
+    before = gc.get_threshold()
+    try:
+        gc.set_threshold(before[0], before[1], 10)
+        cli.main(["reproduce", "quarter-car", "--out", str(tmp_path / "out")])
+    finally:
+        gc.set_threshold(*before)
+    assert seen == [100]

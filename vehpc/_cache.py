@@ -26,6 +26,7 @@ imported before that.
 
 import contextlib
 import functools
+import gc
 import os
 import threading
 
@@ -77,6 +78,23 @@ def use_cpu_kernel_emitters() -> bool:
         return False
     os.environ["XLA_FLAGS"] = f"{flags} --{_EMITTERS}=false".strip()
     return True
+
+
+# Gen-1 collections per full one (Python's default: 10).
+FULL_COLLECTION_EVERY = 100
+
+
+def rarer_full_collections() -> None:
+    """Make Python's full garbage collections ten times rarer in this process.
+
+    Tracing and compiling a program makes many short-lived objects, and each
+    full collection walks every object the process holds, JAX's traced and
+    compiled programs included, so in a run that compiles dozens of programs
+    the full collections take a share of the time that grows with the run.
+    For the `vehpc` command and the test suite's processes; a library import
+    leaves the user's collector as it is."""
+    young, middle, full = gc.get_threshold()
+    gc.set_threshold(young, middle, max(full, FULL_COLLECTION_EVERY))
 
 
 def default_dir() -> str:

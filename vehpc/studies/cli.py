@@ -10,6 +10,7 @@ import pathlib
 import sys
 from collections.abc import Callable
 
+from .._cache import rarer_full_collections
 from ._design_study import design_quarter_car
 from ._obstacle import reproduce_obstacle
 from ._quarter_car import reproduce_quarter_car
@@ -149,6 +150,7 @@ def main(argv: list[str] | None = None) -> int:
     """
     parser = _parser()
     args = parser.parse_args(argv)
+    rarer_full_collections()
     study = STUDIES[args.command, args.study]
     out = _check_out(parser, args.out or study.out)
     samples = study.samples if args.samples is None else args.samples
