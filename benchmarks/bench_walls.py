@@ -12,6 +12,7 @@ each, in the same order.
 
     git worktree add /tmp/base 8673668
     .venv/bin/python benchmarks/bench_walls.py --baseline /tmp/base [--rounds N]
+        [--no-notebooks]
 """
 
 import argparse
@@ -76,7 +77,7 @@ def _timed(args: list[str], env: dict, cwd: str) -> float:
     return time.perf_counter() - start
 
 
-def _round(source: Path) -> dict:
+def _round(source: Path, notebooks: bool) -> dict:
     """One of each run for the checkout at `source`: seconds by name."""
     work = tempfile.mkdtemp()
     cli = [sys.executable, "-c", _cli(source), "reproduce"]
@@ -91,10 +92,12 @@ def _round(source: Path) -> dict:
     times["reproduce roll-yaw, empty cache"] = _timed(
         [*cli, "roll-yaw", "--out", "ry"], _env(source, tempfile.mkdtemp()), work
     )
-    notebooks = sorted(str(p) for p in (source / "notebooks").glob("*.ipynb"))
+    if not notebooks:
+        return times
+    paths = sorted(str(p) for p in (source / "notebooks").glob("*.ipynb"))
     env = _env(source, tempfile.mkdtemp())
     proc = subprocess.run(
-        [sys.executable, "-c", _NOTEBOOKS, *notebooks],
+        [sys.executable, "-c", _NOTEBOOKS, *paths],
         env=env,
         cwd=work,
         capture_output=True,
@@ -111,12 +114,13 @@ def main():
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--baseline", help="a source folder to compare against")
     parser.add_argument("--rounds", type=int, default=1)
+    parser.add_argument("--no-notebooks", action="store_true", help="the CLI only")
     args = parser.parse_args()
     sources = [HERE] if args.baseline is None else [Path(args.baseline), HERE]
     runs = {s: [] for s in sources}
     for _ in range(args.rounds):
         for source in sources:
-            runs[source].append(_round(source))
+            runs[source].append(_round(source, not args.no_notebooks))
     medians = {
         s: {k: statistics.median(r[k] for r in rs) for k in rs[0]}
         for s, rs in runs.items()
@@ -146,7 +150,8 @@ def main():
         sum(v for k, v in m.items() if k.startswith("notebook "))
         for m in (theirs, ours)
     )
-    rows.append(["every notebook of each", a, b, "-"])
+    if not args.no_notebooks:
+        rows.append(["every notebook of each", a, b, "-"])
     print(table(["run", "baseline s", "s", "baseline / now"], rows))
 
 

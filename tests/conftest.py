@@ -11,11 +11,7 @@ os.environ.setdefault(
     str(Path(__file__).resolve().parent.parent / ".pytest_cache" / "jax"),
 )
 
-from vehpc._cache import rarer_full_collections  # noqa: E402 (after the cache's folder)
-
 jax.config.update("jax_enable_x64", True)
-# As the `vehpc` command does: the suite is mostly tracing and compiling.
-rarer_full_collections()
 jax.config.update("jax_numpy_rank_promotion", "raise")
 jax.config.update("jax_numpy_dtype_promotion", "strict")
 

@@ -292,9 +292,9 @@ def test_cpu_kernel_emitters_flag(monkeypatch):
     assert "XLA_FLAGS" not in os.environ
 
 
-def test_the_command_line_makes_full_collections_rarer(tmp_path):
-    """`vehpc`'s process runs a full collection every 100 gen-1 ones (Python's
-    default: 10), a higher setting of its own is kept, and `import vehpc`
+def test_rarer_full_collections(tmp_path):
+    """`rarer_full_collections` asks for a full collection every 100 gen-1
+    ones (Python's default: 10) and keeps a higher setting; `import vehpc`
     leaves the collector as it is."""
     code = (
         "import gc, sys; gc.set_threshold(700, 10, int(sys.argv[1])); "

@@ -91,8 +91,8 @@ def rarer_full_collections() -> None:
     full collection walks every object the process holds, JAX's traced and
     compiled programs included, so in a run that compiles dozens of programs
     the full collections take a share of the time that grows with the run.
-    For the `vehpc` command and the test suite's processes; a library import
-    leaves the user's collector as it is."""
+    For the `vehpc` command's process; `import vehpc` leaves the user's
+    collector as it is."""
     young, middle, full = gc.get_threshold()
     gc.set_threshold(young, middle, max(full, FULL_COLLECTION_EVERY))
 
