@@ -55,11 +55,8 @@ print(json.dumps(times))
 
 def _cli(source: Path) -> str:
     """The code that runs `source`'s command line (its module moved once)."""
-    module = (
-        "vehpc.studies.cli"
-        if (source / "vehpc/studies/cli.py").exists()
-        else ("vehpc.cli")
-    )
+    new = (source / "vehpc/studies/cli.py").exists()
+    module = "vehpc.studies.cli" if new else "vehpc.cli"
     return f"from {module} import main; main()"
 
 
@@ -146,11 +143,11 @@ def main():
     if shared:
         a, b = (sum(m[k] for k in shared) for m in (theirs, ours))
         rows.append([f"the {len(shared)} notebooks of both", a, b, a / b])
-    a, b = (
-        sum(v for k, v in m.items() if k.startswith("notebook "))
-        for m in (theirs, ours)
-    )
     if not args.no_notebooks:
+        a, b = (
+            sum(v for k, v in m.items() if k.startswith("notebook "))
+            for m in (theirs, ours)
+        )
         rows.append(["every notebook of each", a, b, "-"])
     print(table(["run", "baseline s", "s", "baseline / now"], rows))
 

@@ -292,7 +292,7 @@ def test_cpu_kernel_emitters_flag(monkeypatch):
     assert "XLA_FLAGS" not in os.environ
 
 
-def test_rarer_full_collections(tmp_path):
+def test_rarer_full_collections():
     """`rarer_full_collections` asks for a full collection every 100 gen-1
     ones (Python's default: 10) and keeps a higher setting; `import vehpc`
     leaves the collector as it is."""
@@ -319,6 +319,8 @@ def test_rarer_full_collections(tmp_path):
 def test_a_study_of_the_command_line_runs_with_rarer_full_collections(
     tmp_path, monkeypatch
 ):
+    """`vehpc reproduce quarter-car` runs its study with them (the study
+    replaced by one that records the threshold)."""
     import dataclasses
     import gc
 
