@@ -230,6 +230,17 @@ def run_child(code: str, args: Sequence[str], timeout: float, **env_vars: str):
     return json.loads(proc.stdout.strip().splitlines()[-1])
 
 
+def checkout_env(path: str | None, cache: str = "0") -> dict:
+    """This process's environment without JAX's settings, with vehpc's
+    persistent cache in the folder `cache` (`"0"`: off) and vehpc imported
+    from the source folder `path` (`None`: this checkout's install)."""
+    env = {k: v for k, v in os.environ.items() if not k.startswith("JAX_")}
+    env["VEHPC_COMPILATION_CACHE"] = cache
+    if path is not None:
+        env["PYTHONPATH"] = os.path.abspath(path)
+    return env
+
+
 def run_checkout(code: str, path: str | None = None) -> list:
     """Run `python -c code` in a fresh process without JAX's settings or the
     persistent cache, importing vehpc from the source folder `path` (e.g. a
@@ -239,10 +250,7 @@ def run_checkout(code: str, path: str | None = None) -> list:
     **Returns:** the list's other entries (where vehpc came from goes to
     stderr). **Raises:** `RuntimeError` with the end of the child's stderr.
     """
-    env = {k: v for k, v in os.environ.items() if not k.startswith("JAX_")}
-    env["VEHPC_COMPILATION_CACHE"] = "0"
-    if path is not None:
-        env["PYTHONPATH"] = os.path.abspath(path)
+    env = checkout_env(path)
     # From a folder of its own: `python -c` puts the working folder first on
     # the path, where a checkout's `vehpc` would win over `path`.
     out = subprocess.run(

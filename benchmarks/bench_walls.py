@@ -17,7 +17,6 @@ each, in the same order.
 
 import argparse
 import json
-import os
 import statistics
 import subprocess
 import sys
@@ -25,7 +24,7 @@ import tempfile
 import time
 from pathlib import Path
 
-from _common import table
+from _common import checkout_env, table
 
 HERE = Path(__file__).resolve().parent.parent
 
@@ -61,9 +60,7 @@ def _cli(source: Path) -> str:
 
 
 def _env(source: Path, cache: str) -> dict:
-    env = {k: v for k, v in os.environ.items() if not k.startswith("JAX_")}
-    env |= {"PYTHONPATH": str(source), "VEHPC_COMPILATION_CACHE": cache}
-    return env | {"MPLBACKEND": "Agg"}
+    return checkout_env(str(source), cache) | {"MPLBACKEND": "Agg"}
 
 
 def _timed(args: list[str], env: dict, cwd: str) -> float:

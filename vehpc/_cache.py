@@ -85,7 +85,9 @@ FULL_COLLECTION_EVERY = 100
 
 
 def rarer_full_collections() -> None:
-    """Make Python's full garbage collections ten times rarer in this process.
+    """Run Python's full garbage collections every `FULL_COLLECTION_EVERY`
+    gen-1 collections in this process (Python's default: 10), unless it is
+    set higher already.
 
     Tracing and compiling a program makes many short-lived objects, and each
     full collection walks every object the process holds, JAX's traced and
