@@ -434,15 +434,13 @@ def _solve(call: _Call, carry: _Carry, old):
     real = jnp.arange(n_cap) < slots.count
     y0 = jnp.where(real[:, None, None], y, y[:1]).reshape(-1, n_states)
     columns = _columns(call, slots)
-    size = _block(n_cap, n_nodes) * n_nodes
+    per_block = _block(n_cap, n_nodes)
+    size = per_block * n_nodes
     n_blocks = (slots.count * n_nodes + size - 1) // size
     steps = jnp.zeros(y0.shape[0], carry.run.steps.dtype)
-    start = (
-        jnp.broadcast_to(y0[:, None], (y0.shape[0], call.width + 1, n_states)),
-        jnp.ones(y0.shape[0], bool),
-        steps,
-        steps,
-    )
+    # Each block writes its members' last states, `ok` flags and step counts,
+    # and its elements' history block: the unsolved blocks keep `y0` and `old`.
+    start = (y0, old, jnp.ones(y0.shape[0], bool), steps, steps)
 
     def one(b, out):
         at = b * size
@@ -458,26 +456,33 @@ def _solve(call: _Call, carry: _Carry, old):
             cut(y0),
             dt0=cut(dt) if call.integrator.dt0 is None else None,
         )
+        ok = solved & jnp.all(jnp.isfinite(ys), axis=(1, 2))
+        projection = jax.lax.dynamic_slice_in_dim(
+            slots.projection, b * per_block, per_block
+        )
+        nodal = ys.reshape((per_block, n_nodes) + ys.shape[1:])
+        block = jnp.einsum("kjn,knws->kjws", projection, nodal[:, :, 1:])
         counts = (
             jnp.broadcast_to(stats[k], (size,)).astype(steps.dtype)
             for k in ("num_steps", "num_accepted_steps")
         )
-        parts = (ys, solved, *counts)
-        return tuple(
-            jax.lax.dynamic_update_slice_in_dim(o, p, at, axis=0)
-            for o, p in zip(out, parts, strict=True)
+        last, history, *flags = out
+        return (
+            jax.lax.dynamic_update_slice_in_dim(last, ys[:, -1], at, axis=0),
+            jax.lax.dynamic_update_slice_in_dim(history, block, b * per_block, axis=0),
+            *(
+                jax.lax.dynamic_update_slice_in_dim(o, p, at, axis=0)
+                for o, p in zip(flags, (ok, *counts), strict=True)
+            ),
         )
 
-    ys, solved, per_member, accepted = jax.lax.fori_loop(0, n_blocks, one, start)
+    last, block, ok, per_member, accepted = jax.lax.fori_loop(0, n_blocks, one, start)
     members = jnp.repeat(real, n_nodes)
-    ok = solved & jnp.all(jnp.isfinite(ys), axis=(1, 2))
     failed = jnp.any(~ok & members)
     dt = jnp.where(accepted > 0, span / jnp.maximum(accepted, 1).astype(span.dtype), dt)
-    ys = ys.reshape((n_cap, n_nodes) + ys.shape[1:])
-    block = jnp.einsum("kjn,knws->kjws", slots.projection, ys[:, :, 1:])
     taken = jnp.sum(per_member * members.astype(per_member.dtype))
     taken = jnp.where(failed, 0, taken)
-    y = jnp.where(failed, y, ys[:, :, -1])
+    y = jnp.where(failed, y, last.reshape(y.shape))
     return y, jnp.where(failed, old, block), failed, ok, taken, dt
 
 

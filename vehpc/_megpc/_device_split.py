@@ -36,7 +36,7 @@ from ._local import LocalBuilder
 # whole initial interval.
 _MAX_ROWS = 1 << 14
 # ECM's choice on the device is made for this many children at a time.
-_BATCH = 8
+_BATCH = 4
 # Tables of recent runs, by problem and partition (a warm call builds none).
 _TABLES: dict = {}
 _TABLES_KEPT = 32
@@ -296,37 +296,55 @@ def _ecm(t: Tables, index: np.ndarray, node):
     return jnp.stack(nodes, axis=-1), projection
 
 
-def _designs(t: Tables, index: np.ndarray, node, changed, nodes, projection):
-    """The local nodes `(C, n, d)` and projections `(C, terms, n)` of the boxes
-    with table rows `node` where `changed` (elsewhere `nodes`, `projection`).
-    ECM's choice is made for `_BATCH` changed boxes at a time: a split changes
-    few, and its cost grows faster than the batch."""
+def _children(t: Tables, index: np.ndarray, order: int, node, changed, kids, parents):
+    """Of the slots where `changed`, the boxes with table rows `node` and local
+    families `kids` (`_families`): the standard nodes `(C, n, d)`, projections
+    `(C, terms, n)` and the parents' (`parents`, by slot) orthonormal bases at
+    those nodes `(C, n, terms)`; zeros in the other slots. Built for `_BATCH`
+    changed slots at a time (a split changes few; ECM's choice costs more than
+    linearly in the batch), and only for them."""
     n_el = node.shape[0]
-    if t.fixed is not None:
-        nodes, projection = t.fixed
-        return (
-            jnp.broadcast_to(nodes, (n_el,) + nodes.shape),
-            jnp.broadcast_to(projection, (n_el,) + projection.shape),
-        )
     batch = min(_BATCH, n_el)
     slots = jnp.argsort(~changed, stable=True)  # the changed slots first
     n_changed = jnp.sum(changed)
+    shift, scale = (jnp.stack([f[k] for f in kids], axis=-1) for k in (2, 3))
+    shift_p, scale_p = (jnp.stack([f[k] for f in parents], axis=-1) for k in (2, 3))
 
     def step(state):
-        start, nodes, projection = state
+        start, xi, projection, values = state
         # `dynamic_slice` would clamp the start: the last batch may overlap the
         # one before (the same slots get the same designs again).
         position = jnp.minimum(start, n_el - batch) + jnp.arange(batch)
         # Slots past the changed ones are dropped (out of range).
         at = jnp.where(position < n_changed, slots[position], n_el)
-        z, p = _ecm(t, index, node[jnp.minimum(at, n_el - 1)])
-        nodes = nodes.at[at].set(z, mode="drop")
-        projection = projection.at[at].set(p, mode="drop")
-        return start + batch, nodes, projection
+        k = jnp.minimum(at, n_el - 1)
+        if t.fixed is None:
+            z, p = _ecm(t, index, node[k])
+        else:
+            z, p = (jnp.broadcast_to(x, (batch,) + x.shape) for x in t.fixed)
+        x = shift[k][:, None] + scale[k][:, None] * z
+        z_p = (x - shift_p[k][:, None]) / scale_p[k][:, None]
+        recurrences = [(f[0][k][:, None], f[1][k][:, None]) for f in parents]
+        v = tensor_values(recurrences, z_p, order, index, jnp)
+        return (
+            start + batch,
+            xi.at[at].set(x, mode="drop"),
+            projection.at[at].set(p, mode="drop"),
+            values.at[at].set(v, mode="drop"),
+        )
 
-    first = (jnp.zeros((), n_changed.dtype), nodes, projection)
-    _, nodes, projection = jax.lax.while_loop(lambda s: s[0] < n_changed, step, first)
-    return nodes, projection
+    n_nodes = index.shape[0] if t.fixed is None else t.fixed[0].shape[0]
+    dim, dtype = node.shape[1], shift.dtype
+    first = (
+        jnp.zeros((), n_changed.dtype),
+        jnp.zeros((n_el, n_nodes, dim), dtype),
+        jnp.zeros((n_el, index.shape[0], n_nodes), dtype),
+        jnp.zeros((n_el, n_nodes, index.shape[0]), dtype),
+    )
+    _, xi, projection, values = jax.lax.while_loop(
+        lambda s: s[0] < n_changed, step, first
+    )
+    return xi, projection, values
 
 
 class Slots(NamedTuple):
@@ -382,18 +400,8 @@ def divide(
         axis=1,
     )
     kids = _families(t, lo, hi, node)
-    z, projection = _designs(
-        t, index, node, changed, jnp.zeros_like(slots.xi), slots.projection
-    )
-    shift = jnp.stack([f[2] for f in kids], axis=-1)
-    scale = jnp.stack([f[3] for f in kids], axis=-1)
-    xi = shift[:, None] + scale[:, None] * z
     parents = _families(t, lo_p, hi_p, node_p)
-    shift_p = jnp.stack([f[2] for f in parents], axis=-1)
-    scale_p = jnp.stack([f[3] for f in parents], axis=-1)
-    z_p = (xi - shift_p[:, None]) / scale_p[:, None]
-    recurrences = [(f[0][:, None], f[1][:, None]) for f in parents]
-    values = tensor_values(recurrences, z_p, order, index, jnp)
+    xi, projection, values = _children(t, index, order, node, changed, kids, parents)
     count = jnp.where(overflow, slots.count, p.count)
     slot = jnp.arange(n_cap)
     keep = jnp.where(slot < count, slot, 0)  # padding: copies of slot 0
