@@ -60,8 +60,12 @@ def _assert_same(device, host):
     np.testing.assert_array_equal(a.split_times, b.split_times)
     np.testing.assert_array_equal(a.born, b.born)
     assert a.member_steps == b.member_steps
-    for name in ("nodes", "local_shift", "local_scale", "local_a", "local_b"):
+    for name in ("local_shift", "local_scale", "local_a", "local_b"):
         np.testing.assert_array_equal(getattr(a, name), getattr(b, name))
+    # The device split's final nodes are its own, recovered from the standard
+    # nodes it solved (`_Loop.local`): the host's to rounding (local variables
+    # of order 1).
+    np.testing.assert_allclose(a.nodes, b.nodes, rtol=0, atol=1e-14)
     scale = float(jnp.max(jnp.abs(b.coefficients)))
     np.testing.assert_allclose(
         a.coefficients, b.coefficients, rtol=0, atol=1e-12 * scale

@@ -680,6 +680,32 @@ class _Loop:
             if built is not None:
                 self.tables, self.rows = built
 
+    def local(self, low, high, node, xi, projection) -> Local:
+        """The final elements' `Local`: with the device split's tables, their
+        families from the tables' rows `node` and the designs the loop solved
+        them with (standard nodes `xi`, `projection`); else built."""
+        if self.tables is None:
+            return self.builder(low, high)
+        a, b, shift, scale = [], [], [], []
+        for i, axis in enumerate(self.tables.axes):
+            rows = np.zeros(low.shape[0], int) if self.tables.affine[i] else node[:, i]
+            a.append(np.asarray(axis.a)[rows])
+            b.append(np.asarray(axis.b)[rows])
+            if self.tables.affine[i]:  # eq 16's affine variable of the box
+                shift.append((low[:, i] + high[:, i]) - 1.0)
+                scale.append(high[:, i] - low[:, i])
+            else:
+                shift.append(np.asarray(axis.shift)[rows])
+                scale.append(np.asarray(axis.scale)[rows])
+        shift, scale = np.stack(shift, axis=1), np.stack(scale, axis=1)
+        if self.tables.fixed is not None:
+            nodes = np.broadcast_to(np.asarray(self.tables.fixed[0]), xi.shape)
+        else:
+            nodes = (xi - shift[:, None]) / scale[:, None]
+        return Local(
+            np.stack(a, axis=1), np.stack(b, axis=1), shift, scale, nodes, projection
+        )
+
     def node(self, low, high) -> np.ndarray:
         """The boxes' rows in the device split's tables (zeros without them)."""
         if self.rows is None:
@@ -992,8 +1018,10 @@ def adaptive(
     finally:
         loop.meter.close(loop.bar)
         _ACTIVE.clear()
-    boxes = [_real(g.slots) for g in done]
-    low, high, born = (np.concatenate(parts) for parts in zip(*boxes, strict=True))
+    real = [_real(g.slots) for g in done]
+    low, high, node, born, xi, projection = (
+        np.concatenate(parts) for parts in zip(*real, strict=True)
+    )
     # On the host: an eager slice or concatenation compiles for every shape.
     history = [np.asarray(g.history)[: int(g.slots.count), :, :n_times] for g in done]
     history = on_device(np.concatenate(history), private=True)
@@ -1004,7 +1032,7 @@ def adaptive(
             active[i:end] = count
         n_active += active
     split_times = ts[sorted(loop.split_at)]
-    local = loop.builder(low, high)
+    local = loop.local(low, high, node, xi, projection)
     return low, high, born, local, history, n_active, split_times, loop.steps
 
 
@@ -1067,10 +1095,9 @@ def _halve(group: _Group) -> list[_Group]:
     count, cap = int(group.slots.count), group.y.shape[0]
     parts = np.array_split(np.arange(count), 2)
     rows = [np.pad(p, (0, cap - p.shape[0]), constant_values=p[0]) for p in parts]
-    arrays = (group.history, group.y, *group.slots[:-1])
     halves = []
-    for part, taken in zip(parts, _take(np.stack(rows), *arrays), strict=True):
-        history, y, *fields = taken
+    taken = _take(np.stack(rows), group.history, group.y, *group.slots[:-1])
+    for part, (history, y, *fields) in zip(parts, taken, strict=True):
         slots = Slots(*fields, count=np.asarray(part.shape[0]))
         counts = {group.i: part.shape[0]}
         halves.append(_Group(slots, history, y, group.i, True, None, counts))
@@ -1078,9 +1105,16 @@ def _halve(group: _Group) -> list[_Group]:
 
 
 @eqx.filter_jit(donate="all-except-first")
-def _take(rows, *arrays):
-    """For each row of `rows`, the slots of `arrays` it names."""
-    return [tuple(x[r] for x in arrays) for r in rows]
+def _take(rows, history, y, *fields):
+    """The arrays of the two groups whose slots are the rows `rows[0]` and
+    `rows[1]` of `fields`. The first half's elements keep their rows, so it
+    keeps `history` and `y` (the other half's rows there are padding, whose
+    history and states no step reads); the second takes its rows of them."""
+    first, second = rows
+    return [
+        (history, y, *(x[first] for x in fields)),
+        tuple(x[second] for x in (history, y, *fields)),
+    ]
 
 
 def _regroup(groups: list[_Group]) -> list[_Group]:
@@ -1125,10 +1159,10 @@ def _resolve_all(loop: _Loop, group: _Group) -> _Group:
 
 
 def _real(slots: Slots):
-    """The real elements' boxes and birth times, on the host."""
+    """The real elements' slots but their count, on the host."""
     slots = jax.device_get(slots)
     count = int(slots.count)
-    return tuple(np.asarray(x)[:count] for x in (slots.low, slots.high, slots.born))
+    return tuple(np.asarray(x)[:count] for x in slots[:-1])
 
 
 def _zeros(history_shape: tuple[int, ...], y_shape: tuple[int, ...]):
