@@ -647,6 +647,7 @@ class _Loop:
         self.meter = meter
         self.progress = not isinstance(meter, NoProgressMeter)
         self.dt = None  # the members' next first steps, after each call
+        self.solve_of = (None, None)  # a problem and its solve's arguments
         self.chunk = 1  # windows per call of the adaptive pass with a meter
         self.builder = LocalBuilder(problem.germs, order, rule)
         # Dependent inputs enter the loop through the problem's map from its
@@ -731,8 +732,13 @@ class _Loop:
         return self.criterion._replace(max_elements=np.asarray(self.budget, dtype))
 
     def _call(self, problem, slots, history, y, dt, scalars):
+        # The solve's arguments, made once per problem (the vmap fallback's is
+        # another).
+        if self.solve_of[0] is not problem:
+            solve = traced_values((problem.model, problem.names, problem.integrator))
+            self.solve_of = (problem, solve)
         fixed = (
-            traced_values((problem.model, problem.names, problem.integrator)),
+            self.solve_of[1],
             self.order,
             self.noise,
             self.width,

@@ -88,7 +88,8 @@ class MEgPCResult(AbstractResult):
         return jnp.asarray(self._probabilities())
 
     def _probabilities(self) -> np.ndarray:
-        return np.asarray([e.probability for e in self.elements])
+        low = np.stack([e.low for e in self.elements])
+        return np.prod(np.stack([e.high for e in self.elements]) - low, axis=1)
 
     @property
     def local_var(self) -> Float[Array, "elements times states"]:
