@@ -1114,8 +1114,9 @@ def _halve(group: _Group) -> list[_Group]:
 def _take(rows, history, y, *fields):
     """The arrays of the two groups whose slots are the rows `rows[0]` and
     `rows[1]` of `fields`. The first half's elements keep their rows, so it
-    keeps `history` and `y` (the other half's rows there are padding, whose
-    history and states no step reads); the second takes its rows of them."""
+    keeps `history` and `y` as they are: the other half's rows there become
+    padding, whose history is never returned and whose states are replaced by
+    slot 0's in a solve and masked in eqs 22-24. The second takes its rows."""
     first, second = rows
     return [
         (history, y, *(x[first] for x in fields)),
