@@ -3,7 +3,8 @@
 Table 2's quarter car (ks ~ U(360, 440), ku ~ U(1800, 2200), or the normal
 variant) and its stiff variant, step and sine roads, 501 output times on
 [0, 10] s, rtol 1e-6, atol 1e-9. In one run, warm (best of `--repeats` after a
-compiling call):
+compiling call, the methods of a case called in turn, one call each a round, so
+that the machine's drift slows them alike):
 
 - gPC P=3 (ECM, 10 nodes), SMC (2000 random samples), adaptive MEgPC P=3
   (theta1 = 1e-3, alpha = 0.5, theta2 = 0.5) with each `restart`, and a fixed
@@ -36,7 +37,7 @@ jax.config.update("jax_enable_x64", True)
 
 import jax.numpy as jnp  # noqa: E402
 import numpy as np  # noqa: E402
-from _common import best_of, table  # noqa: E402
+from _common import best_of, best_of_each, table  # noqa: E402
 
 import vehpc as vp  # noqa: E402
 from vehpc import _ensemble  # noqa: E402
@@ -147,12 +148,12 @@ def _warm(cases, repeats: int):
         runs["fixed, same elements"] = lambda p=problem, e=adaptive.elements: vp.megpc(
             p, 3, elements=e
         )
-        seconds, results = {}, {}
-        for name, fn in runs.items():
-            results[name] = fn()
-            seconds[name] = best_of(
-                lambda fn=fn: jax.block_until_ready(fn().std), repeats
-            )
+        results = {name: fn() for name, fn in runs.items()}
+        blocked = {
+            name: lambda fn=fn: jax.block_until_ready(fn().std)
+            for name, fn in runs.items()
+        }
+        seconds = best_of_each(blocked, repeats)
         gpc_steps = _gpc_member_steps(problem)
         for name in runs:
             result = results[name]
