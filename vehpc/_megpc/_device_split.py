@@ -91,6 +91,24 @@ def _axis(a, b, shift, scale, order: int, halves) -> Axis:
     return Axis(a, b, shift, scale, coords, scaled, values, halves)
 
 
+def _legendre_axis(builder: LocalBuilder, shift, scale, halves) -> Axis:
+    """The `Axis` of intervals that all hold Legendre, in the affine local
+    variables `shift`, `scale` `(R,)`: one rule, the same in every row."""
+    la, lb = (x[None] for x in builder.legendre)
+    one = _axis(la, lb, shift[:1], scale[:1], builder.order, halves[:1])
+    rows = shift.shape[0]
+    return one._replace(
+        **{
+            name: np.broadcast_to(x, (rows,) + x.shape[1:])
+            for name, x in one._asdict().items()
+            if name not in ("shift", "scale", "halves")
+        },
+        shift=shift,
+        scale=scale,
+        halves=halves,
+    )
+
+
 def _tabulate(builder: LocalBuilder, i: int, roots, min_width: float):
     """Dimension `i`'s `Axis` over the trees of its initial intervals `roots`,
     and the row of each interval, or `None` past `_MAX_ROWS`."""
@@ -109,10 +127,15 @@ def _tabulate(builder: LocalBuilder, i: int, roots, min_width: float):
         los.append(p)
         his.append(q)
         at += size
-    lo, hi = np.concatenate(los), np.concatenate(his)
-    families = builder.families(i, lo, hi)
-    a, b, shift, scale = (np.stack([f[k] for f in families]) for k in range(1, 5))
-    axis = _axis(a, b, shift, scale, builder.order, np.concatenate(halves))
+    lo, hi, halves = np.concatenate(los), np.concatenate(his), np.concatenate(halves)
+    if builder.keys[i] is None:
+        # A uniform input: Legendre in eq 16's affine variable, as
+        # `LocalBuilder.families` has it, on every interval.
+        axis = _legendre_axis(builder, (lo + hi) - 1.0, hi - lo, halves)
+    else:
+        families = builder.families(i, lo, hi)
+        a, b, shift, scale = (np.stack([f[k] for f in families]) for k in range(1, 5))
+        axis = _axis(a, b, shift, scale, builder.order, halves)
     rows = {key: r for r, key in enumerate(zip(lo.tolist(), hi.tolist(), strict=True))}
     return axis, rows
 
@@ -149,8 +172,7 @@ def tables(builder: LocalBuilder, low, high, min_width: float):
 
 
 def _build(builder: LocalBuilder, roots, affine, min_width: float):
-    la, lb = (x[None] for x in builder.legendre)
-    legendre = _axis(la, lb, np.zeros(1), np.ones(1), builder.order, np.zeros((1, 2)))
+    legendre = _legendre_axis(builder, np.zeros(1), np.ones(1), np.zeros((1, 2)))
     axes, rows = [], []
     for i, intervals in enumerate(roots):
         if affine[i]:
