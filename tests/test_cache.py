@@ -184,6 +184,10 @@ start = requests()
 mc = vp.monte_carlo(problem, 2000, key=key)
 mc.mean, mc.std
 counts["monte_carlo"] = requests() - start
+start = requests()
+me = vp.megpc(problem, 3, vp.AdaptiveSplitting(max_elements=16))
+me.mean, me.std
+counts["megpc"] = requests() - start
 fit = vp.gpc(problem, 3, vp.Regression(), key=key)
 calls = {
     "sobol": lambda: pc.sobol(),
@@ -208,16 +212,19 @@ def test_programs_compiled_per_call(tmp_path):
     gPC call (with its moments) at most five programs (the solve, the
     physical values of the nodes, the moments, and two of diffrax's), a Monte
     Carlo call at most seven (draws, physical values, solve, a chunk's
-    moments, their merge, mean and variance, std). A statistic of the
-    expansion is one program, with the draws and their standard points where
-    it samples (a density: the surrogate's values and the kernel estimate
-    too), and none when called again. Each eager operation on concrete values
+    moments, their merge, mean and variance, std), an adaptive MEgPC call one
+    (its window loop: its moments are numpy sums, and the laws' `loc` and
+    `scale` are read from host copies). A statistic of the expansion is one
+    program, with the draws and their standard points where it samples (a
+    density: the surrogate's values and the kernel estimate too), and none
+    when called again. Each eager operation on concrete values
     would be one more (eagerly, `sobol` took 24, `density` 25 and `loo` 30,
     two of them again at every call)."""
     counts = _run(_COUNT, _env(VEHPC_COMPILATION_CACHE=str(tmp_path / "cache")))
     assert counts["problem"] <= 2, counts
     assert counts["gpc"] <= 5, counts
     assert counts["monte_carlo"] <= 7, counts
+    assert counts["megpc"] == 1, counts
     most = {"sobol": 1, "sobol_window": 1, "density": 5, "exceedance": 2}
     most |= {"sample": 2, "loo": 1}
     for name, bound in most.items():

@@ -638,9 +638,11 @@ class _Loop:
         self.noise = np.asarray(10.0 * problem.integrator.atol)
         # The laws enter the compiled loop only through eq 9's `loc` and `scale`
         # (traced), so that inputs of other families share its compilation.
+        # Taken of the laws' host copies: their arithmetic on JAX arrays would
+        # compile a program per operation in a new process.
+        laws = jax.tree.map(np.asarray, problem.distributions)
         self.loc, self.scale = (
-            np.asarray([getattr(d, a) for d in problem.distributions], float)
-            for a in ("loc", "scale")
+            np.asarray([getattr(d, a) for d in laws], float) for a in ("loc", "scale")
         )
         self.inline = split.restart != "resolve"
         self.project = np.asarray(split.restart == "project")
