@@ -1099,31 +1099,25 @@ def _advance_group(loop: _Loop, group: _Group, others: int, pending: list):
 
 def _halve(group: _Group) -> list[_Group]:
     """`group`'s elements as two groups of the same capacity, from its output
-    index on, where eqs 22-24 are checked again."""
+    index on, where eqs 22-24 are checked again. The first half's elements
+    keep their rows, so it keeps the history and states as they are (the other
+    half's rows there become padding: their history is never returned, and a
+    solve replaces their states by slot 0's); the second half's rows are
+    copied on the host (a compiled copy would be one more program to compile
+    in a run's first call)."""
     count, cap = int(group.slots.count), group.y.shape[0]
     parts = np.array_split(np.arange(count), 2)
     rows = [np.pad(p, (0, cap - p.shape[0]), constant_values=p[0]) for p in parts]
+    slots = jax.device_get(group.slots)
+    second = [np.asarray(x)[rows[1]] for x in (group.history, group.y)]
+    arrays = [(group.history, group.y), [on_device(x, private=True) for x in second]]
     halves = []
-    taken = _take(np.stack(rows), group.history, group.y, *group.slots[:-1])
-    for part, (history, y, *fields) in zip(parts, taken, strict=True):
-        slots = Slots(*fields, count=np.asarray(part.shape[0]))
+    for part, r, (history, y) in zip(parts, rows, arrays, strict=True):
+        fields = (np.asarray(x)[r] for x in slots[:-1])
+        new = Slots(*fields, count=np.asarray(part.shape[0]))
         counts = {group.i: part.shape[0]}
-        halves.append(_Group(slots, history, y, group.i, True, None, counts))
+        halves.append(_Group(new, history, y, group.i, True, None, counts))
     return halves
-
-
-@eqx.filter_jit(donate="all-except-first")
-def _take(rows, history, y, *fields):
-    """The arrays of the two groups whose slots are the rows `rows[0]` and
-    `rows[1]` of `fields`. The first half's elements keep their rows, so it
-    keeps `history` and `y` as they are: the other half's rows there become
-    padding, whose history is never returned and whose states are replaced by
-    slot 0's in a solve and masked in eqs 22-24. The second takes its rows."""
-    first, second = rows
-    return [
-        (history, y, *(x[first] for x in fields)),
-        tuple(x[second] for x in (history, y, *fields)),
-    ]
 
 
 def _regroup(groups: list[_Group]) -> list[_Group]:
