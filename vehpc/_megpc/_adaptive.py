@@ -56,7 +56,14 @@ from .._model import state_shape
 from .._multiindex import total_degree
 from .._problem import Problem, germ_columns, traced_values
 from .._progress import NoProgressMeter
-from ._device_split import Slots, Tables, divide as device_divide, rows_of, tables
+from ._device_split import (
+    Slots,
+    Tables,
+    divide as device_divide,
+    families,
+    rows_of,
+    tables,
+)
 from ._element import children
 from ._local import Local, LocalBuilder
 from ._splitting import AdaptiveSplitting, verdict
@@ -689,25 +696,16 @@ class _Loop:
         them with (standard nodes `xi`, `projection`); else built."""
         if self.tables is None:
             return self.builder(low, high)
-        a, b, shift, scale = [], [], [], []
-        for i, axis in enumerate(self.tables.axes):
-            rows = np.zeros(low.shape[0], int) if self.tables.affine[i] else node[:, i]
-            a.append(np.asarray(axis.a)[rows])
-            b.append(np.asarray(axis.b)[rows])
-            if self.tables.affine[i]:  # eq 16's affine variable of the box
-                shift.append((low[:, i] + high[:, i]) - 1.0)
-                scale.append(high[:, i] - low[:, i])
-            else:
-                shift.append(np.asarray(axis.shift)[rows])
-                scale.append(np.asarray(axis.scale)[rows])
-        shift, scale = np.stack(shift, axis=1), np.stack(scale, axis=1)
+        host = self.tables._replace(axes=jax.device_get(self.tables.axes))
+        a, b, shift, scale = (
+            np.stack(parts, axis=1)
+            for parts in zip(*families(host, low, high, node, np), strict=True)
+        )
         if self.tables.fixed is not None:
             nodes = np.broadcast_to(np.asarray(self.tables.fixed[0]), xi.shape)
         else:
             nodes = (xi - shift[:, None]) / scale[:, None]
-        return Local(
-            np.stack(a, axis=1), np.stack(b, axis=1), shift, scale, nodes, projection
-        )
+        return Local(a, b, shift, scale, nodes, projection)
 
     def node(self, low, high) -> np.ndarray:
         """The boxes' rows in the device split's tables (zeros without them)."""

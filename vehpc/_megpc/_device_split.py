@@ -285,14 +285,15 @@ def _halves(low, high, halve, child):
     return (jnp.stack(x[::-1], axis=1) for x in (lo, hi, up))
 
 
-def _families(t: Tables, low, high, node):
+def families(t: Tables, low, high, node, xp=jnp):
     """Per dimension, the local family's `(a, b, shift, scale)` of the boxes
-    `[low, high]` `(C, d)` with table rows `node`."""
+    `[low, high]` `(C, d)` with table rows `node`, by `xp` (`jax.numpy` in the
+    window loop, numpy on the tables' host copies)."""
     out = []
     for i, axis in enumerate(t.axes):
         if t.affine[i]:
             n_el = low.shape[0]
-            a, b = (jnp.broadcast_to(x[0], (n_el,) + x.shape[1:]) for x in axis[:2])
+            a, b = (xp.broadcast_to(x[0], (n_el,) + x.shape[1:]) for x in axis[:2])
             out.append((a, b, (low[:, i] + high[:, i]) - 1.0, high[:, i] - low[:, i]))
         else:
             r = node[:, i]
@@ -320,7 +321,7 @@ def _ecm(t: Tables, index: np.ndarray, node):
 
 def _children(t: Tables, index: np.ndarray, order: int, node, changed, kids, parents):
     """Of the slots where `changed`, the boxes with table rows `node` and local
-    families `kids` (`_families`): the standard nodes `(C, n, d)`, projections
+    families `kids` (`families`): the standard nodes `(C, n, d)`, projections
     `(C, terms, n)` and the parents' (`parents`, by slot) orthonormal bases at
     those nodes `(C, n, terms)`; zeros in the other slots. Built for `_BATCH`
     changed slots at a time (a split changes few; ECM's choice costs more than
@@ -421,8 +422,8 @@ def divide(
         ],
         axis=1,
     )
-    kids = _families(t, lo, hi, node)
-    parents = _families(t, lo_p, hi_p, node_p)
+    kids = families(t, lo, hi, node)
+    parents = families(t, lo_p, hi_p, node_p)
     xi, projection, values = _children(t, index, order, node, changed, kids, parents)
     count = jnp.where(overflow, slots.count, p.count)
     slot = jnp.arange(n_cap)
