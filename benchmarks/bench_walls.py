@@ -63,11 +63,18 @@ def _env(source: Path, cache: str) -> dict:
     return checkout_env(str(source), cache) | {"MPLBACKEND": "Agg"}
 
 
-def _timed(args: list[str], env: dict, cwd: str) -> float:
-    start = time.perf_counter()
+def _run(args: list[str], env: dict, cwd: str, what: str) -> str:
+    """`args`' standard output; `RuntimeError` naming `what`, with the end of
+    its stderr."""
     proc = subprocess.run(args, env=env, cwd=cwd, capture_output=True, text=True)
     if proc.returncode:
-        raise RuntimeError(f"{' '.join(args[:4])} failed:\n{proc.stderr[-2000:]}")
+        raise RuntimeError(f"{what} failed:\n{proc.stderr[-2000:]}")
+    return proc.stdout
+
+
+def _timed(args: list[str], env: dict, cwd: str) -> float:
+    start = time.perf_counter()
+    _run(args, env, cwd, " ".join(args[3:5]))
     return time.perf_counter() - start
 
 
@@ -90,16 +97,8 @@ def _round(source: Path, notebooks: bool) -> dict:
         return times
     paths = sorted(str(p) for p in (source / "notebooks").glob("*.ipynb"))
     env = _env(source, tempfile.mkdtemp())
-    proc = subprocess.run(
-        [sys.executable, "-c", _NOTEBOOKS, *paths],
-        env=env,
-        cwd=work,
-        capture_output=True,
-        text=True,
-    )
-    if proc.returncode:
-        raise RuntimeError(f"the notebooks failed:\n{proc.stderr[-2000:]}")
-    for name, seconds in json.loads(proc.stdout.splitlines()[-1]).items():
+    out = _run([sys.executable, "-c", _NOTEBOOKS, *paths], env, work, "the notebooks")
+    for name, seconds in json.loads(out.splitlines()[-1]).items():
         times[f"notebook {name}"] = seconds
     return times
 
