@@ -4,7 +4,8 @@ import jax.numpy as jnp
 import pytest
 
 import vehpc as vp
-from vehpc.studies import reproduce_quarter_car
+from vehpc import _gpc, _montecarlo
+from vehpc.studies import _quarter_car, quarter_car_problem, reproduce_quarter_car
 
 
 @pytest.mark.slow
@@ -38,6 +39,32 @@ def test_reproduce_quarter_car_one_case(tmp_path):
     # MEgPC against the order-11 Gauss reference: measured 5e-6 of the peak.
     # gPC P=3 is 8e-3 off.
     assert me < 1e-4 and me < pc / 10
+
+
+def test_the_fan_solves_gpcs_batch(monkeypatch):
+    """The study's fan of sampled trajectories solves one batch of the size
+    gPC P=3 solves its padded nodes in, so that it reuses gPC's compiled solve
+    (a default Monte Carlo batch of fewer samples is 64: a program of its own).
+    The batch sizes are recorded as the solves are called, compiled or not."""
+    batches = {"gpc": [], "fan": []}
+
+    def recording(module, name):
+        solve = module.solve_ensemble
+
+        def record(problem, columns, **kwargs):
+            batches[name].append((columns[0].shape[0], kwargs.get("reduce")))
+            return solve(problem, columns, **kwargs)
+
+        monkeypatch.setattr(module, "solve_ensemble", record)
+
+    recording(_gpc, "gpc")
+    recording(_montecarlo, "fan")
+    problem = quarter_car_problem("step", "uniform", "table2")
+    vp.gpc(problem, order=3)
+    fan = _quarter_car._fan(problem)
+    assert batches["gpc"] == [(16, None)]
+    assert batches["fan"] == batches["gpc"]
+    assert fan.trajectories.shape == (_quarter_car.FAN_SAMPLES, problem.ts.shape[0], 4)
 
 
 def _rows(text: str, heading: str) -> list[list[str]]:

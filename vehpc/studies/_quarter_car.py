@@ -61,7 +61,8 @@ PAPER_MEGPC_RATIO = {"step": 1.585, "sine": 2.33}
 MEGPC = AdaptiveSplitting(theta1=1e-3, alpha=0.5, theta2=0.5)
 RESOLVED = AdaptiveSplitting(theta1=1e-3, alpha=0.5, theta2=0.5, restart="deferred")
 REFERENCE_ORDER = 15
-# As many as gPC's padded batch of nodes: the fan reuses its compiled solve.
+# As many as gPC's padded batch of nodes (`padded_size`): solved as one exact
+# batch, the fan reuses gPC's compiled solve (`_fan`).
 FAN_SAMPLES = 16
 
 
@@ -105,6 +106,18 @@ def _timed_calls(problem: Problem, n_mc: int) -> dict:
     }
 
 
+def _fan(problem: Problem):
+    """`FAN_SAMPLES` sampled trajectories, in one batch of exactly that size (a
+    smaller run's default batch is 64: a solve program of its own)."""
+    return monte_carlo(
+        problem,
+        n=FAN_SAMPLES,
+        key=jax.random.key(1),
+        chunk_size=FAN_SAMPLES,
+        keep_trajectories=True,
+    )
+
+
 def _study(variant: str, road: str, distribution: str, n_mc: int, log) -> dict:
     """One case's results (each method's first call: the calls that compile)."""
     problem = quarter_car_problem(road, distribution, variant)
@@ -113,9 +126,7 @@ def _study(variant: str, road: str, distribution: str, n_mc: int, log) -> dict:
     for method, (call, _) in _timed_calls(problem, n_mc).items():
         log(f"{name}: {TITLES[method].format(n_mc=n_mc)}")
         runs[method] = call()
-    fan = monte_carlo(
-        problem, n=FAN_SAMPLES, key=jax.random.key(1), keep_trajectories=True
-    )
+    fan = _fan(problem)
     log(f"{name}: reference (tensor Gauss P={REFERENCE_ORDER})")
     ref = gpc(problem, order=REFERENCE_ORDER, nodes="gauss")
     ref_std = np.asarray(ref.std)[:, 0]
