@@ -73,7 +73,13 @@ def test_monte_carlo_against_closed_form():
     # inputs: se(var) <~ var sqrt(2 / n)).
     assert np.all(np.abs(mc.mean[:, 0] - mean) < 4 * np.sqrt(var / n) + 1e-12)
     assert np.all(np.abs(mc.var[:, 0] - var) < 4 * var * np.sqrt(2 / n) + 1e-12)
-    assert calls == [1024, 1024, 1024]  # chunks, the last padded
+    # Batches of `chunk_size`, the last one the rest: a host model simulates
+    # no padding.
+    assert calls == [1024, 1024, 952]
+    calls.clear()
+    small = vp.monte_carlo(problem, n=70, key=jax.random.key(3))
+    assert calls == [70]  # not the 64-multiple batch of a JAX model
+    assert small.mean.shape == (len(TS), 1) and np.all(np.isfinite(small.var))
 
 
 def test_megpc_runs_on_host_model():

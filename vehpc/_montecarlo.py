@@ -12,7 +12,7 @@ from jaxtyping import Array, ArrayLike, Float, PRNGKeyArray
 from ._ensemble import SolveError, save_each, solve_ensemble
 from ._io import AbstractResult
 from ._misc import check_int, is_traced, on_device
-from ._model import AbstractModel, state_shape
+from ._model import AbstractHostModel, AbstractModel, state_shape
 from ._problem import Problem, physical_columns
 from ._progress import AbstractProgressMeter, progress_meter_of
 from ._qoi import AbstractQoI, checked_qoi, member_values
@@ -371,6 +371,7 @@ def _solve_chunks(problem, columns, n, chunk, keep, hist, mesh, meter, bar, qoi)
     values `(k, 1, 1)`)."""
     processes, rank = jax.process_count(), jax.process_index()
     moments, counts, kept = None, None, []
+    host = isinstance(problem.model, AbstractHostModel)
     # Concrete samples are cut into chunks on the host.
     xp = jnp if any(map(is_traced, columns)) else np
     columns = tuple(xp.asarray(c) for c in columns)
@@ -379,11 +380,14 @@ def _solve_chunks(problem, columns, n, chunk, keep, hist, mesh, meter, bar, qoi)
         if not mesh and index % processes != rank:
             continue  # another process's chunk
         block = tuple(c[start:stop] for c in columns)
-        pad = chunk - (stop - start)
-        weights = (xp.arange(chunk) < stop - start).astype(columns[0].dtype)
-        if pad:
-            block = tuple(xp.pad(c, (0, pad), mode="edge") for c in block)
-        labels = [f"sample {min(start + k, stop - 1)}" for k in range(chunk)]
+        # A host model simulates every member it is given: it gets no padding.
+        size = stop - start if host else chunk
+        weights = (xp.arange(size) < stop - start).astype(columns[0].dtype)
+        if size > stop - start:
+            block = tuple(
+                xp.pad(c, (0, size - stop + start), mode="edge") for c in block
+            )
+        labels = [f"sample {min(start + k, stop - 1)}" for k in range(size)]
         try:
             if qoi is not None:
                 qoi_args = (qoi, problem.ts, problem.model, problem.names, block)
@@ -458,11 +462,12 @@ def monte_carlo(
       Every batch has this size, or for fewer samples the next power of two
       from 64 (batches are padded), so repeated calls compile once and a sweep
       over `n` compiles its solve for a few sizes only (`chunk_size=n` solves
-      exactly `n`, no padding); moments are merged across batches, so memory
-      does not grow with the trajectories unless `keep_trajectories` (only
-      the `(n, dim)` samples are kept). The defaults keep a chunk's stage
-      arrays in cache on one device and give each of several devices enough
-      work (`benchmarks/README.md`).
+      exactly `n`, no padding). A host model (`vehpc.AbstractHostModel`)
+      simulates exactly the `n` samples, its last batch the rest. Moments are
+      merged across batches, so memory does not grow with the trajectories
+      unless `keep_trajectories` (only the `(n, dim)` samples are kept). The
+      defaults keep a chunk's stage arrays in cache on one device and give
+      each of several devices enough work (`benchmarks/README.md`).
     - `keep_trajectories`: also return the trajectories: `True` for every
       sample, an int `m` for the first `m` samples only (memory grows with `m`,
       not `n`: the others are reduced to moments inside the solve).
@@ -527,7 +532,10 @@ def monte_carlo(
     _check_memory(problem, n, keep)
     u = sampler(key, n, problem.dim)
     columns, samples = _samples(problem.distributions, problem.dependence, u)
-    chunk = min(chunk_size, max(_SMALL_BATCH, 1 << (n - 1).bit_length()))
+    if isinstance(problem.model, AbstractHostModel):
+        chunk = min(chunk_size, n)
+    else:
+        chunk = min(chunk_size, max(_SMALL_BATCH, 1 << (n - 1).bit_length()))
     processes = jax.process_count()
     mesh = processes > 1 and across_processes == "mesh"
     if mesh and chunk % jax.device_count():
