@@ -33,6 +33,8 @@ import threading
 import equinox as eqx
 import jax
 
+from ._misc import swapped
+
 # `VEHPC_COMPILATION_CACHE=0` (or off, false, no) leaves the cache off; a path
 # puts it there; unset, it is `default_dir()`. JAX's own setting
 # (`JAX_COMPILATION_CACHE_DIR` or `jax.config`) wins over both.
@@ -196,7 +198,6 @@ def _nan_mode():
         from equinox import _errors
 
         mode = _errors.EQX_ON_ERROR
-        shared = _errors.branched_error_if_impl_jit
         impl = _errors.branched_error_if_impl
     except (ImportError, AttributeError):  # pragma: no cover - another layout
         yield
@@ -204,10 +205,6 @@ def _nan_mode():
     if mode != "raise":
         yield
         return
-    _errors.EQX_ON_ERROR = "nan"
-    _errors.branched_error_if_impl_jit = _nan_jit(impl)
-    try:
+    nan = {"EQX_ON_ERROR": "nan", "branched_error_if_impl_jit": _nan_jit(impl)}
+    with swapped(_errors, _NAN_MODE, **nan):
         yield
-    finally:
-        _errors.EQX_ON_ERROR = mode
-        _errors.branched_error_if_impl_jit = shared

@@ -22,6 +22,8 @@ import threading
 import jax
 import jax.numpy as jnp
 
+from ._misc import swapped
+
 try:
     import equinox.internal as _eqxi
 
@@ -95,10 +97,5 @@ def short_clip_floor():
     if _eqxi is None:  # pragma: no cover - another layout
         yield
         return
-    with _LOCK:
-        outer = _eqxi.prevbefore
-        _eqxi.prevbefore = _chained()
-        try:
-            yield
-        finally:
-            _eqxi.prevbefore = outer
+    with swapped(_eqxi, _LOCK, prevbefore=_chained()):
+        yield

@@ -1,5 +1,6 @@
 """The one copy of the checks and small helpers that several modules share."""
 
+import contextlib
 import dataclasses
 import operator
 
@@ -184,3 +185,19 @@ def real_array(x: ArrayLike) -> Array:
     if jnp.issubdtype(x.dtype, jnp.inexact) or x.weak_type:
         return x
     return x.astype(float)
+
+
+@contextlib.contextmanager
+def swapped(owner, lock, **values):
+    """`owner`'s attributes `values` (another library's, replaced while vehpc
+    traces) set for the block and restored after it, under `lock`, so that
+    threads tracing at once take turns."""
+    with lock:
+        saved = {name: getattr(owner, name) for name in values}
+        for name, value in values.items():
+            setattr(owner, name, value)
+        try:
+            yield
+        finally:
+            for name, value in saved.items():
+                setattr(owner, name, value)
