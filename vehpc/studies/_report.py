@@ -121,6 +121,9 @@ def save_figure(fig, path: pathlib.Path, dpi: int) -> pathlib.Path:
     import matplotlib.pyplot as plt
 
     fig.tight_layout()
+    # tight_layout leaves a placeholder layout engine, for which savefig draws
+    # the figure once more before drawing it (the layout is already set).
+    fig.set_layout_engine(None)
     fig.savefig(path, dpi=dpi)
     plt.close(fig)
     return path
