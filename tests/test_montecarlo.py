@@ -1,6 +1,7 @@
 """Monte Carlo against closed-form moments; streaming equals one pass."""
 
 import math
+import threading
 
 import jax
 import jax.numpy as jnp
@@ -311,3 +312,97 @@ def test_qoi_statistics_equal_those_of_the_kept_trajectories():
         vp.monte_carlo(PROBLEM, n=8, key=key, qoi=qoi, histogram=(TS[:1], [0.0, 1.0]))
     with pytest.raises(TypeError, match="qoi"):
         vp.monte_carlo(PROBLEM, n=8, key=key, qoi=3.0)
+
+
+class _Poisoned(vp.AbstractModel):
+    """dy/dt = -k y, not finite for k above 0.9."""
+
+    k: float | jax.Array = 0.5
+
+    def vector_field(self, t, y):
+        return jnp.where(self.k > 0.9, jnp.nan, -self.k * y)
+
+    def initial_state(self):
+        return jnp.ones(1)
+
+
+def _threads_seen(monkeypatch) -> set:
+    """The threads `monte_carlo` solves its chunks from, as they run."""
+    seen = set()
+    solve = vp._montecarlo._solve_one
+
+    def recording(*args):
+        seen.add(threading.get_ident())
+        return solve(*args)
+
+    monkeypatch.setattr(vp._montecarlo, "_solve_one", recording)
+    return seen
+
+
+@pytest.mark.parametrize("extra", [{}, {"keep": 40}, {"qoi": True}, {"hist": True}])
+def test_chunks_from_threads_give_the_same_bits(monkeypatch, extra):
+    """Five chunks solved from three threads merge in their order: the same
+    moments, kept trajectories and histogram counts, bit for bit, as one after
+    the other (the chunks past `keep` are a second program, whose first chunk
+    is solved alone too)."""
+    kwargs = {"n": 72, "key": jax.random.key(9), "chunk_size": 16}
+    if "keep" in extra:
+        kwargs["keep_trajectories"] = extra["keep"]
+    if "qoi" in extra:
+        kwargs |= {"qoi": vp.qoi.Value(0, 1.0), "keep_trajectories": 30}
+    if "hist" in extra:
+        kwargs["histogram"] = ([1.0, 2.0], np.linspace(0.0, 2.0, 11))
+    seen = _threads_seen(monkeypatch)
+    one = vp.monte_carlo(PROBLEM, threads=1, **kwargs)
+    assert seen == {threading.get_ident()}
+    seen.clear()
+    three = vp.monte_carlo(PROBLEM, threads=3, **kwargs)
+    assert len(seen) > 1
+    for stat in ("mean", "var"):
+        np.testing.assert_array_equal(getattr(three, stat), getattr(one, stat))
+    np.testing.assert_array_equal(three.skewness(), one.skewness())
+    np.testing.assert_array_equal(three.kurtosis(), one.kurtosis())
+    if one.trajectories is not None:
+        assert three.trajectories.shape == one.trajectories.shape
+        np.testing.assert_array_equal(three.trajectories, one.trajectories)
+    if one.histogram is not None:
+        np.testing.assert_array_equal(three.histogram.counts, one.histogram.counts)
+
+
+@pytest.mark.parametrize("threads", [1, 3])
+def test_the_first_failed_chunk_is_reported(threads):
+    """Members with k > 0.9 give NaNs: the error names the first chunk that
+    holds one, found here from the drawn samples themselves, however many
+    threads solve the chunks."""
+    problem = vp.Problem(_Poisoned(), {"k": vp.Uniform(0.0, 1.0)}, TS)
+    key, n, chunk = jax.random.key(2), 96, 16
+    k = np.asarray(vp.sample_unit(key, n, 1))[:, 0]
+    first = int(np.flatnonzero(k > 0.9)[0]) // chunk * chunk
+    assert first > 0  # a chunk solved after the first one
+    stop = min(first + chunk, n) - 1
+    with pytest.raises(vp.SolveError, match=rf"samples {first} to {stop} of {n}"):
+        vp.monte_carlo(problem, n=n, key=key, chunk_size=chunk, threads=threads)
+
+
+def test_bad_threads_are_refused():
+    with pytest.raises(ValueError, match="`threads` must be >= 1"):
+        vp.monte_carlo(PROBLEM, n=8, key=jax.random.key(0), threads=0)
+    with pytest.raises(TypeError, match="`threads` must be an integer"):
+        vp.monte_carlo(PROBLEM, n=8, key=jax.random.key(0), threads=2.0)
+
+
+def test_a_thread_with_its_own_jax_settings_solves_alone(monkeypatch):
+    """JAX's settings of a `with` block (`jax.enable_x64(False)`, a default
+    device) hold in its own thread only, and other threads would compile and
+    run other programs: in one, the chunks are solved in the calling thread,
+    the same bits as `threads=1`."""
+    seen = _threads_seen(monkeypatch)
+    kwargs = {"n": 72, "key": jax.random.key(9), "chunk_size": 16}
+    with jax.default_device(jax.devices("cpu")[0]):
+        one = vp.monte_carlo(PROBLEM, threads=1, **kwargs)
+        three = vp.monte_carlo(PROBLEM, threads=3, **kwargs)
+    assert seen == {threading.get_ident()}
+    np.testing.assert_array_equal(three.var, one.var)
+    seen.clear()
+    vp.monte_carlo(PROBLEM, threads=3, **kwargs)
+    assert len(seen) > 1  # outside the block, from threads

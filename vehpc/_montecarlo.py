@@ -1,5 +1,6 @@
 """Monte Carlo with random and structured sampling (paper section 2)."""
 
+import concurrent.futures
 import dataclasses
 import os
 
@@ -365,67 +366,189 @@ def _qoi_moments(ys: Float[Array, "batch times states"], args):
     return Moments.of(values[:, None, None], weights, axis=0), values
 
 
-def _solve_chunks(problem, columns, n, chunk, keep, hist, mesh, meter, bar, qoi):
+def _solve_one(problem, columns, span, n, chunk, keep, hist, mesh, qoi, xp):
+    """The chunk `span` (`start`, `stop`) of the samples `columns`: its moments,
+    histogram counts and kept trajectories (`None` if none)."""
+    start, stop = span
+    block = tuple(c[start:stop] for c in columns)
+    # A host model simulates every member it is given: it gets no padding.
+    size = stop - start if isinstance(problem.model, AbstractHostModel) else chunk
+    weights = (xp.arange(size) < stop - start).astype(columns[0].dtype)
+    if size > stop - start:
+        block = tuple(xp.pad(c, (0, size - stop + start), mode="edge") for c in block)
+    labels = [f"sample {min(start + k, stop - 1)}" for k in range(size)]
+    kept = None
+    try:
+        if qoi is not None:
+            qoi_args = (qoi, problem.ts, problem.model, problem.names, block)
+            m, values = solve_ensemble(
+                problem,
+                block,
+                labels=labels,
+                reduce=_qoi_moments,
+                reduce_args=(weights, qoi_args),
+                reduce_at_times=False,
+                across_processes=mesh,
+            )
+            h = None
+            if start < keep:
+                kept = values[: min(stop, keep) - start, None, None]
+        elif start < keep:
+            ys = solve_ensemble(problem, block, labels=labels)
+            m, h = _statistics_of(problem.ts, ys, (weights, hist))
+            kept = ys[: min(stop, keep) - start]
+        else:
+            stacked = solve_ensemble(
+                problem,
+                block,
+                labels=labels,
+                reduce=_statistics,
+                reduce_args=(weights, hist),
+                across_processes=mesh,
+            )
+            m, h = _chunk_of(stacked, hist)
+    except SolveError as err:
+        raise SolveError(
+            f"monte_carlo stopped at the first chunk with a failed solve "
+            f"(samples {start} to {stop - 1} of {n}; later chunks are not "
+            f"reported, so other samples may fail too): {err}"
+        ) from None
+    return m, h, kept
+
+
+def _workers(threads, problem, columns, mesh, n_spans) -> int:
+    """How many chunks are solved at once: `threads` (by default the cores
+    this process may use) on one CPU device, else one (traced samples, a host
+    model, chunks sharded over several devices or processes, an accelerator,
+    whose programs run one after another anyway)."""
+    if (
+        n_spans < 2
+        or mesh
+        or any(map(is_traced, columns))
+        or isinstance(problem.model, AbstractHostModel)
+        or jax.local_device_count() > 1
+        or jax.default_backend() != "cpu"
+    ):
+        return 1
+    if threads is None:
+        threads = _cores()
+    return max(1, min(threads, n_spans))
+
+
+def _cores() -> int:
+    """The CPU cores this process may run on."""
+    if hasattr(os, "sched_getaffinity"):
+        return len(os.sched_getaffinity(0))
+    return os.cpu_count() or 1
+
+
+def _solve_chunks(
+    problem, columns, n, chunk, keep, hist, mesh, meter, bar, qoi, threads
+):
     """This process's chunks of the samples `columns`: merged moments and
     histogram counts, and the kept trajectories' blocks (with `qoi`, its
-    values `(k, 1, 1)`)."""
+    values `(k, 1, 1)`). With several `_workers`, the chunks are solved from
+    that many threads, but the first chunk of a program this process has not
+    compiled yet (kept trajectories, or moments only) is solved alone, so that
+    it compiles once. The chunks are merged in their order either way (the
+    same bits), and a failed solve is reported for the first chunk that has
+    one."""
     processes, rank = jax.process_count(), jax.process_index()
-    moments, counts, kept = None, None, []
-    host = isinstance(problem.model, AbstractHostModel)
     # Concrete samples are cut into chunks on the host.
     xp = jnp if any(map(is_traced, columns)) else np
     columns = tuple(xp.asarray(c) for c in columns)
-    for index, start in enumerate(range(0, n, chunk)):
-        stop = min(start + chunk, n)
-        if not mesh and index % processes != rank:
-            continue  # another process's chunk
-        block = tuple(c[start:stop] for c in columns)
-        # A host model simulates every member it is given: it gets no padding.
-        size = stop - start if host else chunk
-        weights = (xp.arange(size) < stop - start).astype(columns[0].dtype)
-        if size > stop - start:
-            block = tuple(
-                xp.pad(c, (0, size - stop + start), mode="edge") for c in block
-            )
-        labels = [f"sample {min(start + k, stop - 1)}" for k in range(size)]
+    spans = [
+        (start, min(start + chunk, n))
+        for index, start in enumerate(range(0, n, chunk))
+        if mesh or index % processes == rank  # else another process's chunk
+    ]
+    merged = [None, None, []]
+
+    def solve(span):
+        return _solve_one(problem, columns, span, n, chunk, keep, hist, mesh, qoi, xp)
+
+    def merge(span, out):
+        merged[0], merged[1] = _merged(merged[0], out[0]), _merged(merged[1], out[1])
+        if out[2] is not None:
+            merged[2].append(out[2])
+        meter.update(bar, span[1], f"{span[1]}/{n} samples")
+
+    workers = _workers(threads, problem, columns, mesh, len(spans))
+    pool = concurrent.futures.ThreadPoolExecutor(workers) if workers > 1 else None
+    if pool is not None and pool.submit(_context).result() != _context():
+        # This thread's JAX configuration (`with jax.enable_x64(False):`, a
+        # default device) is its own: other threads would compile otherwise.
+        pool.shutdown()
+        pool = None
+    if pool is None:
+        for span in spans:
+            merge(span, solve(span))
+        return tuple(merged)
+    kinds = [qoi is None and start < keep for start, _ in spans]
+    keys = {kind: _program_key(problem, chunk, kind, qoi, hist) for kind in kinds}
+    futures = []
+    with pool:
         try:
-            if qoi is not None:
-                qoi_args = (qoi, problem.ts, problem.model, problem.names, block)
-                m, values = solve_ensemble(
-                    problem,
-                    block,
-                    labels=labels,
-                    reduce=_qoi_moments,
-                    reduce_args=(weights, qoi_args),
-                    reduce_at_times=False,
-                    across_processes=mesh,
-                )
-                h = None
-                if start < keep:
-                    kept.append(values[: min(stop, keep) - start, None, None])
-            elif start < keep:
-                ys = solve_ensemble(problem, block, labels=labels)
-                m, h = _statistics_of(problem.ts, ys, (weights, hist))
-                kept.append(ys[: min(stop, keep) - start])
-            else:
-                stacked = solve_ensemble(
-                    problem,
-                    block,
-                    labels=labels,
-                    reduce=_statistics,
-                    reduce_args=(weights, hist),
-                    across_processes=mesh,
-                )
-                m, h = _chunk_of(stacked, hist)
-        except SolveError as err:
-            raise SolveError(
-                f"monte_carlo stopped at the first chunk with a failed solve "
-                f"(samples {start} to {stop - 1} of {n}; later chunks were not "
-                f"solved, so other samples may fail too): {err}"
-            ) from None
-        moments, counts = _merged(moments, m), _merged(counts, h)
-        meter.update(bar, stop, f"{stop}/{n} samples")
-    return moments, counts, kept
+            for k, span in enumerate(spans):
+                key = keys[kinds[k]]
+                if (key is not None and key in _SOLVED) or (
+                    k > 0 and kinds[k] == kinds[k - 1]
+                ):
+                    futures.append((span, pool.submit(solve, span)))
+                    # A few chunks ahead of the merge: a meter moves on, and
+                    # finished chunks are not held.
+                    while len(futures) > 2 * workers:
+                        merge(*_result(futures.pop(0)))
+                    continue
+                while futures:  # the chunks before it, in order
+                    merge(*_result(futures.pop(0)))
+                merge(span, solve(span))
+                if key is not None:
+                    _SOLVED.add(key)
+            while futures:
+                merge(*_result(futures.pop(0)))
+        except BaseException:
+            for _, future in futures:
+                future.cancel()
+            raise
+    return tuple(merged)
+
+
+def _context():
+    """JAX's configuration that selects a compiled program (x64, the default
+    device, ...), this thread's overrides included; where JAX does not expose
+    it, a new object, which another thread's never equals."""
+    try:
+        from jax._src.config import trace_context
+    except ImportError:  # pragma: no cover - another layout
+        return object()
+    return trace_context()
+
+
+# The chunk programs this process has compiled (`_program_key`): their first
+# chunk need not be solved alone.
+_SOLVED: set = set()
+
+
+def _program_key(problem, chunk: int, kind: bool, qoi, hist):
+    """What a chunk's compiled solve depends on: the structure and array
+    shapes of the problem, QoI and histogram, the chunk size and whether it
+    keeps trajectories (`None` if unhashable: always solved alone first)."""
+    leaves, treedef = jax.tree.flatten((problem, qoi, hist))
+    shapes = tuple(
+        (getattr(x, "shape", ()), str(getattr(x, "dtype", type(x)))) for x in leaves
+    )
+    key = (treedef, shapes, chunk, kind)
+    try:
+        hash(key)
+    except TypeError:
+        return None
+    return key
+
+
+def _result(pair):
+    span, future = pair
+    return span, future.result()
 
 
 # A run of fewer samples than `chunk_size` solves them in one padded batch of
@@ -446,6 +569,7 @@ def monte_carlo(
     progress: bool | AbstractProgressMeter = False,
     across_processes: str = "chunks",
     qoi: AbstractQoI | None = None,
+    threads: int | None = None,
 ) -> MonteCarloResult:
     """Monte Carlo estimate of the trajectories' mean and variance.
 
@@ -483,6 +607,15 @@ def monte_carlo(
       `keep_trajectories` keeps its values, `(m, 1, 1)`); the result then has
       one time (the last) and one state, as `gpc(..., qoi=...)`'s. Not with
       `histogram`.
+    - `threads`: on a CPU, how many chunks are solved at once, from that many
+      threads (XLA runs each chunk's solve on one core). Default: the cores
+      this process may use; `1` solves them one after the other. A first
+      call solves its first chunk alone (it compiles the solve). The result
+      is the same bits for any `threads`: the chunks are merged in their
+      order. A run of one chunk, under a JAX transformation, of a host model,
+      with chunks sharded over several devices or not on a CPU, or from a
+      thread with JAX settings of its own (`with jax.enable_x64(False):`)
+      solves one chunk at a time.
     - `across_processes`: how a run spans several processes (after
       `jax.distributed.initialize(...)`; ignored in one process), `"chunks"` or
       `"mesh"`, below.
@@ -509,6 +642,8 @@ def monte_carlo(
     if chunk_size is None:
         chunk_size = 512 if jax.local_device_count() == 1 else 4096
     chunk_size = check_int("chunk_size", chunk_size, 1)
+    if threads is not None:
+        threads = check_int("threads", threads, 1)
     if across_processes not in ("chunks", "mesh"):
         raise ValueError(
             f"`across_processes` must be 'chunks' or 'mesh', got {across_processes!r}"
@@ -556,7 +691,7 @@ def monte_carlo(
     bar = meter.start("monte_carlo", n)
     try:
         moments, counts, kept = _solve_chunks(
-            problem, columns, n, chunk, keep, hist, mesh, meter, bar, qoi
+            problem, columns, n, chunk, keep, hist, mesh, meter, bar, qoi, threads
         )
     finally:
         meter.close(bar)
