@@ -57,7 +57,7 @@ def main():
         )
     heads = ["case", "SMC threads=1 ms", "SMC default ms", "1 / default"]
     heads += ["same bits", "MEgPC ms", "MEgPC / SMC threads=1", "MEgPC / SMC"]
-    print(f"threads by default: {vp._montecarlo._cores()}")
+    print(f"threads by default: {vp._misc.cores()}")
     print(table(heads, rows))
 
 

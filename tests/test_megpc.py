@@ -6,6 +6,8 @@ and orders repeat, so the ensemble solve compiles once per batch size.
 
 import dataclasses
 import functools
+import threading
+import warnings
 
 import equinox as eqx
 import jax
@@ -978,3 +980,48 @@ def test_megpc_windowed_sobol_equals_gpc_on_one_element():
     v_k = np.sum(w * 2.25 * (m2 - m1**2))
     var = np.sum(w * ((7 / 3) * m2 - (1.5 * m1) ** 2))
     assert float(s.first["k"][0, 0]) == pytest.approx(v_k / var, abs=2e-5)
+
+
+@pytest.mark.parametrize("restart", ["project", "deferred"])
+@pytest.mark.parametrize("capped", [False, True])
+def test_adaptive_groups_from_threads_give_the_same_bits(monkeypatch, restart, capped):
+    """The groups of a run that outgrew its capacity advance from several
+    threads at once: the same elements in the same order, coefficients, counts
+    and member-steps, bit for bit, as one group after the other. Where
+    `max_elements` holds a split back (`capped`), the run is made again one
+    group after the other, with one warning."""
+    from vehpc._megpc import _adaptive
+
+    # Capped at 24 elements in slots of 8: the first groups run at once (16
+    # slots), the hold comes later.
+    monkeypatch.setattr(_adaptive, "_MIN_CAPACITY", 8 if capped else 16)
+    monkeypatch.setattr(_adaptive, "cores", lambda: 2)
+    most = 24 if capped else 256
+    split = vp.AdaptiveSplitting(1e-3, 0.5, 0.5, 4, max_elements=most, restart=restart)
+    seen = set()
+    advance = _adaptive._advance_group
+
+    def recording(*args):
+        seen.add(threading.get_ident())
+        return advance(*args)
+
+    monkeypatch.setattr(_adaptive, "_advance_group", recording)
+    monkeypatch.setattr(_adaptive, "_THREADS", False)
+    with warnings.catch_warnings(record=True) as said_one:
+        warnings.simplefilter("always")
+        one = vp.megpc(GROWING, 2, split)
+    assert seen == {threading.get_ident()}
+    monkeypatch.setattr(_adaptive, "_THREADS", True)
+    seen.clear()
+    with warnings.catch_warnings(record=True) as said_many:
+        warnings.simplefilter("always")
+        many = vp.megpc(GROWING, 2, split)
+    assert len(seen) > 1 and len(one.elements) > 16 - 8 * capped
+    assert [str(w.message) for w in said_many] == [str(w.message) for w in said_one]
+    assert len(said_one) == capped and len(one.elements) <= most
+    assert [e.low.tolist() for e in many.elements] == [
+        e.low.tolist() for e in one.elements
+    ]
+    for name in ("coefficients", "n_elements", "split_times", "nodes", "born"):
+        np.testing.assert_array_equal(getattr(many, name), getattr(one, name))
+    assert many.member_steps == one.member_steps

@@ -3,6 +3,7 @@
 import contextlib
 import dataclasses
 import operator
+import os
 
 import equinox as eqx
 import jax
@@ -201,3 +202,22 @@ def swapped(owner, lock, **values):
         finally:
             for name, value in saved.items():
                 setattr(owner, name, value)
+
+
+def cores() -> int:
+    """The CPU cores this process may run on."""
+    if hasattr(os, "sched_getaffinity"):
+        return len(os.sched_getaffinity(0))
+    return os.cpu_count() or 1
+
+
+def jax_context():
+    """JAX's configuration that selects a compiled program (x64, the default
+    device, ...), this thread's overrides included: another thread that gets
+    a different one would compile and run other programs. Where JAX does not
+    expose it, a new object, which another thread's never equals."""
+    try:
+        from jax._src.config import trace_context
+    except ImportError:  # pragma: no cover - another layout
+        return object()
+    return trace_context()

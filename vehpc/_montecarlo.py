@@ -12,7 +12,7 @@ from jaxtyping import Array, ArrayLike, Float, PRNGKeyArray
 
 from ._ensemble import SolveError, save_each, solve_ensemble
 from ._io import AbstractResult
-from ._misc import check_int, is_traced, on_device
+from ._misc import check_int, cores, is_traced, jax_context, on_device
 from ._model import AbstractHostModel, AbstractModel, state_shape
 from ._problem import Problem, physical_columns
 from ._progress import AbstractProgressMeter, progress_meter_of
@@ -431,15 +431,8 @@ def _workers(threads, problem, columns, mesh, n_spans) -> int:
     ):
         return 1
     if threads is None:
-        threads = _cores()
+        threads = cores()
     return max(1, min(threads, n_spans))
-
-
-def _cores() -> int:
-    """The CPU cores this process may run on."""
-    if hasattr(os, "sched_getaffinity"):
-        return len(os.sched_getaffinity(0))
-    return os.cpu_count() or 1
 
 
 def _solve_chunks(
@@ -475,7 +468,7 @@ def _solve_chunks(
 
     workers = _workers(threads, problem, columns, mesh, len(spans))
     pool = concurrent.futures.ThreadPoolExecutor(workers) if workers > 1 else None
-    if pool is not None and pool.submit(_context).result() != _context():
+    if pool is not None and pool.submit(jax_context).result() != jax_context():
         # This thread's JAX configuration (`with jax.enable_x64(False):`, a
         # default device) is its own: other threads would compile otherwise.
         pool.shutdown()
@@ -512,17 +505,6 @@ def _solve_chunks(
                 future.cancel()
             raise
     return tuple(merged)
-
-
-def _context():
-    """JAX's configuration that selects a compiled program (x64, the default
-    device, ...), this thread's overrides included; where JAX does not expose
-    it, a new object, which another thread's never equals."""
-    try:
-        from jax._src.config import trace_context
-    except ImportError:  # pragma: no cover - another layout
-        return object()
-    return trace_context()
 
 
 # The chunk programs this process has compiled (`_program_key`): their first

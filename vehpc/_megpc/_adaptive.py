@@ -32,6 +32,8 @@ loop's containers are named tuples (pytrees without `eqx.Module`'s construction
 cost, which the host callback would pay at every split).
 """
 
+import concurrent.futures
+import copy
 import dataclasses
 import functools
 import time
@@ -51,7 +53,7 @@ from .._ensemble import (
     initial_states,
     trajectories,
 )
-from .._misc import on_device
+from .._misc import cores, jax_context, on_device
 from .._model import state_shape
 from .._multiindex import total_degree
 from .._problem import Problem, germ_columns, traced_values
@@ -79,6 +81,9 @@ _GROWTH = 2
 # Split on the device where the inputs allow it (`_device_split`); off, every
 # inline split goes through the host callback.
 _DEVICE_SPLIT = True
+# Advance a run's groups from several threads at once, where they may
+# (`_Threads`); off, one after the other.
+_THREADS = True
 # Members of one stacked solve of a window (`_block`): each block costs its
 # members' arithmetic plus a per-step overhead, so blocks of a few elements cut
 # the padding of a capacity without multiplying the overhead much.
@@ -673,6 +678,8 @@ class _Loop:
             )
         )
         self.warned: set = set()
+        self.notes: list | None = None  # warnings held to the end (`_say`)
+        self.held = False  # whether `max_elements` held a split back
         self.steps = 0
         # The elements a group may hold (`adaptive`): `max_elements` less the
         # other groups' elements.
@@ -782,7 +789,7 @@ class _Loop:
         run, history, y = self._call(problem, run.slots, history, y, None, scalars)
         if run.failed:
             self._raise(problem, run)
-        warnings.warn(STACKED_FAILED, RuntimeWarning, stacklevel=4)
+        self._say(STACKED_FAILED)
         self.problem = problem
         return run, history, y
 
@@ -805,27 +812,32 @@ class _Loop:
         fast = time.perf_counter() - started < _REPORT_EVERY
         self.chunk = self.chunk * 2 if fast else max(1, self.chunk // 2)
 
+    def _say(self, message: str) -> None:
+        """A `RuntimeWarning` now, or at the end of the run (`notes`, where its
+        groups run from several threads)."""
+        if self.notes is None:
+            warnings.warn(message, RuntimeWarning, stacklevel=6)
+        else:
+            self.notes.append(message)
+
     def _warn(self, run: _Run) -> None:
         if run.narrow_at >= 0 and "width" not in self.warned:
             self.warned.add("width")
-            warnings.warn(
+            self._say(
                 f"megpc: an element reached the smallest width min_width="
                 f"{self.split.min_width:g} at t = {self.ts[int(run.narrow_at)]:.6g}; "
-                f"it is not split further along that dimension",
-                RuntimeWarning,
-                stacklevel=5,
+                f"it is not split further along that dimension"
             )
         if run.count_at >= 0:
             self.warn_held(int(run.count_at))
 
     def warn_held(self, i: int) -> None:
+        self.held = True
         if "count" not in self.warned:
             self.warned.add("count")
-            warnings.warn(
+            self._say(
                 f"megpc: reached max_elements={self.split.max_elements} at t = "
-                f"{self.ts[i]:.6g}; further splits are skipped",
-                RuntimeWarning,
-                stacklevel=5,
+                f"{self.ts[i]:.6g}; further splits are skipped"
             )
 
     def _raise(self, problem, run: _Run):
@@ -956,8 +968,9 @@ class _Group(NamedTuple):
     their slots, coefficient history and nodal states (on the device), the
     output index they have reached, whether eqs 22-24 are due there
     (`check_first`), the members' next first steps (`None`: a hundredth of the
-    window) and the element count from each output index on, from the group's
-    first (`counts`)."""
+    window), the element count from each output index on, from the group's
+    first (`counts`), and its place among the halvings that made it (`path`:
+    0 for a first half, 1 for a second, one a halving)."""
 
     slots: Slots
     history: Float[Array, "C terms times S"]
@@ -966,6 +979,7 @@ class _Group(NamedTuple):
     check_first: bool
     dt: Float[Array, " members"] | None
     counts: dict
+    path: tuple = ()
 
 
 def adaptive(
@@ -989,7 +1003,22 @@ def adaptive(
     Returns the final elements' boxes, birth times and local data, their
     coefficient histories `(elements, terms, times, states)`, the active count
     per output time, the split times and the member-steps taken.
+
+    Groups run from several threads at once where they may (`_Threads`). A
+    run in which `max_elements` held a split back is then run again one group
+    after the other, whose order decides which group the last elements go
+    to; in any other the groups never wait for one another's elements, and
+    the result is the same bits either way.
     """
+    out = _adaptive(problem, order, rule, elements, split, meter, _THREADS)
+    if out is None:
+        out = _adaptive(problem, order, rule, elements, split, meter, False)
+    return out
+
+
+def _adaptive(problem, order, rule, elements, split, meter, threaded: bool):
+    """`adaptive`, its groups from threads if `threaded`; `None` if they ran
+    from threads and `max_elements` held a split back."""
     loop = _Loop(problem, order, rule, split, meter)
     ts = loop.ts
     n_times = ts.shape[0]
@@ -1006,24 +1035,40 @@ def adaptive(
     done: list[_Group] = []
     spans: list[tuple[dict, int]] = []  # each group's counts, to where it ended
     _ACTIVE[:] = [loop]
+    threads = _Threads(loop, threaded)
+    if threads.on:
+        loop.notes = []
     try:
         while pending:
-            group = pending.pop()
-            others = sum(int(g.slots.count) for g in pending + done)
-            loop.budget, loop.counts = split.max_elements - others, group.counts
-            group, halves = _advance_group(loop, group, others, pending)
-            if halves:
-                spans.append((group.counts, group.i))
-                pending += halves[::-1]
-            else:
-                spans.append((group.counts, n_times))
-                done.append(group)
+            batch = threads.batch(pending, done, split.max_elements)
+            total = sum(int(g.slots.count) for g in pending + done + batch)
+
+            def advance(view, group, total=total, pending=pending):
+                others = total - int(group.slots.count)
+                view.budget = split.max_elements - others
+                view.counts = group.counts
+                return _advance_group(view, group, others, pending)
+
+            for group, halves in threads.map(advance, batch):
+                if halves:
+                    spans.append((group.counts, group.i))
+                    pending += halves[::-1]
+                else:
+                    spans.append((group.counts, n_times))
+                    done.append(group)
+        # The order one group at a time gives (first halves first).
+        done.sort(key=lambda g: g.path)
         if split.restart == "deferred":
             # Every element's history is written again from the first output time.
-            done = [_resolve_all(loop, g) for g in _regroup(done)]
+            done = threads.map(_resolve_all, _regroup(done))
     finally:
+        threads.close()
         loop.meter.close(loop.bar)
         _ACTIVE.clear()
+    if threads.used and loop.held:
+        return None
+    for message in loop.notes or ():
+        warnings.warn(message, RuntimeWarning, stacklevel=4)
     real = [_real(g.slots) for g in done]
     low, high, node, born, xi, projection = (
         np.concatenate(parts) for parts in zip(*real, strict=True)
@@ -1040,6 +1085,71 @@ def adaptive(
     split_times = ts[sorted(loop.split_at)]
     local = loop.local(low, high, node, xi, projection)
     return low, high, born, local, history, n_active, split_times, loop.steps
+
+
+class _Threads:
+    """The groups of a run advanced at once, from as many threads as the
+    process has cores: XLA runs each compiled call on one core, and runs calls
+    from several threads at the same time. Only where nothing they share can
+    differ from one group after the other: splits made on the device (no host
+    callback), no progress meter, one CPU device, this thread's JAX settings
+    those of the process, and `max_elements` out of reach of what the groups
+    can add (each at most its free slots). Each group then runs on its own
+    copy of the `_Loop` (its per-call state), and the copies' member-steps and
+    any switch to the member-by-member layout come back to the run's."""
+
+    def __init__(self, loop: _Loop, threaded: bool):
+        self.loop = loop
+        self.pool = None
+        self.used = False  # whether groups ran at once
+        self.on = (
+            threaded
+            and loop.inline
+            and loop.tables is not None
+            and not loop.progress
+            and cores() > 1
+            and jax.local_device_count() == 1
+            and jax.default_backend() == "cpu"
+        )
+
+    def batch(self, pending: list, done: list, max_elements: int) -> list:
+        """The groups to advance now: every pending one where they may run at
+        once, else the next."""
+        counts = [int(g.slots.count) for g in pending]
+        free = sum(g.y.shape[0] for g in pending) - sum(counts)
+        total = sum(counts) + sum(int(g.slots.count) for g in done)
+        # (A group of one element may grow its capacity: it runs alone.)
+        fits = min(counts, default=0) > 1 and total + free <= max_elements
+        if len(pending) > 1 and fits and self._started():
+            self.used = True
+            return [pending.pop() for _ in range(len(pending))]
+        return [pending.pop()]
+
+    def _started(self) -> bool:
+        if self.on and self.pool is None:
+            self.pool = concurrent.futures.ThreadPoolExecutor(cores())
+            self.on = self.pool.submit(jax_context).result() == jax_context()
+        return self.on
+
+    def map(self, fn, items: list) -> list:
+        """`fn(loop, item)` of each item, in order: at once on copies of the
+        loop where there are several, else on the loop itself."""
+        if len(items) < 2 or not self._started():
+            return [fn(self.loop, item) for item in items]
+        self.used = True
+        loop, steps = self.loop, self.loop.steps
+        views = [copy.copy(loop) for _ in items]
+        out = list(self.pool.map(fn, views, items))
+        for view in views:
+            loop.steps += view.steps - steps
+            loop.held |= view.held
+            if view.problem is not loop.problem:  # fell back to `vmap`
+                loop.problem = view.problem
+        return out
+
+    def close(self) -> None:
+        if self.pool is not None:
+            self.pool.shutdown()
 
 
 def _advance_group(loop: _Loop, group: _Group, others: int, pending: list):
@@ -1110,11 +1220,12 @@ def _halve(group: _Group) -> list[_Group]:
     second = [np.asarray(x)[rows[1]] for x in (group.history, group.y)]
     arrays = [(group.history, group.y), [on_device(x, private=True) for x in second]]
     halves = []
-    for part, r, (history, y) in zip(parts, rows, arrays, strict=True):
+    for k, (part, r, (history, y)) in enumerate(zip(parts, rows, arrays, strict=True)):
         fields = (np.asarray(x)[r] for x in slots[:-1])
         new = Slots(*fields, count=np.asarray(part.shape[0]))
         counts = {group.i: part.shape[0]}
-        halves.append(_Group(new, history, y, group.i, True, None, counts))
+        path = group.path + (k,)
+        halves.append(_Group(new, history, y, group.i, True, None, counts, path))
     return halves
 
 
