@@ -1094,7 +1094,8 @@ class _Threads:
     differ from one group after the other: splits made on the device (no host
     callback), no progress meter, one CPU device, this thread's JAX settings
     those of the process, and `max_elements` out of reach of what the groups
-    can add (each at most its free slots). Each group then runs on its own
+    can add (each at most its free slots; a run that reaches it later is made
+    again, `adaptive`). Each group then runs on its own
     copy of the `_Loop` (its per-call state), and the copies' member-steps and
     any switch to the member-by-member layout come back to the run's."""
 
