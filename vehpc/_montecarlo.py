@@ -497,6 +497,8 @@ def _solve_chunks(
                     merge(*_result(futures.pop(0)))
                 merge(span, solve(span))
                 if key is not None:
+                    if len(_SOLVED) >= _SOLVED_KEPT:
+                        _SOLVED.clear()
                     _SOLVED.add(key)
             while futures:
                 merge(*_result(futures.pop(0)))
@@ -508,8 +510,10 @@ def _solve_chunks(
 
 
 # The chunk programs this process has compiled (`_program_key`): their first
-# chunk need not be solved alone.
+# chunk need not be solved alone. At most `_SOLVED_KEPT` are kept: the keys
+# hold the models' static fields.
 _SOLVED: set = set()
+_SOLVED_KEPT = 256
 
 
 def _program_key(problem, chunk: int, kind: bool, qoi, hist):
