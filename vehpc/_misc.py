@@ -1,5 +1,6 @@
 """The one copy of the checks and small helpers that several modules share."""
 
+import concurrent.futures
 import contextlib
 import dataclasses
 import operator
@@ -211,13 +212,29 @@ def cores() -> int:
     return os.cpu_count() or 1
 
 
-def jax_context():
+def _jax_context():
     """JAX's configuration that selects a compiled program (x64, the default
-    device, ...), this thread's overrides included: another thread that gets
-    a different one would compile and run other programs. Where JAX does not
-    expose it, a new object, which another thread's never equals."""
+    device, ...), this thread's overrides included. Where JAX does not expose
+    it, a new object, which another thread's never equals."""
     try:
         from jax._src.config import trace_context
     except ImportError:  # pragma: no cover - another layout
         return object()
     return trace_context()
+
+
+def thread_pool(workers: int):
+    """A pool of `workers` threads for compiled calls to run at once (XLA's
+    CPU backend runs each call on one core, and calls from several threads at
+    the same time), or `None` where threads would not help or would run other
+    programs: fewer than two workers, an accelerator or several CPU devices,
+    or a calling thread with JAX settings of its own (`with
+    jax.enable_x64(False):`, a default device), which other threads do not
+    see."""
+    if workers < 2 or jax.default_backend() != "cpu" or jax.local_device_count() > 1:
+        return None
+    pool = concurrent.futures.ThreadPoolExecutor(workers)
+    if pool.submit(_jax_context).result() != _jax_context():
+        pool.shutdown()
+        return None
+    return pool

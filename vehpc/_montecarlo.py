@@ -1,6 +1,5 @@
 """Monte Carlo with random and structured sampling (paper section 2)."""
 
-import concurrent.futures
 import dataclasses
 import os
 
@@ -12,7 +11,7 @@ from jaxtyping import Array, ArrayLike, Float, PRNGKeyArray
 
 from ._ensemble import SolveError, save_each, solve_ensemble
 from ._io import AbstractResult
-from ._misc import check_int, cores, is_traced, jax_context, on_device
+from ._misc import check_int, cores, is_traced, on_device, thread_pool
 from ._model import AbstractHostModel, AbstractModel, state_shape
 from ._problem import Problem, physical_columns
 from ._progress import AbstractProgressMeter, progress_meter_of
@@ -418,16 +417,13 @@ def _solve_one(problem, columns, span, n, chunk, keep, hist, mesh, qoi, xp):
 
 def _workers(threads, problem, columns, mesh, n_spans) -> int:
     """How many chunks are solved at once: `threads` (by default the cores
-    this process may use) on one CPU device, else one (traced samples, a host
-    model, chunks sharded over several devices or processes, an accelerator,
-    whose programs run one after another anyway)."""
+    this process may use), else one (traced samples, a host model, chunks
+    sharded over the processes' mesh); `thread_pool` has the devices' say."""
     if (
         n_spans < 2
         or mesh
         or any(map(is_traced, columns))
         or isinstance(problem.model, AbstractHostModel)
-        or jax.local_device_count() > 1
-        or jax.default_backend() != "cpu"
     ):
         return 1
     if threads is None:
@@ -467,12 +463,7 @@ def _solve_chunks(
         meter.update(bar, span[1], f"{span[1]}/{n} samples")
 
     workers = _workers(threads, problem, columns, mesh, len(spans))
-    pool = concurrent.futures.ThreadPoolExecutor(workers) if workers > 1 else None
-    if pool is not None and pool.submit(jax_context).result() != jax_context():
-        # This thread's JAX configuration (`with jax.enable_x64(False):`, a
-        # default device) is its own: other threads would compile otherwise.
-        pool.shutdown()
-        pool = None
+    pool = thread_pool(workers)
     if pool is None:
         for span in spans:
             merge(span, solve(span))

@@ -32,7 +32,6 @@ loop's containers are named tuples (pytrees without `eqx.Module`'s construction
 cost, which the host callback would pay at every split).
 """
 
-import concurrent.futures
 import copy
 import dataclasses
 import functools
@@ -53,7 +52,7 @@ from .._ensemble import (
     initial_states,
     trajectories,
 )
-from .._misc import cores, jax_context, on_device
+from .._misc import cores, on_device, thread_pool
 from .._model import state_shape
 from .._multiindex import total_degree
 from .._problem import Problem, germ_columns, traced_values
@@ -1040,8 +1039,7 @@ def _adaptive(problem, order, rule, elements, split, meter, threaded: bool):
         loop.notes = []
     try:
         while pending:
-            batch = threads.batch(pending, done, split.max_elements)
-            total = sum(int(g.slots.count) for g in pending + done + batch)
+            batch, total = threads.batch(pending, done, split.max_elements)
 
             def advance(view, group, total=total, pending=pending):
                 others = total - int(group.slots.count)
@@ -1104,18 +1102,12 @@ class _Threads:
         self.pool = None
         self.used = False  # whether groups ran at once
         self.on = (
-            threaded
-            and loop.inline
-            and loop.tables is not None
-            and not loop.progress
-            and cores() > 1
-            and jax.local_device_count() == 1
-            and jax.default_backend() == "cpu"
+            threaded and loop.inline and loop.tables is not None and not loop.progress
         )
 
-    def batch(self, pending: list, done: list, max_elements: int) -> list:
-        """The groups to advance now: every pending one where they may run at
-        once, else the next."""
+    def batch(self, pending: list, done: list, max_elements: int):
+        """The groups to advance now (every pending one where they may run at
+        once, else the next) and the run's element count."""
         counts = [int(g.slots.count) for g in pending]
         free = sum(g.y.shape[0] for g in pending) - sum(counts)
         total = sum(counts) + sum(int(g.slots.count) for g in done)
@@ -1123,13 +1115,13 @@ class _Threads:
         fits = min(counts, default=0) > 1 and total + free <= max_elements
         if len(pending) > 1 and fits and self._started():
             self.used = True
-            return [pending.pop() for _ in range(len(pending))]
-        return [pending.pop()]
+            return [pending.pop() for _ in range(len(pending))], total
+        return [pending.pop()], total
 
     def _started(self) -> bool:
         if self.on and self.pool is None:
-            self.pool = concurrent.futures.ThreadPoolExecutor(cores())
-            self.on = self.pool.submit(jax_context).result() == jax_context()
+            self.pool = thread_pool(cores())
+            self.on = self.pool is not None
         return self.on
 
     def map(self, fn, items: list) -> list:
