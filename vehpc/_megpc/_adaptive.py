@@ -1204,14 +1204,12 @@ def _halve(group: _Group) -> list[_Group]:
     keep their rows, so it keeps the history and states as they are (the other
     half's rows there become padding: their history is never returned, and a
     solve replaces their states by slot 0's); the second half's rows are
-    copied on the host (a compiled copy would be one more program to compile
-    in a run's first call)."""
+    copied on the device (`_rows`)."""
     count, cap = int(group.slots.count), group.y.shape[0]
     parts = np.array_split(np.arange(count), 2)
     rows = [np.pad(p, (0, cap - p.shape[0]), constant_values=p[0]) for p in parts]
     slots = jax.device_get(group.slots)
-    second = [np.asarray(x)[rows[1]] for x in (group.history, group.y)]
-    arrays = [(group.history, group.y), [on_device(x, private=True) for x in second]]
+    arrays = [(group.history, group.y), _rows(rows[1], group.history, group.y)]
     halves = []
     for k, (part, r, (history, y)) in enumerate(zip(parts, rows, arrays, strict=True)):
         fields = (np.asarray(x)[r] for x in slots[:-1])
@@ -1270,11 +1268,20 @@ def _real(slots: Slots):
     return tuple(np.asarray(x)[:count] for x in slots[:-1])
 
 
+@jax.jit
+def _rows(rows, *arrays):
+    """`arrays`' rows `rows`, copied on the device (a small program per shape).
+    Copied on the host, they would share numpy's memory, which a call cannot
+    take over: `_advance` would copy the history it is donated."""
+    return tuple(x[rows] for x in arrays)
+
+
+@functools.partial(jax.jit, static_argnums=(0, 1))
 def _zeros(history_shape: tuple[int, ...], y_shape: tuple[int, ...]):
-    """An empty history and states, made on the host (no compilation)."""
-    return tuple(
-        on_device(np.zeros(shape), private=True) for shape in (history_shape, y_shape)
-    )
+    """An empty history and states, made on the device (a small program per
+    shape). Made on the host, they would share numpy's memory, which a call
+    cannot take over: `_advance` would copy the history it is donated."""
+    return jnp.zeros(history_shape), jnp.zeros(y_shape)
 
 
 def _grow(history, y, capacity: int):
