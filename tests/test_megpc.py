@@ -857,6 +857,59 @@ def test_adaptive_failed_node_is_named(layout):
         vp.megpc(problem, 2, vp.AdaptiveSplitting(check_every=2))
 
 
+class _Swing(vp.AbstractModel):
+    """A damped oscillator of stiffness `k`: a model of this test's own, so that
+    its window loop is traced with the test's failing solve."""
+
+    k: float | jax.Array = 1.0
+
+    def vector_field(self, t, y):
+        return jnp.stack([y[1], -self.k * y[0] - 0.2 * y[1]])
+
+    def initial_state(self):
+        return jnp.array([1.0, 0.0])
+
+
+def test_adaptive_stacked_window_failure_goes_on_member_by_member(monkeypatch):
+    """A stacked window that fails is solved again member by member from its
+    start (with a warning), and the run goes on in that layout. The failed
+    attempt wrote NaN into the window's history: the second solve writes over
+    it, so the result is the member-by-member run's, to the integrator's
+    tolerance (the windows before it were stacked)."""
+    from vehpc._megpc import _adaptive
+
+    ts = jnp.linspace(0.0, 4.0, 41)
+    tight = vp.Integrator(rtol=1e-10, atol=1e-12)
+    laws = {"k": vp.Uniform(0.5, 4.0)}
+    split = vp.AdaptiveSplitting(1e-4, 0.5, check_every=5)
+    fail_at = float(ts[20])
+    solve, failed = _adaptive.trajectories, []
+
+    def failing(model, names, columns, window, integrator, y0, **kwargs):
+        ys, solved, stats = solve(
+            model, names, columns, window, integrator, y0, **kwargs
+        )
+        if integrator.layout == "stacked":
+            failed.append(True)  # traced once
+            bad = window[0] == fail_at
+            ys, solved = jnp.where(bad, jnp.nan, ys), solved & ~bad
+        return ys, solved, stats
+
+    monkeypatch.setattr(_adaptive, "trajectories", failing)
+    problem = vp.Problem(_Swing(), laws, ts, tight)
+    with pytest.warns(RuntimeWarning, match="stacked ensemble solve failed"):
+        fell = vp.megpc(problem, 2, split)
+    member = dataclasses.replace(tight, layout="vmap")
+    alone = vp.megpc(vp.Problem(_Swing(), laws, ts, member), 2, split)
+    assert failed and len(alone.elements) > 2
+    np.testing.assert_array_equal(fell.n_elements, alone.n_elements)
+    # Integrator rtol 1e-10: measured 7e-12 (mean) and 1e-11 (std) of the peak.
+    for stat in ("mean", "std"):
+        a, b = np.asarray(getattr(fell, stat)), np.asarray(getattr(alone, stat))
+        assert np.all(np.isfinite(a))
+        assert np.abs(a - b).max() <= 1e-9 * np.abs(b).max()
+
+
 def test_boxes_are_elements():
     from vehpc._megpc._element import boxes
 

@@ -424,16 +424,19 @@ def _block(n_cap: int, n_nodes: int) -> int:
     return block
 
 
-def _solve(call: _Call, carry: _Carry, old):
-    """One window from `ts[i]` for every member: the states at its end, the
-    history block after `ts[i]`, whether a member failed (then the states and
-    `old`, the block there now, stay), the members' `ok` flags, the member-steps
-    and the next first steps.
+def _solve(call: _Call, carry: _Carry):
+    """One window from `ts[i]` for every member (none in the loop's first pass,
+    `fresh`): the states at its end, the history with the window's block
+    after `ts[i]` written, whether a member failed (then the states stay, and
+    the block is written again when the window is solved again), the members'
+    `ok` flags, the member-steps and the next first steps.
 
     The slots are solved in blocks of `_block` elements, one stacked solve each
     (each with its own shared step size), and only the blocks that hold real
     elements: the padding of a capacity costs at most one block. Padding slots
-    in a solved block are copies of slot 0, states included."""
+    in a solved block are copies of slot 0, states included. Each block writes
+    its elements' part of the history itself: a block of the whole capacity
+    would be copied and selected at every window."""
     i, slots, y = carry.run.i, carry.run.slots, carry.y
     n_cap, n_nodes, n_states = y.shape
     window = jax.lax.dynamic_slice(call.ts_pad, (i,), (call.width + 1,))
@@ -448,10 +451,11 @@ def _solve(call: _Call, carry: _Carry, old):
     per_block = _block(n_cap, n_nodes)
     size = per_block * n_nodes
     n_blocks = (slots.count * n_nodes + size - 1) // size
+    n_blocks = jnp.where(carry.fresh, 0, n_blocks)
     steps = jnp.zeros(y0.shape[0], carry.run.steps.dtype)
     # Each block writes its members' last states, `ok` flags and step counts,
-    # and its elements' history block: the unsolved blocks keep `y0` and `old`.
-    start = (y0, old, jnp.ones(y0.shape[0], bool), steps, steps)
+    # and its elements' history block: the unsolved blocks keep `y0`.
+    start = (y0, carry.history, jnp.ones(y0.shape[0], bool), steps, steps)
 
     def one(b, out):
         at = b * size
@@ -480,42 +484,35 @@ def _solve(call: _Call, carry: _Carry, old):
         last, history, *flags = out
         return (
             jax.lax.dynamic_update_slice_in_dim(last, ys[:, -1], at, axis=0),
-            jax.lax.dynamic_update_slice_in_dim(history, block, b * per_block, axis=0),
+            jax.lax.dynamic_update_slice(history, block, (b * per_block, 0, i + 1, 0)),
             *(
                 jax.lax.dynamic_update_slice_in_dim(o, p, at, axis=0)
                 for o, p in zip(flags, (ok, *counts), strict=True)
             ),
         )
 
-    last, block, ok, per_member, accepted = jax.lax.fori_loop(0, n_blocks, one, start)
+    last, history, ok, per_member, accepted = jax.lax.fori_loop(0, n_blocks, one, start)
     members = jnp.repeat(real, n_nodes)
     failed = jnp.any(~ok & members)
     dt = jnp.where(accepted > 0, span / jnp.maximum(accepted, 1).astype(span.dtype), dt)
     taken = jnp.sum(per_member * members.astype(per_member.dtype))
     taken = jnp.where(failed, 0, taken)
-    y = jnp.where(failed, y, last.reshape(y.shape))
-    return y, jnp.where(failed, old, block), failed, ok, taken, dt
+    y = jnp.where(failed | carry.fresh, y, last.reshape(y.shape))
+    return y, history, failed, ok, taken, jnp.where(carry.fresh, carry.dt, dt)
 
 
 def _solve_window(call: _Call, carry: _Carry) -> _Carry:
     """One window from `ts[i]` for every member, committed unless a member
-    failed (then `i`, `y` and the history stay as they were); none in the
-    loop's first pass (`fresh`)."""
-    run, history = carry.run, carry.history
-    i, slots = run.i, run.slots
-    shape = (slots.xi.shape[0], slots.projection.shape[1], call.width)
-    old = jax.lax.dynamic_slice(history, (0, 0, i + 1, 0), shape + history.shape[3:])
-    # Only the window's block passes through the branch, not the history.
-    skip = (carry.y, old, jnp.asarray(False), run.ok, run.steps * 0, carry.dt)
-    y, block, failed, ok, taken, dt = jax.lax.cond(
-        carry.fresh, lambda: skip, lambda: _solve(call, carry, old)
-    )
-    history = jax.lax.dynamic_update_slice(history, block, (0, 0, i + 1, 0))
+    failed (then `i` and `y` stay as they were, and the window's history is
+    written again by the next solve of it); none in the loop's first pass
+    (`fresh`)."""
+    run, i = carry.run, carry.run.i
+    y, history, failed, ok, taken, dt = _solve(call, carry)
     moved = ~failed & ~carry.fresh
     run = run._replace(
         i=jnp.where(moved, jnp.minimum(i + call.width, call.n_times - 1), i),
         failed=failed,
-        ok=ok,
+        ok=jnp.where(carry.fresh, run.ok, ok),
         steps=run.steps + taken,
     )
     return carry._replace(run=run, y=y, history=history, dt=dt)
@@ -564,8 +561,10 @@ def _window(call: _Call, carry: _Carry) -> _Carry:
 @eqx.filter_jit(donate="all-except-first")
 def _advance(fixed, history, y, dt):
     """Integrate from output index `i0` window by window until `stop`, or until
-    a window fails (which is then not committed), splitting inside if `inline`
-    (all flags are traced: one compilation per capacity serves every use).
+    a window fails (which is then not committed: `i` and the states stay, and
+    its history is written again when it is solved again), splitting inside
+    if `inline` (all flags are traced: one compilation per capacity serves
+    every use).
     `y` `(C, n, S)` are the nodal states at `ts[i0]`, or are replaced by the
     initial states if `from_initial`; `dt` `(C n,)` each member's first step
     (0: a hundredth of the first window). Checks eqs 22-24 at `i0` only if
