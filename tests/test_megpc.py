@@ -890,7 +890,7 @@ def test_adaptive_stacked_window_failure_goes_on_member_by_member(monkeypatch):
             model, names, columns, window, integrator, y0, **kwargs
         )
         if integrator.layout == "stacked":
-            failed.append(True)  # traced once
+            failed.append(True)  # at trace time
             bad = window[0] == fail_at
             ys, solved = jnp.where(bad, jnp.nan, ys), solved & ~bad
         return ys, solved, stats
