@@ -212,8 +212,9 @@ def test_programs_compiled_per_call(tmp_path):
     gPC call (with its moments) at most five programs (the solve, the
     physical values of the nodes, the moments, and two of diffrax's), a Monte
     Carlo call at most seven (draws, physical values, solve, a chunk's
-    moments, their merge, mean and variance, std), an adaptive MEgPC call one
-    (its window loop: its moments are numpy sums, and the laws' `loc` and
+    moments, their merge, mean and variance, std), an adaptive MEgPC call two
+    (its window loop, and its empty history, made on the device so that the
+    loop takes it over: its moments are numpy sums, and the laws' `loc` and
     `scale` are read from host copies). A statistic of the expansion is one
     program, with the draws and their standard points where it samples (a
     density: the surrogate's values and the kernel estimate too), and none
@@ -224,7 +225,7 @@ def test_programs_compiled_per_call(tmp_path):
     assert counts["problem"] <= 2, counts
     assert counts["gpc"] <= 5, counts
     assert counts["monte_carlo"] <= 7, counts
-    assert counts["megpc"] == 1, counts
+    assert counts["megpc"] == 2, counts
     most = {"sobol": 1, "sobol_window": 1, "density": 5, "exceedance": 2}
     most |= {"sample": 2, "loo": 1}
     for name, bound in most.items():
