@@ -512,7 +512,7 @@ def _solve_window(call: _Call, carry: _Carry) -> _Carry:
     run = run._replace(
         i=jnp.where(moved, jnp.minimum(i + call.width, call.n_times - 1), i),
         failed=failed,
-        ok=jnp.where(carry.fresh, run.ok, ok),
+        ok=ok,  # all true in the first pass, as the run starts
         steps=run.steps + taken,
     )
     return carry._replace(run=run, y=y, history=history, dt=dt)
