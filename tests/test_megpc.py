@@ -528,6 +528,38 @@ def test_adaptive_window_loop_compiles_once_per_capacity(monkeypatch, restart):
         assert traced == [_adaptive._MIN_CAPACITY]
 
 
+def test_adaptive_setup_is_kept_for_the_same_problem_object_only():
+    """A run's setup (bases builder, tables, padded times) is kept by problem
+    object: a second run of it gives the same bits, a run of another problem
+    (here a wider law) the bits it gives from nothing kept, and a problem that
+    is gone drops its entry."""
+    import gc
+
+    from vehpc._megpc import _adaptive
+
+    split = vp.AdaptiveSplitting(1e-3, 0.5, 0.5, 4)
+    first = vp.megpc(GROWING, 2, split)
+    again = vp.megpc(GROWING, 2, split)
+    np.testing.assert_array_equal(again.coefficients, first.coefficients)
+    wider = vp.Problem(
+        Decay(), {"k": vp.Uniform(-1.0, 2.0)}, jnp.linspace(0.0, 5.0, 23), TIGHT
+    )
+    kept = vp.megpc(wider, 2, split)
+    assert len(kept.elements) != len(first.elements) or not np.allclose(
+        kept.mean, first.mean
+    )
+    _adaptive._SETUPS.clear()
+    fresh = vp.megpc(wider, 2, split)
+    assert [e.low.tolist() for e in kept.elements] == [
+        e.low.tolist() for e in fresh.elements
+    ]
+    np.testing.assert_array_equal(kept.coefficients, fresh.coefficients)
+    assert any(hit[0]() is wider for hit in _adaptive._SETUPS.values())
+    del wider, kept, fresh
+    gc.collect()
+    assert len(_adaptive._SETUPS) == 0
+
+
 @pytest.mark.parametrize("restart", ["project", "deferred"])
 def test_adaptive_groups_are_one_partition(monkeypatch, restart):
     """A run that outgrows its capacity (16) and goes on in groups makes the

@@ -37,6 +37,7 @@ import dataclasses
 import functools
 import time
 import warnings
+import weakref
 from typing import NamedTuple
 
 import equinox as eqx
@@ -633,6 +634,81 @@ def _pad_rows(x: np.ndarray, capacity: int) -> np.ndarray:
     return x[rows]
 
 
+class _Setup(NamedTuple):
+    """What a run sets up from its problem, order, rule and splitting alone
+    (`setup`): the output times (also padded by a window, on the device), the
+    window, the noise level, eq 9's `loc` and `scale`, the local bases'
+    builder (with its tables of families and designs), dependent inputs'
+    laws and dependence, the thresholds, the solve's arguments, and the
+    device split's axes on the host, by their `Tables`."""
+
+    ts: np.ndarray
+    width: int
+    ts_pad: Array
+    noise: np.ndarray
+    loc: np.ndarray
+    scale: np.ndarray
+    builder: LocalBuilder
+    inputs: tuple | None
+    criterion: _Criterion
+    solve: tuple
+    host_axes: dict
+
+
+# Recent runs' `_Setup`s, by problem (held weakly: a problem that is gone
+# drops its entry), order, rule and splitting. A later run of the same problem
+# object starts from its setup, as a later call of a compiled function from
+# its program.
+_SETUPS: dict = {}
+_SETUPS_KEPT = 8
+
+
+def setup(problem: Problem, order: int, rule: ECM | TensorGauss, split) -> _Setup:
+    """The `_Setup` of a run, made once per problem object, order, rule and
+    splitting (`_SETUPS`)."""
+    key = (id(problem), order, type(rule), split)
+    hit = _SETUPS.get(key)
+    if hit is not None and hit[0]() is problem:
+        return hit[1]
+    ts = np.asarray(problem.ts)
+    width = split.window(ts.shape[0])
+    pad = np.full(width, ts[-1])
+    # The laws enter the compiled loop only through eq 9's `loc` and `scale`
+    # (traced), so that inputs of other families share its compilation. Taken
+    # of the laws' host copies: their arithmetic on JAX arrays would compile a
+    # program per operation in a new process.
+    laws = jax.tree.map(np.asarray, problem.distributions)
+    loc, scale = (
+        np.asarray([getattr(d, a) for d in laws], float) for a in ("loc", "scale")
+    )
+    # Dependent inputs enter the loop through the problem's map from its germs
+    # (a compilation of their own); independent ones by eq 9 alone.
+    inputs = None
+    if problem.dependence is not None:
+        inputs = (problem.distributions, problem.dependence)
+    # Traced, so that other thresholds reuse the compiled loop.
+    names = ("theta1", "alpha", "theta2", "min_width", "max_elements")
+    out = _Setup(
+        ts=ts,
+        width=width,
+        ts_pad=on_device(np.concatenate([ts, pad]), private=True),
+        # An array, so that other tolerances share the loop's compilation.
+        noise=np.asarray(10.0 * problem.integrator.atol),
+        loc=loc,
+        scale=scale,
+        builder=LocalBuilder(problem.germs, order, rule),
+        inputs=inputs,
+        criterion=_Criterion(*(np.asarray(getattr(split, n)) for n in names)),
+        solve=traced_values((problem.model, problem.names, problem.integrator)),
+        host_axes={},
+    )
+    if len(_SETUPS) >= _SETUPS_KEPT:
+        _SETUPS.clear()
+    gone = lambda _, key=key: _SETUPS.pop(key, None)  # noqa: E731
+    _SETUPS[key] = (weakref.ref(problem, gone), out)
+    return out
+
+
 class _Loop:
     """One adaptive run: its fixed inputs and its host bookkeeping."""
 
@@ -640,41 +716,19 @@ class _Loop:
         self, problem: Problem, order: int, rule: ECM | TensorGauss, split, meter
     ):
         self.problem, self.order, self.split = problem, order, split
-        self.ts = np.asarray(problem.ts)
-        self.width = split.window(self.ts.shape[0])
-        pad = np.full(self.width, self.ts[-1])
-        self.ts_pad = on_device(np.concatenate([self.ts, pad]), private=True)
-        # An array, so that other tolerances share the loop's compilation.
-        self.noise = np.asarray(10.0 * problem.integrator.atol)
-        # The laws enter the compiled loop only through eq 9's `loc` and `scale`
-        # (traced), so that inputs of other families share its compilation.
-        # Taken of the laws' host copies: their arithmetic on JAX arrays would
-        # compile a program per operation in a new process.
-        laws = jax.tree.map(np.asarray, problem.distributions)
-        self.loc, self.scale = (
-            np.asarray([getattr(d, a) for d in laws], float) for a in ("loc", "scale")
-        )
+        self.setup = setup(problem, order, rule, split)
+        self.ts, self.width, self.ts_pad = self.setup[:3]
+        self.noise, self.loc, self.scale = self.setup[3:6]
         self.inline = split.restart != "resolve"
         self.project = np.asarray(split.restart == "project")
         self.meter = meter
         self.progress = not isinstance(meter, NoProgressMeter)
         self.dt = None  # the members' next first steps, after each call
-        self.solve_of = (None, None)  # a problem and its solve's arguments
+        # A problem and its solve's arguments.
+        self.solve_of = (problem, self.setup.solve)
         self.chunk = 1  # windows per call of the adaptive pass with a meter
-        self.builder = LocalBuilder(problem.germs, order, rule)
-        # Dependent inputs enter the loop through the problem's map from its
-        # germs (a compilation of their own); independent ones by eq 9 alone.
-        self.inputs = None
-        if problem.dependence is not None:
-            self.inputs = (problem.distributions, problem.dependence)
+        self.builder, self.inputs, self.criterion = self.setup[6:9]
         self.tables, self.rows = None, None  # the device split's (`prepare`)
-        # Traced, so that other thresholds reuse the compiled loop.
-        self.criterion = _Criterion(
-            *(
-                np.asarray(getattr(split, name))
-                for name in ("theta1", "alpha", "theta2", "min_width", "max_elements")
-            )
-        )
         self.warned: set = set()
         self.notes: list | None = None  # warnings held to the end (`_say`)
         self.held = False  # whether `max_elements` held a split back
@@ -701,7 +755,10 @@ class _Loop:
         them with (standard nodes `xi`, `projection`); else built."""
         if self.tables is None:
             return self.builder(low, high)
-        host = self.tables._replace(axes=jax.device_get(self.tables.axes))
+        axes = self.setup.host_axes
+        if id(self.tables) not in axes or axes[id(self.tables)][0] is not self.tables:
+            axes[id(self.tables)] = (self.tables, jax.device_get(self.tables.axes))
+        host = self.tables._replace(axes=axes[id(self.tables)][1])
         a, b, shift, scale = (
             np.stack(parts, axis=1)
             for parts in zip(*families(host, low, high, node, np), strict=True)

@@ -215,8 +215,7 @@ class LocalBuilder:
             rules = [rule_from_recurrence(a, b, self.order) for a, b in families]
             design = self.rule.from_rules(rules, self.index)
             _remember(_DESIGNS, key, (design.nodes, design.projection))
-        self.designs[keys] = _DESIGNS[key]
-        return self.designs[keys]
+        return _remember(self.designs, keys, _DESIGNS[key])
 
     def _build(self, low: np.ndarray, high: np.ndarray) -> list[tuple]:
         """`(a, b, shift, scale, nodes, projection)` of each box."""
@@ -243,10 +242,10 @@ class LocalBuilder:
         """The `Local` of the boxes `[low, high]` `(K, d)`; each box's is built
         once per builder."""
         keys = [(lo.tobytes(), hi.tobytes()) for lo, hi in zip(low, high, strict=True)]
-        missing = [k for k, key in enumerate(keys) if key not in self.rows]
+        rows = [self.rows.get(key) for key in keys]
+        missing = [k for k, row in enumerate(rows) if row is None]
         if missing:
             built = self._build(low[missing], high[missing])
             for k, row in zip(missing, built, strict=True):
-                self.rows[keys[k]] = row
-        rows = [self.rows[key] for key in keys]
+                rows[k] = _remember(self.rows, keys[k], row)
         return Local(*(np.stack(parts) for parts in zip(*rows, strict=True)))

@@ -1,5 +1,6 @@
 """`megpc`: multi-element generalised polynomial chaos (paper section 3.2)."""
 
+import functools
 from collections.abc import Sequence
 
 import equinox as eqx
@@ -89,6 +90,19 @@ def _qoi_coefficients(problem: Problem, qoi, local: Local, coefficients, order: 
     return jnp.einsum("kjn,kn->kj", local.projection, values)[:, :, None, None]
 
 
+@functools.lru_cache(maxsize=64)
+def _unit_basis(dim: int, order: int) -> PolynomialBasis:
+    return PolynomialBasis((Legendre(),) * dim, order)
+
+
+def _basis(dim: int, order) -> PolynomialBasis:
+    """The results' basis, Legendre in every dimension of the unit cube (the
+    same object for every run of a dimension and integer order)."""
+    if type(order) is int:
+        return _unit_basis(dim, order)
+    return PolynomialBasis((Legendre(),) * dim, order)
+
+
 def megpc(
     problem: Problem,
     order: int,
@@ -166,7 +180,7 @@ def megpc(
     split = _splitting(splitting)
     meter = progress_meter_of(progress)
     dim = problem.dim
-    basis = PolynomialBasis((Legendre(),) * dim, order)
+    basis = _basis(dim, order)
     elements = partition(elements, dim)
     if split is not None:
         if any(is_traced(x) for x in jax.tree.leaves(problem)):
