@@ -123,7 +123,9 @@ from ._cache import (  # noqa: E402
     enable_default as _enable_default_cache,
     use_cpu_kernel_emitters as _use_cpu_kernel_emitters,
 )
+from ._malloc import keep_freed_memory as _keep_freed_memory  # noqa: E402
 
 # Importing vehpc compiles nothing, and XLA reads its flags at the first compile.
 _use_cpu_kernel_emitters()
 _enable_default_cache()
+_keep_freed_memory()
