@@ -5,10 +5,10 @@ Each round starts two fresh processes per case, one with `VEHPC_MALLOC` on
 of adaptive MEgPC P=3 (theta1 = 1e-3, alpha = 0.5), SMC with 2000 random
 samples and gPC P=3 on the quarter-car case (each after two calls), and counts
 the minor page faults of each call. It prints, per case, method and setting,
-the best and median ms and the median faults per call over all rounds' calls,
-and how many rounds' processes faulted more than 500 pages a call at the median.
-Whether a process without the thresholds faults depends on how its heap lies,
-so a setting is judged over several processes, not one.
+the best ms of all calls and each process's median ms and median faults per
+call, in the order run. Whether a process without the thresholds faults
+depends on how its heap lies, so a setting is judged over several processes,
+not one.
 
     .venv/bin/python benchmarks/bench_malloc.py [--rounds N] [--repeats N] [CASE ...]
 
@@ -75,15 +75,15 @@ def main() -> None:
         for method in runs["on"][0]:
             for setting in settings:
                 per_process = [np.asarray(r[method]) for r in runs[setting]]
-                calls = np.concatenate(per_process)
-                ms, faults = calls[:, 0] * 1e3, calls[:, 1]
-                faulting = sum(np.median(p[:, 1]) > 500 for p in per_process)
+                ms = [np.median(p[:, 0]) * 1e3 for p in per_process]
+                faults = [int(np.median(p[:, 1])) for p in per_process]
+                best = min(p[:, 0].min() for p in per_process) * 1e3
                 rows.append(
-                    [case, method, setting, ms.min(), np.median(ms)]
-                    + [np.median(faults), f"{faulting}/{len(per_process)}"]
+                    [case, method, setting, best, " ".join(f"{m:.3g}" for m in ms)]
+                    + [" ".join(map(str, faults))]
                 )
-    headers = ["case", "method", "VEHPC_MALLOC", "best ms", "median ms"]
-    headers += ["median faults / call", "faulting processes"]
+    headers = ["case", "method", "VEHPC_MALLOC", "best ms", "median ms by process"]
+    headers += ["median faults / call by process"]
     print(f"{args.rounds} rounds, {args.repeats} warm calls a process\n")
     print(table(headers, rows))
 

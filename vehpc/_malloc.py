@@ -38,7 +38,7 @@ def _glibc():
     """The process's C library if it is glibc, else `None`."""
     try:
         libc = ctypes.CDLL(None)
-    except OSError:  # pragma: no cover - no dynamic C library
+    except (OSError, TypeError):  # pragma: no cover - Windows, or static
         return None
     if not hasattr(libc, "gnu_get_libc_version") or not hasattr(libc, "mallopt"):
         return None
