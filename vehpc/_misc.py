@@ -5,6 +5,7 @@ import contextlib
 import dataclasses
 import operator
 import os
+import threading
 
 import equinox as eqx
 import jax
@@ -223,6 +224,15 @@ def _jax_context():
     return trace_context()
 
 
+# The pools of `thread_pool`, by worker count: made once, their threads idle
+# between calls (a call's own pool paid for starting and joining its threads).
+_POOLS: dict = {}
+_POOLS_LOCK = threading.Lock()
+if hasattr(os, "register_at_fork"):
+    # A forked child has none of its parent's threads.
+    os.register_at_fork(after_in_child=_POOLS.clear)
+
+
 def thread_pool(workers: int):
     """A pool of `workers` threads for compiled calls to run at once (XLA's
     CPU backend runs each call on one core, and calls from several threads at
@@ -230,11 +240,17 @@ def thread_pool(workers: int):
     programs: fewer than two workers, an accelerator or several CPU devices,
     or a calling thread with JAX settings of its own (`with
     jax.enable_x64(False):`, a default device), which other threads do not
-    see."""
+    see. The pool is the process's for that many workers, shared by every
+    later call (and caller): not to be shut down."""
     if workers < 2 or jax.default_backend() != "cpu" or jax.local_device_count() > 1:
         return None
-    pool = concurrent.futures.ThreadPoolExecutor(workers)
+    with _POOLS_LOCK:
+        pool = _POOLS.get(workers)
+        if pool is None:
+            pool = concurrent.futures.ThreadPoolExecutor(
+                workers, thread_name_prefix=f"vehpc-{workers}"
+            )
+            _POOLS[workers] = pool
     if pool.submit(_jax_context).result() != _jax_context():
-        pool.shutdown()
         return None
     return pool

@@ -1,5 +1,6 @@
 """Monte Carlo with random and structured sampling (paper section 2)."""
 
+import concurrent.futures
 import dataclasses
 import os
 
@@ -471,32 +472,33 @@ def _solve_chunks(
     kinds = [qoi is None and start < keep for start, _ in spans]
     keys = {kind: _program_key(problem, chunk, kind, qoi, hist) for kind in kinds}
     futures = []
-    with pool:
-        try:
-            for k, span in enumerate(spans):
-                key = keys[kinds[k]]
-                if (key is not None and key in _SOLVED) or (
-                    k > 0 and kinds[k] == kinds[k - 1]
-                ):
-                    futures.append((span, pool.submit(solve, span)))
-                    # A few chunks ahead of the merge: a meter moves on, and
-                    # finished chunks are not held.
-                    while len(futures) > 2 * workers:
-                        merge(*_result(futures.pop(0)))
-                    continue
-                while futures:  # the chunks before it, in order
+    try:
+        for k, span in enumerate(spans):
+            key = keys[kinds[k]]
+            if (key is not None and key in _SOLVED) or (
+                k > 0 and kinds[k] == kinds[k - 1]
+            ):
+                futures.append((span, pool.submit(solve, span)))
+                # A few chunks ahead of the merge: a meter moves on, and
+                # finished chunks are not held.
+                while len(futures) > 2 * workers:
                     merge(*_result(futures.pop(0)))
-                merge(span, solve(span))
-                if key is not None:
-                    if len(_SOLVED) >= _SOLVED_KEPT:
-                        _SOLVED.clear()
-                    _SOLVED.add(key)
-            while futures:
+                continue
+            while futures:  # the chunks before it, in order
                 merge(*_result(futures.pop(0)))
-        except BaseException:
-            for _, future in futures:
-                future.cancel()
-            raise
+            merge(span, solve(span))
+            if key is not None:
+                if len(_SOLVED) >= _SOLVED_KEPT:
+                    _SOLVED.clear()
+                _SOLVED.add(key)
+        while futures:
+            merge(*_result(futures.pop(0)))
+    except BaseException:
+        for _, future in futures:
+            future.cancel()
+        # The pool is the process's: the chunks it runs finish before the raise.
+        concurrent.futures.wait([future for _, future in futures])
+        raise
     return tuple(merged)
 
 

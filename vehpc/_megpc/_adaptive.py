@@ -32,6 +32,7 @@ loop's containers are named tuples (pytrees without `eqx.Module`'s construction
 cost, which the host callback would pay at every split).
 """
 
+import concurrent.futures
 import copy
 import dataclasses
 import functools
@@ -1188,7 +1189,12 @@ class _Threads:
         self.used = True
         loop, steps = self.loop, self.loop.steps
         views = [copy.copy(loop) for _ in items]
-        out = list(self.pool.map(fn, views, items))
+        # Every item finishes before the first error is raised (the pool is
+        # the process's, and outlives the run).
+        pairs = zip(views, items, strict=True)
+        futures = [self.pool.submit(fn, view, item) for view, item in pairs]
+        concurrent.futures.wait(futures)
+        out = [future.result() for future in futures]
         for view in views:
             loop.steps += view.steps - steps
             loop.held |= view.held
@@ -1197,8 +1203,7 @@ class _Threads:
         return out
 
     def close(self) -> None:
-        if self.pool is not None:
-            self.pool.shutdown()
+        self.pool = None  # the process's (`thread_pool`): left running
 
 
 def _advance_group(loop: _Loop, group: _Group, others: int, pending: list):
