@@ -129,6 +129,22 @@ def check_scalar_field(node, label: str) -> None:
         )
 
 
+# The alignment at which JAX's CPU transfer of a host array takes the array's
+# own memory instead of copying it (`on_device`).
+_CPU_ALIGNMENT = 64
+
+
+def aligned_empty(shape: tuple[int, ...], dtype) -> np.ndarray:
+    """An uninitialised host array whose data starts at a multiple of 64 bytes,
+    which `on_device(x, private=True)` hands to the CPU device without a copy
+    (the device array then holds the host array)."""
+    dtype = np.dtype(dtype)
+    size = int(np.prod(shape, dtype=np.int64)) * dtype.itemsize
+    raw = np.empty(size + _CPU_ALIGNMENT, np.uint8)
+    start = -raw.ctypes.data % _CPU_ALIGNMENT
+    return raw[start : start + size].view(dtype).reshape(shape)
+
+
 def on_device(x: ArrayLike, dtype=None, *, private: bool = False) -> Array:
     """`x` as a JAX array (of `dtype` if given, canonicalised: float64 becomes
     float32 with x64 off). A host value (numpy array, Python or numpy number) is

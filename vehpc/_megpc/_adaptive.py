@@ -54,7 +54,7 @@ from .._ensemble import (
     initial_states,
     trajectories,
 )
-from .._misc import cores, on_device, thread_pool
+from .._misc import aligned_empty, cores, on_device, thread_pool
 from .._model import state_shape
 from .._multiindex import total_degree
 from .._problem import Problem, germ_columns, traced_values
@@ -1129,8 +1129,11 @@ def _adaptive(problem, order, rule, elements, split, meter, threaded: bool):
         np.concatenate(parts) for parts in zip(*real, strict=True)
     )
     # On the host: an eager slice or concatenation compiles for every shape.
+    # Into aligned memory, which the device then takes without a copy.
     history = [np.asarray(g.history)[: int(g.slots.count), :, :n_times] for g in done]
-    history = on_device(np.concatenate(history), private=True)
+    shape = (sum(h.shape[0] for h in history),) + history[0].shape[1:]
+    out = aligned_empty(shape, history[0].dtype)
+    history = on_device(np.concatenate(history, out=out), private=True)
     n_active = np.zeros(n_times, dtype=int)
     for counts, end in spans:
         active = np.zeros(n_times, dtype=int)
