@@ -151,15 +151,15 @@ def test_uniform_axes_tabulated_on_ecm_nodes_within_the_row_limit():
 
     box = (np.zeros((1, 2)), np.ones((1, 2)))
     ecm = LocalBuilder(QUARTER_CAR.germs, 3, ECM())
-    t, rows = _device_split.tables(ecm, *box, 2.0**-10)
+    t, rows, _ = _device_split.tables(ecm, *box, 2.0**-10)
     assert t.affine == (False, False) and t.fixed is None
     assert [axis.a.shape[0] for axis in t.axes] == [2**12 - 1] * 2
     assert all(len(r) == 2**12 - 1 for r in rows)
-    t, rows = _device_split.tables(ecm, *box, 2.0**-14)
+    t, rows, _ = _device_split.tables(ecm, *box, 2.0**-14)
     assert t.affine == (True, True) and rows == [None, None]
     assert t.fixed is not None
     gauss = LocalBuilder(QUARTER_CAR.germs, 3, TensorGauss())
-    t, rows = _device_split.tables(gauss, *box, 2.0**-10)
+    t, rows, _ = _device_split.tables(gauss, *box, 2.0**-10)
     assert t.affine == (True, True) and rows == [None, None]
     mixed = LocalBuilder(MIXED.germs, 2, ECM())
     assert (

@@ -640,8 +640,7 @@ class _Setup(NamedTuple):
     (`setup`): the output times (also padded by a window, on the device), the
     window, the noise level, eq 9's `loc` and `scale`, the local bases'
     builder (with its tables of families and designs), dependent inputs'
-    laws and dependence, the thresholds, the solve's arguments, and the
-    device split's axes on the host, by their `Tables`."""
+    laws and dependence, the thresholds and the solve's arguments."""
 
     ts: np.ndarray
     width: int
@@ -653,7 +652,6 @@ class _Setup(NamedTuple):
     inputs: tuple | None
     criterion: _Criterion
     solve: tuple
-    host_axes: dict
 
 
 # Recent runs' `_Setup`s, by problem (held weakly: a problem that is gone
@@ -701,7 +699,6 @@ def setup(problem: Problem, order: int, rule: ECM | TensorGauss, split) -> _Setu
         inputs=inputs,
         criterion=_Criterion(*(np.asarray(getattr(split, n)) for n in names)),
         solve=traced_values((problem.model, problem.names, problem.integrator)),
-        host_axes={},
     )
     if len(_SETUPS) >= _SETUPS_KEPT:
         _SETUPS.clear()
@@ -717,19 +714,21 @@ class _Loop:
         self, problem: Problem, order: int, rule: ECM | TensorGauss, split, meter
     ):
         self.problem, self.order, self.split = problem, order, split
-        self.setup = setup(problem, order, rule, split)
-        self.ts, self.width, self.ts_pad = self.setup[:3]
-        self.noise, self.loc, self.scale = self.setup[3:6]
+        made = setup(problem, order, rule, split)
+        self.ts, self.width, self.ts_pad = made.ts, made.width, made.ts_pad
+        self.noise, self.loc, self.scale = made.noise, made.loc, made.scale
         self.inline = split.restart != "resolve"
         self.project = np.asarray(split.restart == "project")
         self.meter = meter
         self.progress = not isinstance(meter, NoProgressMeter)
         self.dt = None  # the members' next first steps, after each call
         # A problem and its solve's arguments.
-        self.solve_of = (problem, self.setup.solve)
+        self.solve_of = (problem, made.solve)
         self.chunk = 1  # windows per call of the adaptive pass with a meter
-        self.builder, self.inputs, self.criterion = self.setup[6:9]
-        self.tables, self.rows = None, None  # the device split's (`prepare`)
+        self.builder, self.inputs = made.builder, made.inputs
+        self.criterion = made.criterion
+        # The device split's (`prepare`).
+        self.tables, self.rows, self.host_axes = None, None, None
         self.warned: set = set()
         self.notes: list | None = None  # warnings held to the end (`_say`)
         self.held = False  # whether `max_elements` held a split back
@@ -748,7 +747,7 @@ class _Loop:
         if _DEVICE_SPLIT and self.split.restart != "resolve":
             built = tables(self.builder, low, high, self.split.min_width)
             if built is not None:
-                self.tables, self.rows = built
+                self.tables, self.rows, self.host_axes = built
 
     def local(self, low, high, node, xi, projection) -> Local:
         """The final elements' `Local`: with the device split's tables, their
@@ -756,10 +755,7 @@ class _Loop:
         them with (standard nodes `xi`, `projection`); else built."""
         if self.tables is None:
             return self.builder(low, high)
-        axes = self.setup.host_axes
-        if id(self.tables) not in axes or axes[id(self.tables)][0] is not self.tables:
-            axes[id(self.tables)] = (self.tables, jax.device_get(self.tables.axes))
-        host = self.tables._replace(axes=axes[id(self.tables)][1])
+        host = self.tables._replace(axes=self.host_axes)
         a, b, shift, scale = (
             np.stack(parts, axis=1)
             for parts in zip(*families(host, low, high, node, np), strict=True)

@@ -142,11 +142,12 @@ def _tabulate(builder: LocalBuilder, i: int, roots, min_width: float):
 
 def tables(builder: LocalBuilder, low, high, min_width: float):
     """The `Tables` of `builder`'s elements splitting from the boxes `low`,
-    `high` `(K, d)` down to `min_width`, and each dimension's interval rows
-    (`None` for an affine one); `None` where the split stays on the host: a
-    rule other than ECM for non-uniform inputs, or too many intervals. On ECM
-    nodes uniform inputs are tabulated too, unless they have too many
-    intervals: then they keep one affine row."""
+    `high` `(K, d)` down to `min_width`, each dimension's interval rows
+    (`None` for an affine one) and the tables' axes on the host (as the
+    device holds them, for the final elements' families); `None` where the
+    split stays on the host: a rule other than ECM for non-uniform inputs, or
+    too many intervals. On ECM nodes uniform inputs are tabulated too, unless
+    they have too many intervals: then they keep one affine row."""
     uniform = tuple(key is None for key in builder.keys)
     if isinstance(builder.rule, ECM):
         tries = [(False,) * len(uniform), uniform]
@@ -190,7 +191,7 @@ def _build(builder: LocalBuilder, roots, affine, min_width: float):
         fixed = (local.nodes[0], local.projection[0])
     axes = [x._replace(halves=x.halves.astype(np.int32)) for x in axes]
     axes, fixed = jax.device_put((axes, fixed))
-    return Tables(tuple(axes), affine, fixed), rows
+    return Tables(tuple(axes), affine, fixed), rows, jax.device_get(tuple(axes))
 
 
 def rows_of(rows: list, low: np.ndarray, high: np.ndarray) -> np.ndarray:
