@@ -54,9 +54,10 @@ def _medians_ms(fns: dict, repeats: int) -> dict:
 
 
 def _members(problem, n: int):
-    """`n` members spread over the standard inputs (a diagonal of the square)."""
+    """`n` members spread over the standard inputs (a diagonal of the cube,
+    every other axis reversed)."""
     x = np.linspace(-0.9, 0.9, n)
-    xi = np.stack([x, x[::-1]] + [x] * (problem.dim - 2), axis=1)
+    xi = np.stack([x[:: (-1) ** k] for k in range(problem.dim)], axis=1)
     return tuple(jnp.asarray(c) for c in problem.from_standard_columns(xi))
 
 
