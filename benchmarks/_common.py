@@ -186,20 +186,25 @@ def best_of(fn: Callable[[], object], repeats: int, warmup: bool = True) -> floa
     return min(times)
 
 
-def best_of_each(fns: dict, repeats: int) -> dict:
-    """`best_of` of every function of `fns` (name -> function), their calls
-    taken in turn (one call of each per round, after one untimed call of
-    each), so that a machine whose speed drifts during the run slows all of
-    them alike and their ratios keep."""
+def times_of_each(fns: dict, repeats: int) -> dict:
+    """Seconds of `repeats` calls of every function of `fns` (name -> function),
+    their calls taken in turn (one call of each per round, after one untimed
+    call of each), so that a machine whose speed drifts during the run slows
+    all of them alike and their ratios keep."""
     for fn in fns.values():
         fn()
-    best = dict.fromkeys(fns, float("inf"))
+    times = {name: [] for name in fns}
     for _ in range(max(1, repeats)):
         for name, fn in fns.items():
             start = time.perf_counter()
             fn()
-            best[name] = min(best[name], time.perf_counter() - start)
-    return best
+            times[name].append(time.perf_counter() - start)
+    return times
+
+
+def best_of_each(fns: dict, repeats: int) -> dict:
+    """`best_of` of every function of `fns`, taken in turn (`times_of_each`)."""
+    return {name: min(t) for name, t in times_of_each(fns, repeats).items()}
 
 
 def first_call(fn: Callable[[], object]) -> tuple[float, object]:

@@ -18,7 +18,6 @@ CASE is `variant/road/inputs` of `vehpc.studies.quarter_car_problem`.
 """
 
 import argparse
-import time
 import types
 
 import jax
@@ -28,7 +27,7 @@ jax.config.update("jax_enable_x64", True)
 import equinox as eqx  # noqa: E402
 import jax.numpy as jnp  # noqa: E402
 import numpy as np  # noqa: E402
-from _common import table  # noqa: E402
+from _common import table, times_of_each  # noqa: E402
 
 import vehpc as vp  # noqa: E402
 from vehpc._ensemble import initial_states, trajectories  # noqa: E402
@@ -42,14 +41,7 @@ MEMBERS = (10, 20, 40, 80, 160, 320)
 
 def _medians_ms(fns: dict, repeats: int) -> dict:
     """Median milliseconds of each callable in `fns`, called in turn."""
-    times = {name: [] for name in fns}
-    for fn in fns.values():
-        fn()
-    for _ in range(repeats):
-        for name, fn in fns.items():
-            t0 = time.perf_counter()
-            fn()
-            times[name].append(time.perf_counter() - t0)
+    times = times_of_each(fns, repeats)
     return {name: float(np.median(t)) * 1e3 for name, t in times.items()}
 
 
